@@ -1,0 +1,189 @@
+"""Frozen configuration dataclasses: one per concern, one `TrainConfig` per run.
+
+The CLI builds a `TrainConfig`, the run store saves `to_dict(config)` verbatim in the run's
+manifest, and every later command rebuilds it with `from_dict`, which refuses unknown keys so
+that a typo or a stale manifest is an error instead of a silently ignored setting.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any, Literal, TypeVar
+
+Method = Literal["pmorl", "dqn", "expert"]
+METHODS: tuple[str, ...] = typing.get_args(Method)
+
+#: The objectives the learner is given for `objectives=1|2|3` (indices into the env's reward vector).
+OBJECTIVE_SETS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 1), 3: (0, 1, 2)}
+OBJECTIVE_NAMES: tuple[str, ...] = ("delivery", "charging", "acceleration")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The Efficient Delivery world; the defaults are the benchmark."""
+
+    size: int = 10
+    """Side of the square grid."""
+    station: tuple[int, int] = (0, 0)
+    """(row, col) of the charging station."""
+    episode_length: int = 100
+    """Steps after which an episode is truncated."""
+    battery_capacity: int = 30
+    """Battery units when full; every step costs one."""
+    boost_steps: int = 8
+    """Boosted steps granted by an accelerator pickup."""
+    boost_speed: int = 2
+    """Cells moved per boosted step."""
+
+
+@dataclass(frozen=True)
+class DQNConfig:
+    """Deep Q-learning on the scalarised reward."""
+
+    gamma: float = 0.9
+    """Discount factor."""
+    hidden: tuple[int, ...] = (128, 128)
+    """Hidden layer widths of the Q-network MLP."""
+    learning_rate: float = 5e-4
+    """Adam step size."""
+    batch_size: int = 128
+    """Transitions per gradient step."""
+    buffer_size: int = 100_000
+    """Replay buffer capacity in transitions."""
+    learning_starts: int = 5_000
+    """Env steps collected before the first gradient step."""
+    train_freq: int = 4
+    """Env transitions (summed over the batched envs) per gradient step."""
+    target_update_interval: int = 1_000
+    """Gradient steps between target-network updates."""
+    tau: float = 1.0
+    """Target update rate: 1.0 is a hard copy every interval, < 1 a Polyak average every interval."""
+    double_dqn: bool = True
+    """Pick the bootstrap action with the online network (Double DQN)."""
+    max_grad_norm: float = 10.0
+    """Gradient-norm clip."""
+    epsilon_start: float = 1.0
+    """Exploration rate at step 0."""
+    epsilon_end: float = 0.05
+    """Exploration rate after the schedule."""
+    exploration_fraction: float = 0.4
+    """Share of the run over which epsilon decays linearly."""
+    bootstrap_on_truncation: bool = False
+    """Bootstrap at the time limit; only right when the clock is not part of the observation."""
+
+
+@dataclass(frozen=True)
+class LearnerConfig:
+    """The trajectory buffer and the weight network W(s, a) fitted on TPD pairs."""
+
+    hidden: tuple[int, ...] = (64, 64)
+    """Hidden layer widths of the weight MLP."""
+    learning_rate: float = 1e-3
+    """Adam step size."""
+    buffer_capacity: int = 300
+    """Trajectories kept (M)."""
+    top_k: int = 100
+    """Best trajectories by TPD rank that are never evicted (K); the rest are first in, first out."""
+    episodes_per_round: int = 10
+    """New finished episodes between two rounds of W updates."""
+    updates_per_round: int = 20
+    """W gradient steps per round."""
+    pairs_per_update: int = 64
+    """TPD pairs drawn from the buffer per W gradient step."""
+    holdout_fraction: float = 0.25
+    """Share of each update's pairs held out to report accuracy."""
+    incomparable_label: float | None = None
+    """Label of pairs that neither dominates: None skips them, 0.5 keeps them as a tie."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """One training run."""
+
+    method: Method = "pmorl"
+    """pmorl: learned weights; dqn: delivery only; expert: fixed hand-set weights."""
+    objectives: int = 3
+    """Objectives given to pmorl: 3 = all, 2 = delivery + charging, 1 = delivery only."""
+    seed: int = 0
+    """Seeds every generator of the run."""
+    total_steps: int = 300_000
+    """Env steps, summed over the batched envs."""
+    num_envs: int = 8
+    """Envs stepped together."""
+    expert_weights: tuple[float, ...] = (1.0, 0.5, 0.5)
+    """Weights of the expert method, one per objective (delivery, charging, acceleration)."""
+    eval_every: int = 25_000
+    """Env steps between greedy evaluations (and one at the end)."""
+    eval_episodes: int = 100
+    """Episodes per greedy evaluation."""
+    eval_seed: int = 1_000_000
+    """First env seed of the fixed evaluation episodes (seeds eval_seed, eval_seed + 1, ...)."""
+    env: EnvConfig = field(default_factory=EnvConfig)
+    dqn: DQNConfig = field(default_factory=DQNConfig)
+    learner: LearnerConfig = field(default_factory=LearnerConfig)
+
+    @property
+    def objective_indices(self) -> tuple[int, ...]:
+        """Indices into the env's reward vector of the objectives the learner sees."""
+        if self.method == "dqn":
+            return OBJECTIVE_SETS[1]
+        if self.method == "expert":
+            return OBJECTIVE_SETS[len(self.expert_weights)]
+        return OBJECTIVE_SETS[self.objectives]
+
+
+def validate(config: TrainConfig) -> None:
+    """Raise ValueError with a one-line message when a setting is out of range."""
+    if config.method not in METHODS:
+        raise ValueError(f"unknown method {config.method!r}; choose one of {', '.join(METHODS)}")
+    if config.objectives not in OBJECTIVE_SETS:
+        raise ValueError(f"objectives must be 1, 2 or 3, got {config.objectives}")
+    if not 0.0 < config.dqn.gamma <= 1.0:
+        raise ValueError(f"gamma must be in (0, 1], got {config.dqn.gamma}")
+    if config.total_steps <= 0:
+        raise ValueError(f"steps must be positive, got {config.total_steps}")
+    if config.num_envs <= 0:
+        raise ValueError(f"num_envs must be positive, got {config.num_envs}")
+    if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:
+        raise ValueError("expert_weights needs 1 to 3 values (delivery, charging, acceleration)")
+    if not 0 < config.learner.top_k <= config.learner.buffer_capacity:
+        raise ValueError("top_k must be in (0, buffer_capacity]")
+    if config.learner.incomparable_label not in (None, 0.5):
+        raise ValueError("incomparable_label must be None (skip) or 0.5")
+
+
+def to_dict(config: Any) -> dict[str, Any]:
+    """A JSON-ready dict of a config dataclass (tuples become lists)."""
+    return dataclasses.asdict(config)
+
+
+T = TypeVar("T")
+
+
+def from_dict(cls: type[T], data: dict[str, Any]) -> T:
+    """Rebuild a config dataclass from `to_dict` output; unknown keys are an error."""
+    if not isinstance(data, dict):
+        raise ValueError(f"{cls.__name__}: expected a mapping, got {type(data).__name__}")
+    hints = typing.get_type_hints(cls)
+    names = {f.name for f in dataclasses.fields(cls)}  # type: ignore[arg-type]
+    unknown = sorted(set(data) - names)
+    if unknown:
+        raise ValueError(f"{cls.__name__}: unknown keys {', '.join(unknown)}")
+    values = {name: _coerce(hints[name], value) for name, value in data.items()}
+    return cls(**values)
+
+
+def _coerce(hint: Any, value: Any) -> Any:
+    if dataclasses.is_dataclass(hint):
+        return from_dict(hint, value)
+    origin = typing.get_origin(hint)
+    if origin is tuple and isinstance(value, list | tuple):
+        return tuple(value)
+    if origin in (typing.Union, types.UnionType):
+        for arg in typing.get_args(hint):
+            if arg is not type(None) and value is not None:
+                return _coerce(arg, value)
+    return value

@@ -1,0 +1,102 @@
+"""Trajectory Preference Domination (TPD): which of two whole trajectories is better.
+
+A trajectory is judged by its vector of undiscounted per-objective returns. One trajectory dominates
+another when it earns more of the primary objective, or, failing that, when it Pareto-dominates it
+(no objective worse, at least one better); a pair that neither dominates carries no preference.
+The same order, refined by Pareto fronts and recency, ranks the trajectory buffer.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def dominates(e1: np.ndarray, e2: np.ndarray, primary: int = 0) -> bool:
+    """True when the trajectory with returns `e1` dominates the one with returns `e2` under TPD."""
+    e1 = np.asarray(e1)
+    e2 = np.asarray(e2)
+    if e1.shape != e2.shape or e1.ndim != 1:
+        raise ValueError(f"expected two 1-D return vectors of the same length, got {e1.shape} and {e2.shape}")
+    if e1[primary] > e2[primary]:
+        return True
+    return bool(np.all(e1 >= e2) and np.any(e1 > e2))
+
+
+def label_pairs(ea: np.ndarray, eb: np.ndarray, primary: int = 0) -> np.ndarray:
+    """TPD labels of P pairs of return vectors, each of shape (P, n).
+
+    1.0 where a dominates b, 0.0 where b dominates a, NaN where neither does.
+    """
+    ea = np.asarray(ea)
+    eb = np.asarray(eb)
+    if ea.shape != eb.shape or ea.ndim != 2:
+        raise ValueError(f"expected two (P, n) arrays of the same shape, got {ea.shape} and {eb.shape}")
+    labels = np.full(ea.shape[0], np.nan, dtype=np.float64)
+    # The two cases cannot both hold: a higher primary for one side rules out Pareto for the other.
+    labels[_dominates_rows(eb, ea, primary)] = 0.0
+    labels[_dominates_rows(ea, eb, primary)] = 1.0
+    return labels
+
+
+def _dominates_rows(ea: np.ndarray, eb: np.ndarray, primary: int) -> np.ndarray:
+    pareto = np.all(ea >= eb, axis=1) & np.any(ea > eb, axis=1)
+    return (ea[:, primary] > eb[:, primary]) | pareto
+
+
+def nondominated_fronts(points: np.ndarray) -> np.ndarray:
+    """Pareto front index of every row of `points` (N, d), maximising; front 0 is non-dominated."""
+    points = np.asarray(points)
+    if points.ndim != 2:
+        raise ValueError(f"expected an (N, d) array, got shape {points.shape}")
+    return _peel_fronts(_pareto_matrix(points))
+
+
+def rank(evaluations: np.ndarray, ages: np.ndarray | None = None, primary: int = 0) -> np.ndarray:
+    """Indices of the trajectories best first.
+
+    Order: primary return descending; among equal primary returns, the Pareto front on the other
+    objectives (computed within that tie group, front 0 first); then newest first by `ages`
+    (an insertion counter; by default a higher index is newer).
+    """
+    evaluations = np.asarray(evaluations)
+    if evaluations.ndim != 2:
+        raise ValueError(f"expected an (N, n) array of returns, got shape {evaluations.shape}")
+    count = evaluations.shape[0]
+    ages = np.arange(count) if ages is None else np.asarray(ages)
+    if ages.shape != (count,):
+        raise ValueError(f"expected {count} ages, got shape {ages.shape}")
+    main = evaluations[:, primary]
+    others = np.delete(evaluations, primary, axis=1)
+    # Restricting dominance to equal-primary pairs makes one global peel equal to a peel per tie group.
+    same_primary = main[:, None] == main[None, :]
+    fronts = _peel_fronts(_pareto_matrix(others) & same_primary)
+    # lexsort sorts by the last key first; negation turns ascending into descending.
+    return np.lexsort((-ages, fronts, -main))
+
+
+def _pareto_matrix(points: np.ndarray) -> np.ndarray:
+    """dominance[i, j] is True when row i Pareto-dominates row j (maximisation)."""
+    count = points.shape[0]
+    no_worse = np.ones((count, count), dtype=bool)
+    better = np.zeros((count, count), dtype=bool)
+    # One (N, N) comparison per objective is several times faster than broadcasting to (N, N, d).
+    for column in points.T:
+        no_worse &= column[:, None] >= column[None, :]
+        better |= column[:, None] > column[None, :]
+    return no_worse & better
+
+
+def _peel_fronts(dominance: np.ndarray) -> np.ndarray:
+    """Front index of each node of a dominance relation, by repeatedly removing undominated nodes."""
+    count = dominance.shape[0]
+    fronts = np.zeros(count, dtype=np.int64)
+    dominators = np.count_nonzero(dominance, axis=0)
+    remaining = np.ones(count, dtype=bool)
+    front = 0
+    while remaining.any():
+        current = remaining & (dominators == 0)
+        fronts[current] = front
+        remaining &= ~current
+        dominators -= np.count_nonzero(dominance[current], axis=0)
+        front += 1
+    return fronts

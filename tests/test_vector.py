@@ -1,0 +1,165 @@
+"""DeliveryVectorEnv is step for step identical to N single envs seeded alike."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode, VectorEnv
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from prefmorl_cli.envs import DeliveryVectorEnv, EfficientDelivery
+from prefmorl_cli.envs.delivery import draw_spawn
+
+
+def mixed_policy(info: dict, rng: np.random.Generator) -> int:
+    """Mostly heading for the delivery (or home when the battery runs low), a fifth random.
+
+    Random play alone rarely delivers, boosts or lives to the time limit; this policy does all three,
+    so the comparison covers every branch of the step.
+    """
+    if rng.random() < 0.2:
+        return int(rng.integers(4))
+    (r, c), battery = info["uav"], info["battery"]
+    goal = (0, 0) if battery <= r + c + 5 else info["target"]
+    if goal[0] != r:
+        return 2 if goal[0] > r else 0
+    if goal[1] != c:
+        return 1 if goal[1] > c else 3
+    return int(rng.integers(4))
+
+
+def single_info(vinfo: dict, i: int) -> dict:
+    return {
+        "uav": tuple(int(x) for x in vinfo["uav"][i]),
+        "target": tuple(int(x) for x in vinfo["target"][i]),
+        "accel": tuple(int(x) for x in vinfo["accel"][i]) if vinfo["_accel"][i] else None,
+        "battery": int(vinfo["battery"][i]),
+        "boost_left": int(vinfo["boost_left"][i]),
+        "t": int(vinfo["t"][i]),
+        "objectives": vinfo["objectives"][i].tolist(),
+        "crashed": bool(vinfo["crashed"][i]),
+    }
+
+
+def as_plain(info: dict) -> dict:
+    return {**info, "objectives": info["objectives"].tolist()}
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_vector_env_matches_single_envs_step_for_step(mode):
+    n, steps, seed = 48, 1500, 123
+    venv = DeliveryVectorEnv(n, autoreset_mode=mode)
+    envs = [EfficientDelivery() for _ in range(n)]
+    vobs, vinfo = venv.reset(seed=seed)
+    infos = []
+    for i, env in enumerate(envs):
+        obs, info = env.reset(seed=seed + i)
+        assert np.array_equal(obs, vobs[i]) and as_plain(info) == single_info(vinfo, i)
+        infos.append(info)
+    rng = np.random.default_rng(0)
+    pending_reset = [False] * n
+    seen = {"crash": 0, "truncation": 0, "delivery": 0, "pickup": 0, "boosted": 0, "charge": 0}
+    for _ in range(steps):
+        actions = np.array([mixed_policy(info, rng) for info in infos])
+        vobs, vreward, vterm, vtrunc, vinfo = venv.step(actions)
+        for i, env in enumerate(envs):
+            if pending_reset[i]:  # NEXT_STEP: this step only resets
+                obs, info = env.reset()
+                reward, term, trunc = np.zeros(3, dtype=np.float32), False, False
+                pending_reset[i] = False
+            else:
+                seen["boosted"] += env.boost_left > 0
+                obs, reward, term, trunc, info = env.step(int(actions[i]))
+                seen["crash"] += term
+                seen["truncation"] += trunc
+                seen["delivery"] += int(reward[0])
+                seen["charge"] += int(reward[1])
+                seen["pickup"] += int(reward[2])
+                if term or trunc:
+                    if mode == AutoresetMode.SAME_STEP:
+                        assert np.array_equal(vinfo["final_obs"][i], obs)
+                        assert single_info(vinfo["final_info"], i) == as_plain(info)
+                        obs, info = env.reset()
+                        info["objectives"] = np.zeros(3, dtype=np.float32)
+                    else:
+                        pending_reset[i] = True
+            assert np.array_equal(obs, vobs[i])
+            assert np.array_equal(reward, vreward[i])
+            assert (term, trunc) == (bool(vterm[i]), bool(vtrunc[i]))
+            assert as_plain(info) == single_info(vinfo, i)
+            infos[i] = info
+    # The comparison is only as good as what it exercised.
+    assert all(count >= 20 for count in seen.values()), seen
+
+
+def test_vector_env_is_a_gymnasium_vector_env_with_batched_spaces():
+    venv = DeliveryVectorEnv(5)
+    assert isinstance(venv, VectorEnv)
+    obs, info = venv.reset(seed=0)
+    assert obs.shape == (5, 10) and obs.dtype == np.float32
+    assert venv.single_observation_space.contains(obs[0]) and venv.observation_space.contains(obs)
+    assert venv.action_space.shape == (5,) and venv.single_action_space.n == 4
+    _, reward, terminated, truncated, info = venv.step(venv.action_space.sample())
+    assert reward.shape == (5, 3) and terminated.dtype == bool and truncated.dtype == bool
+    assert venv.metadata["autoreset_mode"] == AutoresetMode.NEXT_STEP
+
+
+def test_vector_env_returns_fresh_arrays_on_every_call():
+    venv = DeliveryVectorEnv(3)
+    obs1, info1 = venv.reset(seed=0)
+    obs2, _, _, _, info2 = venv.step(np.zeros(3, dtype=np.int64))
+    obs3, _, _, _, info3 = venv.step(np.zeros(3, dtype=np.int64))
+    assert obs2 is not obs3 and info2 is not info3
+    assert not np.shares_memory(info2["battery"], info3["battery"])
+    obs2[:] = -1.0  # a caller scribbling on a returned array must not change the env
+    assert venv.step(np.zeros(3, dtype=np.int64))[0].min() >= 0.0
+
+
+def test_vector_env_rejects_bad_actions_and_sizes():
+    venv = DeliveryVectorEnv(2)
+    venv.reset(seed=0)
+    with pytest.raises(ValueError, match="actions"):
+        venv.step(np.array([0, 4]))
+    with pytest.raises(ValueError, match="num_envs"):
+        DeliveryVectorEnv(0)
+    with pytest.raises(ValueError, match="seeds"):
+        venv.reset(seed=[1, 2, 3])
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    uavs=st.lists(st.integers(0, 99), min_size=9, max_size=40),
+    seed=st.integers(0, 2**31 - 1),
+)
+def test_batched_spawn_draws_the_same_cells_as_the_scalar_spawn(uavs, seed):
+    n = len(uavs)  # more than 8 at once: the table path
+    venv = DeliveryVectorEnv(n)
+    venv.reset(seed=seed)
+    venv.cell[:] = uavs
+    uniforms = venv._uniforms.copy()
+    positions = venv._next_uniform.copy()
+    venv._spawn(np.arange(n))
+    for i, uav in enumerate(uavs):
+        u_target, u_accel = uniforms[i, positions[i] : positions[i] + 2]
+        assert (venv.target[i], venv.accel[i]) == draw_spawn(u_target, u_accel, 10, 0, uav)
+
+
+def test_spawn_draws_are_uniform_over_the_allowed_cells():
+    rng = np.random.default_rng(0)
+    draws = np.array([draw_spawn(*rng.random(2), 10, 0, 45) for _ in range(49_000)])
+    counts = np.bincount(draws[:, 0], minlength=100)
+    assert counts[0] == 0 and counts[45] == 0
+    allowed = np.delete(counts, [0, 45])
+    assert allowed.min() > 400 and allowed.max() < 600  # expected 500 each
+    assert np.all(draws[:, 0] != draws[:, 1]) and not np.isin(draws[:, 1], [0, 45]).any()
+
+
+def test_ansi_and_rgb_render_show_the_sub_envs():
+    venv = DeliveryVectorEnv(2, render_mode="ansi")
+    venv.reset(seed=0)
+    assert "battery=30/30" in venv.render()
+    frames = DeliveryVectorEnv(2, render_mode="rgb_array")
+    frames.reset(seed=0)
+    images = frames.render()
+    assert len(images) == 2 and images[0].dtype == np.uint8

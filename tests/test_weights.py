@@ -1,0 +1,441 @@
+"""Tests of the weight network W(s, a) and its Bradley-Terry fit on TPD pairs."""
+
+from __future__ import annotations
+
+import dataclasses
+import io
+import itertools
+from collections.abc import Iterator
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from prefmorl_cli import tpd
+from prefmorl_cli.config import LearnerConfig
+from prefmorl_cli.trajectories import Trajectory
+from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs
+
+OBS_DIM = 4
+N_ACTIONS = 3
+N_OBJECTIVES = 3
+
+
+@pytest.fixture(autouse=True, scope="module")
+def one_torch_thread() -> Iterator[None]:
+    # Intra-op threads on batches this small are pure overhead; on a busy 2-core machine they made
+    # the fits here tens of times slower.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def make_learner(seed: int = 0, **overrides: object) -> WeightLearner:
+    config = dataclasses.replace(LearnerConfig(hidden=(32, 32)), **overrides)
+    torch.manual_seed(seed)
+    return WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
+
+
+def randomise_head(learner: WeightLearner, seed: int = 1) -> None:
+    """Move the head off its zero init so that weights differ across states, objectives and actions."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        head = learner.network.head
+        head.weight.copy_(torch.randn(head.weight.shape, generator=generator) * 3.0)
+        head.bias.copy_(torch.randn(head.bias.shape, generator=generator) * 3.0)
+
+
+def trajectory(
+    evaluation: np.ndarray, obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray
+) -> Trajectory:
+    return Trajectory(
+        evaluation=np.asarray(evaluation, dtype=np.float64),
+        obs=np.asarray(obs, dtype=np.float32).reshape(-1, OBS_DIM),
+        actions=np.asarray(actions, dtype=np.int64),
+        objectives=np.asarray(objectives, dtype=np.float32).reshape(-1, N_OBJECTIVES),
+    )
+
+
+def random_trajectories(rng: np.random.Generator, count: int, evaluations: np.ndarray | None = None) -> list:
+    """Trajectories with random event steps; evaluations random integers unless given."""
+    out = []
+    for index in range(count):
+        k = int(rng.integers(0, 6))
+        objectives = rng.integers(0, 2, size=(k, N_OBJECTIVES)).astype(np.float32)
+        evaluation = rng.integers(0, 4, size=N_OBJECTIVES) if evaluations is None else evaluations[index]
+        out.append(
+            trajectory(evaluation, rng.random((k, OBS_DIM)), rng.integers(0, N_ACTIONS, k), objectives)
+        )
+    return out
+
+
+def parameters(learner: WeightLearner) -> list[torch.Tensor]:
+    return [p.detach().clone() for p in learner.network.parameters()]
+
+
+# -- the network -------------------------------------------------------------------------------------
+
+
+def test_weights_start_at_one_half_for_every_objective_action_and_state() -> None:
+    learner = make_learner()
+    obs = np.random.default_rng(0).normal(size=(50, OBS_DIM)).astype(np.float32) * 10.0
+    full = learner.network(torch.as_tensor(obs))
+    assert torch.equal(full, torch.full((50, N_OBJECTIVES, N_ACTIONS), 0.5))
+    w = learner.weights(obs, np.arange(50) % N_ACTIONS)
+    assert np.array_equal(w, np.full((50, N_OBJECTIVES), 0.5, dtype=np.float32))
+
+
+def test_weights_have_batch_by_objective_shape_float32_dtype_and_lie_in_unit_interval() -> None:
+    learner = make_learner()
+    randomise_head(learner)
+    rng = np.random.default_rng(1)
+    obs = rng.normal(size=(40, OBS_DIM)).astype(np.float32) * 5.0
+    w = learner.weights(obs, rng.integers(0, N_ACTIONS, 40))
+    assert w.shape == (40, N_OBJECTIVES)
+    assert w.dtype == np.float32
+    assert np.all((w >= 0.0) & (w <= 1.0))
+    assert learner.network(torch.as_tensor(obs)).shape == (40, N_OBJECTIVES, N_ACTIONS)
+
+
+def test_select_returns_the_taken_actions_column_of_the_full_output() -> None:
+    network = WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, hidden=(16,))
+    torch.nn.init.normal_(network.head.weight)
+    obs = torch.randn(30, OBS_DIM)
+    actions = torch.arange(30) % N_ACTIONS
+    full = network(obs)
+    expected = torch.stack([full[row, :, actions[row]] for row in range(30)])
+    torch.testing.assert_close(network.select(obs, actions), expected)
+
+
+def test_network_without_hidden_layers_is_a_linear_head() -> None:
+    network = WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, hidden=())
+    assert network(torch.randn(5, OBS_DIM)).shape == (5, N_OBJECTIVES, N_ACTIONS)
+
+
+# -- the scalarised reward -----------------------------------------------------------------------------
+
+
+def test_reward_equals_weighted_sum_of_objectives_and_is_exactly_zero_on_rows_without_events() -> None:
+    learner = make_learner()
+    randomise_head(learner)
+    rng = np.random.default_rng(2)
+    obs = rng.random((64, OBS_DIM)).astype(np.float32)
+    actions = rng.integers(0, N_ACTIONS, 64)
+    objectives = (rng.random((64, N_OBJECTIVES)) < 0.2).astype(np.float32) * rng.normal(size=(64, 1))
+    objectives = objectives.astype(np.float32)
+    quiet = ~np.any(objectives != 0, axis=1)
+    assert quiet.any() and (~quiet).any()
+
+    reward = learner.reward(obs, actions, objectives)
+
+    assert reward.shape == (64,) and reward.dtype == np.float32
+    expected = np.sum(learner.weights(obs, actions) * objectives, axis=1)
+    np.testing.assert_allclose(reward, expected, rtol=1e-6, atol=1e-7)
+    assert np.all(reward[quiet] == 0.0)
+
+
+def test_reward_makes_no_network_call_when_no_row_has_an_event(monkeypatch: pytest.MonkeyPatch) -> None:
+    learner = make_learner()
+
+    def fail(*_: object) -> None:
+        raise AssertionError("the network must not run on a batch without events")
+
+    monkeypatch.setattr(learner.network, "select", fail)
+    reward = learner.reward(np.ones((32, OBS_DIM), np.float32), np.zeros(32, np.int64), np.zeros((32, 3)))
+    assert reward.dtype == np.float32
+    assert np.array_equal(reward, np.zeros(32, dtype=np.float32))
+
+
+def test_reward_runs_the_network_only_on_rows_with_events(monkeypatch: pytest.MonkeyPatch) -> None:
+    learner = make_learner()
+    seen: list[int] = []
+    select = learner.network.select
+
+    def counting(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+        seen.append(len(obs))
+        return select(obs, actions)
+
+    monkeypatch.setattr(learner.network, "select", counting)
+    objectives = np.zeros((100, N_OBJECTIVES), np.float32)
+    objectives[[3, 50, 97], 1] = 1.0
+    learner.reward(np.zeros((100, OBS_DIM), np.float32), np.zeros(100, np.int64), objectives)
+    assert seen == [3]
+
+
+def test_predicted_returns_sum_the_weighted_event_rewards_of_each_trajectory() -> None:
+    learner = make_learner()
+    randomise_head(learner)
+    trajs = random_trajectories(np.random.default_rng(3), 12)
+    trajs.append(trajectory(np.zeros(3), np.zeros((0, OBS_DIM)), np.zeros(0), np.zeros((0, 3))))
+
+    returns = learner.predicted_returns(trajs)
+
+    expected = [float(learner.reward(t.obs, t.actions, t.objectives).sum()) for t in trajs]
+    np.testing.assert_allclose(returns, expected, rtol=1e-5, atol=1e-6)
+    assert returns[-1] == 0.0
+    assert learner.predicted_returns([]).shape == (0,)
+
+
+# -- pair sampling -----------------------------------------------------------------------------------
+
+
+@settings(max_examples=40, deadline=None)
+@given(n=st.integers(2, 60), seed=st.integers(0, 2**32 - 1))
+def test_draw_pairs_yields_distinct_pairs_of_distinct_indices_and_can_cover_all(n: int, seed: int) -> None:
+    total = n * (n - 1) // 2
+    a, b = _draw_pairs(n, total, np.random.default_rng(seed))
+    assert np.all((a >= 0) & (a < n) & (b >= 0) & (b < n) & (a != b))
+    pairs = {(min(x, y), max(x, y)) for x, y in zip(a.tolist(), b.tolist(), strict=True)}
+    assert pairs == set(itertools.combinations(range(n), 2))
+
+
+def test_draw_pairs_decodes_large_pair_numbers_exactly() -> None:
+    n = 100_000
+    a, b = _draw_pairs(n, 2_000, np.random.default_rng(0))
+    assert np.all((a != b) & (a < n) & (b < n))
+    assert len({(int(x), int(y)) for x, y in zip(a, b, strict=True)}) == 2_000
+
+
+# -- fitting -----------------------------------------------------------------------------------------
+
+
+def test_fit_returns_no_records_and_leaves_weights_unchanged_with_fewer_than_two_trajectories() -> None:
+    learner = make_learner()
+    before = parameters(learner)
+    rng = np.random.default_rng(0)
+    assert learner.fit([], rng) == []
+    assert learner.fit(random_trajectories(rng, 1), rng) == []
+    for old, new in zip(before, parameters(learner), strict=True):
+        assert torch.equal(old, new)
+
+
+def test_fit_returns_no_records_and_leaves_weights_unchanged_when_no_pair_is_comparable() -> None:
+    learner = make_learner()
+    before = parameters(learner)
+    # Equal primary returns and opposite helper returns: no pair dominates the other.
+    evaluations = np.array([[1.0, float(i), float(-i)] for i in range(6)])
+    trajs = random_trajectories(np.random.default_rng(4), 6, evaluations)
+    assert learner.fit(trajs, np.random.default_rng(0)) == []
+    for old, new in zip(before, parameters(learner), strict=True):
+        assert torch.equal(old, new)
+
+
+def test_fit_on_tied_pairs_without_event_steps_reports_records_but_leaves_weights_unchanged() -> None:
+    learner = make_learner(updates_per_round=3, incomparable_label=0.5)
+    before = parameters(learner)
+    empty = [trajectory(np.zeros(3), np.zeros((0, OBS_DIM)), np.zeros(0), np.zeros((0, 3))) for _ in range(3)]
+    records = learner.fit(empty, np.random.default_rng(0))
+    assert len(records) == 3
+    assert all(r["loss"] == pytest.approx(np.log(2.0)) and np.isnan(r["holdout_accuracy"]) for r in records)
+    for old, new in zip(before, parameters(learner), strict=True):
+        assert torch.equal(old, new)
+
+
+def test_fit_reports_one_record_per_update_with_loss_accuracy_and_pair_counts() -> None:
+    learner = make_learner(updates_per_round=7, pairs_per_update=40, holdout_fraction=0.25)
+    trajs = random_trajectories(np.random.default_rng(5), 30)
+    records = learner.fit(trajs, np.random.default_rng(0))
+    assert len(records) == 7
+    for record in records:
+        assert set(record) == {"loss", "holdout_accuracy", "holdout_pairs", "train_pairs"}
+        assert isinstance(record["holdout_pairs"], int) and isinstance(record["train_pairs"], int)
+        labelled = record["holdout_pairs"] + record["train_pairs"]
+        assert 0 < labelled <= 40
+        assert record["holdout_pairs"] == int(0.25 * labelled)
+        assert np.isfinite(record["loss"]) and record["loss"] > 0.0
+        assert 0.0 <= record["holdout_accuracy"] <= 1.0
+
+
+def test_fit_caps_pairs_at_the_number_of_distinct_pairs() -> None:
+    learner = make_learner(updates_per_round=2, pairs_per_update=64, holdout_fraction=0.0)
+    # Strictly increasing primary returns: every one of the 10 distinct pairs is comparable.
+    evaluations = np.array([[float(i), 0.0, 0.0] for i in range(5)])
+    records = learner.fit(
+        random_trajectories(np.random.default_rng(6), 5, evaluations), np.random.default_rng(0)
+    )
+    assert [r["train_pairs"] for r in records] == [10, 10]
+    assert all(r["holdout_pairs"] == 0 and np.isnan(r["holdout_accuracy"]) for r in records)
+
+
+def test_fit_skips_incomparable_pairs_by_default_and_keeps_them_as_ties_when_label_is_one_half() -> None:
+    rng = np.random.default_rng(7)
+    # Two primary levels and anti-correlated helpers: roughly half of all pairs are incomparable.
+    evaluations = np.array([[float(i % 2), float(i), float(-i)] for i in range(40)])
+    trajs = random_trajectories(rng, 40, evaluations)
+
+    skipping = make_learner(updates_per_round=5, pairs_per_update=50).fit(trajs, np.random.default_rng(1))
+    keeping = make_learner(updates_per_round=5, pairs_per_update=50, incomparable_label=0.5).fit(
+        trajs, np.random.default_rng(1)
+    )
+
+    used_skipping = [r["train_pairs"] + r["holdout_pairs"] for r in skipping]
+    used_keeping = [r["train_pairs"] + r["holdout_pairs"] for r in keeping]
+    assert used_keeping == [50] * 5
+    assert all(0 < used < 50 for used in used_skipping)
+    # The same generator draws the same pairs, so the difference is exactly the incomparable ones.
+    draw_rng = np.random.default_rng(1)
+    expected = []
+    for _ in range(5):
+        a, b = _draw_pairs(40, 50, draw_rng)
+        expected.append(int(np.sum(~np.isnan(tpd.label_pairs(evaluations[a], evaluations[b])))))
+    assert used_skipping == expected
+    assert [r["train_pairs"] for r in skipping] != [r["train_pairs"] for r in keeping]
+
+
+def test_fit_is_reproducible_for_the_same_torch_seed_and_generator_seed() -> None:
+    trajs = random_trajectories(np.random.default_rng(8), 50)
+    runs = []
+    for _ in range(2):
+        learner = make_learner(seed=3, updates_per_round=10, pairs_per_update=32)
+        records = learner.fit(trajs, np.random.default_rng(11))
+        runs.append((records, parameters(learner)))
+    assert runs[0][0] == runs[1][0]
+    for a, b in zip(runs[0][1], runs[1][1], strict=True):
+        assert torch.equal(a, b)
+    other = make_learner(seed=3, updates_per_round=10, pairs_per_update=32).fit(
+        trajs, np.random.default_rng(12)
+    )
+    assert other != runs[0][0]
+
+
+def test_fit_draws_randomness_only_from_the_given_generator() -> None:
+    trajs = random_trajectories(np.random.default_rng(9), 20)
+    np.random.seed(123)
+    legacy = np.random.get_state()[1].copy()
+    make_learner(updates_per_round=3, pairs_per_update=16).fit(trajs, np.random.default_rng(0))
+    assert np.array_equal(np.random.get_state()[1], legacy)
+
+
+def test_state_dict_round_trips_through_torch_load_with_weights_only() -> None:
+    trajs = random_trajectories(np.random.default_rng(10), 40)
+    source = make_learner(seed=0, updates_per_round=5, pairs_per_update=32)
+    source.fit(trajs, np.random.default_rng(0))
+    buffer = io.BytesIO()
+    torch.save(source.state_dict(), buffer)
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+
+    target = make_learner(seed=99, updates_per_round=5, pairs_per_update=32)
+    target.load_state_dict(state)
+
+    obs = np.random.default_rng(1).random((20, OBS_DIM)).astype(np.float32)
+    actions = np.arange(20) % N_ACTIONS
+    assert np.array_equal(source.weights(obs, actions), target.weights(obs, actions))
+    # Identical continued training shows the Adam moments came along too.
+    assert source.fit(trajs, np.random.default_rng(5)) == target.fit(trajs, np.random.default_rng(5))
+    for a, b in zip(parameters(source), parameters(target), strict=True):
+        assert torch.equal(a, b)
+
+
+# -- a synthetic problem with a known answer -----------------------------------------------------------
+#
+# Observations are (battery, x, y, noise), uniform in [0, 1]. Each event step fires exactly one
+# objective: the primary (0) with probability 0.15, charging (1) with 0.6, a distractor (2) with 0.25.
+# The hidden weights are w0 = 1, w1 = 1 when battery < 0.3 else 0, w2 = 0, whatever the action.
+# A trajectory's evaluation is (hidden weighted return, charging events, distractor events), so TPD
+# prefers the higher hidden return and breaks its ties by Pareto dominance of the raw counts.
+# Event counts are Poisson, so the counts of the four event kinds (primary, low- and high-battery
+# charging, distractor) are independent: high-battery charging and distractor events say nothing
+# about the hidden return, and no state-independent weighting recovers the order (see the baseline
+# test), so the learner has to find the battery threshold.
+
+LOW_BATTERY = 0.3
+EVENT_PROBABILITIES = (0.15, 0.6, 0.25)
+MEAN_EVENTS = 8.0
+
+
+def synthetic_trajectories(rng: np.random.Generator, count: int) -> tuple[list, np.ndarray]:
+    """Trajectories and their per-kind event counts (primary, low charge, high charge, distractor)."""
+    trajs, counts = [], []
+    for _ in range(count):
+        k = int(rng.poisson(MEAN_EVENTS))
+        kinds = rng.choice(N_OBJECTIVES, size=k, p=EVENT_PROBABILITIES)
+        obs = rng.random((k, OBS_DIM))
+        objectives = np.eye(N_OBJECTIVES)[kinds]
+        low = obs[:, 0] < LOW_BATTERY
+        kind_counts = [
+            np.sum(kinds == 0),
+            np.sum((kinds == 1) & low),
+            np.sum((kinds == 1) & ~low),
+            np.sum(kinds == 2),
+        ]
+        hidden_return = kind_counts[0] + kind_counts[1]
+        evaluation = np.array([hidden_return, kind_counts[1] + kind_counts[2], kind_counts[3]], float)
+        trajs.append(trajectory(evaluation, obs, rng.integers(0, N_ACTIONS, k), objectives))
+        counts.append(kind_counts)
+    return trajs, np.array(counts, dtype=np.float64)
+
+
+def strict_pairs(trajs: list) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    a, b = np.triu_indices(len(trajs), 1)
+    evaluations = np.stack([t.evaluation for t in trajs])
+    labels = tpd.label_pairs(evaluations[a], evaluations[b])
+    keep = ~np.isnan(labels)
+    return a[keep], b[keep], labels[keep]
+
+
+def pair_accuracy(returns: np.ndarray, a: np.ndarray, b: np.ndarray, labels: np.ndarray) -> float:
+    return float(np.mean(np.sign(returns[a] - returns[b]) == np.where(labels == 1.0, 1.0, -1.0)))
+
+
+@pytest.fixture(scope="module")
+def synthetic() -> dict:
+    rng = np.random.default_rng(2024)
+    train, _ = synthetic_trajectories(rng, 300)
+    test, test_counts = synthetic_trajectories(rng, 200)
+    torch.manual_seed(0)
+    # Default hyperparameters; 600 updates is 30 default rounds.
+    config = LearnerConfig(updates_per_round=600)
+    learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
+    records = learner.fit(train, np.random.default_rng(0))
+    return {"learner": learner, "records": records, "test": test, "test_counts": test_counts}
+
+
+def test_synthetic_problem_cannot_be_solved_by_state_independent_weights(synthetic: dict) -> None:
+    counts = synthetic["test_counts"]
+    a, b, labels = strict_pairs(synthetic["test"])
+    best = 0.0
+    for w0, w1, w2 in itertools.product(np.linspace(0, 1, 11), np.linspace(0, 1, 21), np.linspace(0, 1, 11)):
+        # A state-independent helper weight has to treat low- and high-battery charging alike.
+        returns = counts @ np.array([w0, w1, w1, w2])
+        best = max(best, pair_accuracy(returns, a, b, labels))
+    # The hidden weights, with a small positive weight so that Pareto tie-breaks can be matched too.
+    oracle = pair_accuracy(counts @ np.array([1.0, 1.0, 0.0, 0.01]), a, b, labels)
+    assert best < 0.86
+    assert oracle > 0.95
+
+
+def test_learner_orders_held_out_trajectories_like_tpd_on_the_synthetic_problem(synthetic: dict) -> None:
+    a, b, labels = strict_pairs(synthetic["test"])
+    returns = synthetic["learner"].predicted_returns(synthetic["test"])
+    assert pair_accuracy(returns, a, b, labels) >= 0.9
+    # The fit's own holdout tracks the same progress.
+    late = [r["holdout_accuracy"] for r in synthetic["records"][-50:]]
+    early = [r["holdout_accuracy"] for r in synthetic["records"][:10]]
+    assert np.mean(late) > np.mean(early)
+    assert np.mean(late) >= 0.9
+
+
+def grid_weights(
+    learner: WeightLearner, battery_low: float, battery_high: float, size: int = 300
+) -> np.ndarray:
+    rng = np.random.default_rng(0)
+    obs = rng.random((size, OBS_DIM)).astype(np.float32)
+    obs[:, 0] = rng.uniform(battery_low, battery_high, size)
+    full = learner.network(torch.as_tensor(obs)).detach().numpy()
+    return full.mean(axis=(0, 2))  # (n_objectives,), averaged over states and actions
+
+
+def test_learned_helper_weight_rises_at_low_battery_and_stays_lower_at_high_battery(synthetic: dict) -> None:
+    low = grid_weights(synthetic["learner"], 0.0, LOW_BATTERY - 0.05)
+    high = grid_weights(synthetic["learner"], LOW_BATTERY + 0.05, 1.0)
+    assert low[1] > 0.5
+    assert low[1] > high[1] + 0.3
+
+
+def test_learned_distractor_weight_falls_below_one_half(synthetic: dict) -> None:
+    weights = grid_weights(synthetic["learner"], 0.0, 1.0)
+    assert weights[2] < 0.5
