@@ -50,8 +50,12 @@ def _time_vector(num_envs: int, steps: int, seed: int) -> float:
 def bench_env(steps: int = 200_000, seed: int = 0) -> list[EnvBenchResult]:
     """Random-action env steps per second: the single env (made and unwrapped) and the batched env."""
     results = [
-        EnvBenchResult("gymnasium.make (default wrappers)", 1, steps, _time_single(gym.make(ENV_ID), steps, seed)),
-        EnvBenchResult("EfficientDelivery (unwrapped)", 1, steps, _time_single(EfficientDelivery(), steps, seed)),
+        EnvBenchResult(
+            "gymnasium.make (default wrappers)", 1, steps, _time_single(gym.make(ENV_ID), steps, seed)
+        ),
+        EnvBenchResult(
+            "EfficientDelivery (unwrapped)", 1, steps, _time_single(EfficientDelivery(), steps, seed)
+        ),
     ]
     for n in (1, 64, 1024):
         vector_steps = steps if n > 1 else steps // 4

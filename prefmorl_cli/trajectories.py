@@ -38,8 +38,12 @@ class Trajectory:
 
     def __post_init__(self) -> None:
         # Private read-only copies: the buffer ranks by `evaluation`, so nobody may change it later.
-        for name, dtype in (("evaluation", np.float64), ("obs", np.float32),
-                            ("actions", np.int64), ("objectives", np.float32)):
+        for name, dtype in (
+            ("evaluation", np.float64),
+            ("obs", np.float32),
+            ("actions", np.int64),
+            ("objectives", np.float32),
+        ):
             array = np.array(getattr(self, name), dtype=dtype)
             array.flags.writeable = False
             object.__setattr__(self, name, array)
@@ -47,11 +51,14 @@ class Trajectory:
             raise ValueError(f"evaluation must be 1-D, got shape {self.evaluation.shape}")
         events = self.actions.shape[0] if self.actions.ndim == 1 else -1
         if self.actions.ndim != 1 or self.obs.ndim < 2 or self.obs.shape[0] != events:
-            raise ValueError(f"expected obs (k, obs_dim) and actions (k,), got {self.obs.shape} "
-                             f"and {self.actions.shape}")
+            raise ValueError(
+                f"expected obs (k, obs_dim) and actions (k,), got {self.obs.shape} and {self.actions.shape}"
+            )
         if self.objectives.shape != (events, self.evaluation.shape[0]):
-            raise ValueError(f"expected objectives of shape {(events, self.evaluation.shape[0])}, "
-                             f"got {self.objectives.shape}")
+            raise ValueError(
+                f"expected objectives of shape {(events, self.evaluation.shape[0])}, "
+                f"got {self.objectives.shape}"
+            )
 
     @classmethod
     def from_episode(cls, obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray) -> Trajectory:
@@ -60,13 +67,16 @@ class Trajectory:
         actions = np.asarray(actions)
         objectives = np.asarray(objectives)
         if objectives.ndim != 2 or not obs.shape[:1] == objectives.shape[:1] == actions.shape:
-            raise ValueError(f"expected obs (T, obs_dim), actions (T,) and objectives (T, n), got "
-                             f"{obs.shape}, {actions.shape} and {objectives.shape}")
+            raise ValueError(
+                f"expected obs (T, obs_dim), actions (T,) and objectives (T, n), got "
+                f"{obs.shape}, {actions.shape} and {objectives.shape}"
+            )
         # Summed in float64 over every step, before any float32 rounding of the stored events.
         evaluation = objectives.astype(np.float64).sum(axis=0)
         events = np.any(objectives != 0, axis=1)
-        return cls(evaluation=evaluation, obs=obs[events], actions=actions[events],
-                   objectives=objectives[events])
+        return cls(
+            evaluation=evaluation, obs=obs[events], actions=actions[events], objectives=objectives[events]
+        )
 
     @property
     def num_events(self) -> int:
@@ -85,8 +95,9 @@ class TrajectoryBuffer:
     (ranked including the newcomer) is dropped. `retention="fifo"` drops the oldest one regardless.
     """
 
-    def __init__(self, capacity: int = 300, top_k: int = 100, primary: int = 0,
-                 retention: Retention = "topk") -> None:
+    def __init__(
+        self, capacity: int = 300, top_k: int = 100, primary: int = 0, retention: Retention = "topk"
+    ) -> None:
         if capacity <= 0:
             raise ValueError(f"capacity must be positive, got {capacity}")
         if not 0 <= top_k <= capacity:
@@ -201,10 +212,17 @@ class TrajectoryBuffer:
 
         The settings must match this buffer's: a checkpoint from another configuration is an error.
         """
-        settings = {"capacity": self.capacity, "top_k": self.top_k, "primary": self.primary,
-                    "retention": self.retention}
-        mismatched = [f"{key}={state.get(key)!r} (expected {value!r})"
-                      for key, value in settings.items() if state.get(key) != value]
+        settings = {
+            "capacity": self.capacity,
+            "top_k": self.top_k,
+            "primary": self.primary,
+            "retention": self.retention,
+        }
+        mismatched = [
+            f"{key}={state.get(key)!r} (expected {value!r})"
+            for key, value in settings.items()
+            if state.get(key) != value
+        ]
         if mismatched:
             raise ValueError(f"trajectory buffer state does not match its settings: {', '.join(mismatched)}")
         ages = _numpy(state["ages"]).astype(np.int64)
@@ -217,8 +235,12 @@ class TrajectoryBuffer:
         if count and int(state["counter"]) <= int(ages.max()):
             raise ValueError("trajectory buffer state is inconsistent: counter is not past the newest age")
         trajectories = [
-            Trajectory(evaluation=evaluations[i], obs=obs[start:stop], actions=actions[start:stop],
-                       objectives=objectives[start:stop])
+            Trajectory(
+                evaluation=evaluations[i],
+                obs=obs[start:stop],
+                actions=actions[start:stop],
+                objectives=objectives[start:stop],
+            )
             for i, (start, stop) in enumerate(zip(offsets[:-1], offsets[1:], strict=True))
         ]
         order = np.argsort(ages, kind="stable")
@@ -231,8 +253,12 @@ class TrajectoryBuffer:
     @classmethod
     def from_state_dict(cls, state: dict[str, Any]) -> TrajectoryBuffer:
         """A buffer with the settings and contents of `state`."""
-        buffer = cls(capacity=int(state["capacity"]), top_k=int(state["top_k"]),
-                     primary=int(state["primary"]), retention=state["retention"])
+        buffer = cls(
+            capacity=int(state["capacity"]),
+            top_k=int(state["top_k"]),
+            primary=int(state["primary"]),
+            retention=state["retention"],
+        )
         buffer.load_state_dict(state)
         return buffer
 
@@ -247,16 +273,22 @@ class TrajectoryBuffer:
 
     def _check_compatible(self, trajectory: Trajectory) -> None:
         if self.primary >= trajectory.num_objectives:
-            raise ValueError(f"primary objective {self.primary} out of range for a trajectory with "
-                             f"{trajectory.num_objectives} objectives")
+            raise ValueError(
+                f"primary objective {self.primary} out of range for a trajectory with "
+                f"{trajectory.num_objectives} objectives"
+            )
         if self._trajectories:
             reference = self._trajectories[0]
             if trajectory.num_objectives != reference.num_objectives:
-                raise ValueError(f"trajectory has {trajectory.num_objectives} objectives, the buffer holds "
-                                 f"{reference.num_objectives}")
+                raise ValueError(
+                    f"trajectory has {trajectory.num_objectives} objectives, the buffer holds "
+                    f"{reference.num_objectives}"
+                )
             if trajectory.obs.shape[1:] != reference.obs.shape[1:]:
-                raise ValueError(f"trajectory observations have shape {trajectory.obs.shape[1:]}, the buffer "
-                                 f"holds {reference.obs.shape[1:]}")
+                raise ValueError(
+                    f"trajectory observations have shape {trajectory.obs.shape[1:]}, the buffer "
+                    f"holds {reference.obs.shape[1:]}"
+                )
 
 
 def _numpy(value: Any) -> np.ndarray:

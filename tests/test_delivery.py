@@ -218,7 +218,9 @@ def test_observation_encodes_the_state_as_the_card_says():
 
 
 def test_constants_are_constructor_arguments():
-    env = EfficientDelivery(size=6, station=(5, 5), episode_length=20, battery_capacity=7, boost_steps=3, boost_speed=3)
+    env = EfficientDelivery(
+        size=6, station=(5, 5), episode_length=20, battery_capacity=7, boost_steps=3, boost_speed=3
+    )
     obs, info = env.reset(seed=0)
     assert info["uav"] == (5, 5) and info["battery"] == 7
     env.accel, env.target = (5, 4), (0, 0)
@@ -234,7 +236,8 @@ def test_constants_are_constructor_arguments():
 
 
 @pytest.mark.parametrize(
-    "kwargs", [{"size": 2}, {"station": (10, 0)}, {"battery_capacity": 0}, {"episode_length": 0}, {"boost_speed": 0}]
+    "kwargs",
+    [{"size": 2}, {"station": (10, 0)}, {"battery_capacity": 0}, {"episode_length": 0}, {"boost_speed": 0}],
 )
 def test_bad_constants_are_refused_with_a_clear_error(kwargs):
     with pytest.raises(ValueError, match="must"):

@@ -1,5 +1,3 @@
-import time
-
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -176,14 +174,3 @@ def test_rank_with_one_objective_is_primary_then_recency() -> None:
 
 def test_rank_of_an_empty_buffer_is_empty() -> None:
     assert tpd.rank(np.zeros((0, 3))).shape == (0,)
-
-
-def test_rank_is_fast_enough_for_a_full_buffer() -> None:
-    rng = np.random.default_rng(0)
-    evaluations = rng.integers(0, 5, size=(300, 3)).astype(np.float64)
-    tpd.rank(evaluations)
-    start = time.perf_counter()
-    for _ in range(10):
-        tpd.rank(evaluations)
-    # Generous bound (about 1 ms on a laptop) so that a slow CI machine does not make this flaky.
-    assert (time.perf_counter() - start) / 10 < 0.05

@@ -138,8 +138,9 @@ def test_fifo_retention_evicts_oldest_even_if_best() -> None:
 
 def test_top_returns_best_in_rank_order() -> None:
     buffer = TrajectoryBuffer(capacity=10, top_k=3)
-    buffer.extend([make(1.0, 0.0, tag=0), make(3.0, 0.0, tag=1), make(1.0, 2.0, tag=2),
-                   make(2.0, 0.0, tag=3)])
+    buffer.extend(
+        [make(1.0, 0.0, tag=0), make(3.0, 0.0, tag=1), make(1.0, 2.0, tag=2), make(2.0, 0.0, tag=3)]
+    )
     assert [t.obs[0, 0] for t in buffer.top(3)] == [1.0, 3.0, 2.0]
     assert len(buffer.top(10)) == 4
     expected = tpd.rank(buffer.evaluations(), buffer.ages())

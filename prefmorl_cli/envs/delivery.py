@@ -1,4 +1,4 @@
-"""Efficient Delivery: a UAV delivers packages on a grid, recharging at a station and boosting with accelerators.
+"""Efficient Delivery: a UAV delivers packages on a grid, recharging at a station, boosted by accelerators.
 
 The rules are those of the project's benchmark card (`efficient-delivery.md`); every constant is a
 constructor argument whose default is the benchmark. `EfficientDelivery` is the single Gymnasium env,
@@ -121,7 +121,9 @@ class EfficientDelivery(gym.Env):
     ) -> None:
         _check_constants(size, station, episode_length, battery_capacity, boost_steps, boost_speed)
         if render_mode is not None and render_mode not in self.metadata["render_modes"]:
-            raise ValueError(f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}")
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
         self.render_mode = render_mode
         self.size = size
         self.station = (int(station[0]), int(station[1]))
@@ -213,7 +215,9 @@ class EfficientDelivery(gym.Env):
             self._refill_uniforms()
         u_target, u_accel = self._uniforms[self._next_uniform : self._next_uniform + 2].tolist()
         self._next_uniform += 2
-        target, accel = draw_spawn(u_target, u_accel, self.size, self._flat(self.station), self._flat(self.uav))
+        target, accel = draw_spawn(
+            u_target, u_accel, self.size, self._flat(self.station), self._flat(self.uav)
+        )
         self.target = divmod(target, self.size)
         self.accel = divmod(accel, self.size)
 
@@ -265,7 +269,9 @@ def _check_constants(
     boost_speed: int,
 ) -> None:
     if size < 3:
-        raise ValueError(f"size must be at least 3 (station, UAV, delivery and accelerator cells), got {size}")
+        raise ValueError(
+            f"size must be at least 3 (station, UAV, delivery and accelerator cells), got {size}"
+        )
     if len(station) != 2 or not all(0 <= int(c) < size for c in station):
         raise ValueError(f"station must be a (row, col) inside the {size}x{size} grid, got {tuple(station)}")
     for name, value, low in (
@@ -454,7 +460,7 @@ class DeliveryVectorEnv(VectorEnv):
         pos = self._next_uniform[idx]
         self._next_uniform[idx] = pos + 2
         if idx.size <= _SCALAR_SPAWNS:  # a few deliveries: plain Python beats a dozen array calls
-            for i, p in zip(idx.tolist(), pos.tolist()):
+            for i, p in zip(idx.tolist(), pos.tolist(), strict=True):
                 u_target, u_accel = self._uniforms[i, p : p + 2].tolist()
                 self.target[i], self.accel[i] = draw_spawn(
                     u_target, u_accel, self.size, self.station_cell, int(self.cell[i])

@@ -71,7 +71,9 @@ class ScalarDelivery(EfficientDelivery):
         **constants: Any,
     ) -> None:
         super().__init__(render_mode=render_mode, **constants)
-        self.objectives = tuple(range(len(weights))) if objectives is None else tuple(int(i) for i in objectives)
+        self.objectives = (
+            tuple(range(len(weights))) if objectives is None else tuple(int(i) for i in objectives)
+        )
         self.weights = np.asarray(weights, dtype=np.float64)
         if self.weights.shape != (len(self.objectives),) or not all(
             0 <= i < NUM_OBJECTIVES for i in self.objectives

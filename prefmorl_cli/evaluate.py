@@ -1,0 +1,94 @@
+"""Greedy evaluation on a fixed set of seeded episodes, the same for every method."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import pandas as pd
+
+from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.envs import DeliveryVectorEnv
+
+Policy = Callable[[np.ndarray], np.ndarray]
+"""Maps observations (N, 10) to actions (N,)."""
+
+
+@dataclass(frozen=True)
+class EvalSummary:
+    """Means over the evaluation episodes."""
+
+    episodes: int
+    deliveries: float
+    charges: float
+    pickups: float
+    crash_rate: float
+    length: float
+
+    def to_dict(self) -> dict[str, float]:
+        return asdict(self)
+
+
+def make_env(config: EnvConfig, num_envs: int, **kwargs) -> DeliveryVectorEnv:
+    return DeliveryVectorEnv(
+        num_envs,
+        size=config.size,
+        station=config.station,
+        episode_length=config.episode_length,
+        battery_capacity=config.battery_capacity,
+        boost_steps=config.boost_steps,
+        boost_speed=config.boost_speed,
+        **kwargs,
+    )
+
+
+def evaluate_episodes(
+    policy: Policy, env_config: EnvConfig, episodes: int = 100, seed: int = 1_000_000
+) -> pd.DataFrame:
+    """One row per episode (seeds `seed`, `seed + 1`, ...): deliveries, charges, pickups, crashed, length.
+
+    All episodes run side by side in one batched env; an env's steps after its episode ended are
+    not counted.
+    """
+    venv = make_env(env_config, episodes)
+    obs, _ = venv.reset(seed=[seed + i for i in range(episodes)])
+    totals = np.zeros((episodes, 3))
+    running = np.ones(episodes, dtype=bool)
+    crashed = np.zeros(episodes, dtype=bool)
+    length = np.zeros(episodes, dtype=np.int64)
+    while running.any():
+        obs, reward, terminated, truncated, _ = venv.step(policy(obs))
+        totals[running] += reward[running]
+        length += running
+        crashed |= running & terminated
+        running &= ~(terminated | truncated)
+    return pd.DataFrame(
+        {
+            "episode": np.arange(episodes),
+            "seed": seed + np.arange(episodes),
+            "deliveries": totals[:, 0],
+            "charges": totals[:, 1],
+            "pickups": totals[:, 2],
+            "crashed": crashed,
+            "length": length,
+        }
+    )
+
+
+def summarise(frame: pd.DataFrame) -> EvalSummary:
+    return EvalSummary(
+        episodes=len(frame),
+        deliveries=float(frame["deliveries"].mean()),
+        charges=float(frame["charges"].mean()),
+        pickups=float(frame["pickups"].mean()),
+        crash_rate=float(frame["crashed"].mean()),
+        length=float(frame["length"].mean()),
+    )
+
+
+def evaluate(
+    policy: Policy, env_config: EnvConfig, episodes: int = 100, seed: int = 1_000_000
+) -> EvalSummary:
+    """Greedy evaluation summary over the fixed episodes."""
+    return summarise(evaluate_episodes(policy, env_config, episodes, seed))

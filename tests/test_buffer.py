@@ -1,0 +1,183 @@
+"""Replay buffer: storage layout, ring eviction, sampling and checkpointing."""
+
+from __future__ import annotations
+
+import io
+
+import numpy as np
+import pytest
+import torch
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from prefmorl_cli.buffer import ReplayBatch, ReplayBuffer
+
+OBS_DIM = 10
+N_OBJ = 3
+
+
+def _transitions(start: int, n: int) -> dict[str, np.ndarray]:
+    """N transitions whose every field encodes its global index, so that survivors are identifiable."""
+    ids = np.arange(start, start + n)
+    return {
+        "obs": np.repeat(ids[:, None], OBS_DIM, axis=1).astype(np.float32),
+        "actions": (ids % 4).astype(np.int64),
+        "objectives": np.repeat(ids[:, None], N_OBJ, axis=1).astype(np.float32) * 0.5,
+        "next_obs": np.repeat(ids[:, None] + 1, OBS_DIM, axis=1).astype(np.float32),
+        "terminated": ids % 3 == 0,
+        "truncated": ids % 5 == 0,
+    }
+
+
+def _stored_ids(buffer: ReplayBuffer) -> set[int]:
+    return {int(i) for i in buffer.obs[: len(buffer), 0]}
+
+
+def test_add_and_sample_give_documented_shapes_and_dtypes() -> None:
+    buffer = ReplayBuffer(capacity=50, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 8))
+    batch = buffer.sample(32, np.random.default_rng(0))
+
+    assert isinstance(batch, ReplayBatch)
+    assert len(buffer) == 8
+    assert len(batch) == 32
+    assert batch.obs.shape == (32, OBS_DIM) and batch.obs.dtype == np.float32
+    assert batch.actions.shape == (32,) and batch.actions.dtype == np.int64
+    assert batch.objectives.shape == (32, N_OBJ) and batch.objectives.dtype == np.float32
+    assert batch.next_obs.shape == (32, OBS_DIM) and batch.next_obs.dtype == np.float32
+    assert batch.terminated.shape == (32,) and batch.terminated.dtype == np.bool_
+    assert batch.truncated.shape == (32,) and batch.truncated.dtype == np.bool_
+    # Every sampled row is one stored transition, its fields kept together.
+    np.testing.assert_array_equal(batch.next_obs[:, 0], batch.obs[:, 0] + 1)
+    np.testing.assert_array_equal(batch.objectives[:, 0], batch.obs[:, 0] * 0.5)
+    assert set(batch.obs[:, 0].astype(int)) <= set(range(8))
+
+
+def test_sample_only_draws_filled_slots() -> None:
+    buffer = ReplayBuffer(capacity=1000, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(1, 3))  # ids 1..3; an unfilled slot would read as id 0
+    batch = buffer.sample(500, np.random.default_rng(1))
+    assert set(batch.obs[:, 0].astype(int)) == {1, 2, 3}
+
+
+def test_wrap_around_keeps_the_newest_capacity_transitions() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 8))
+    buffer.add(**_transitions(8, 8))  # wraps: slots 8, 9 then 0..5
+
+    assert len(buffer) == 10
+    assert _stored_ids(buffer) == set(range(6, 16))
+    # Fields of a wrapped transition stay aligned.
+    row = int(np.flatnonzero(buffer.obs[:, 0] == 12)[0])
+    assert buffer.actions[row] == 12 % 4
+    assert buffer.next_obs[row, 0] == 13
+    assert buffer.objectives[row, 0] == 6.0
+
+
+def test_a_batch_larger_than_capacity_keeps_its_newest_rows() -> None:
+    buffer = ReplayBuffer(capacity=4, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 3))
+    buffer.add(**_transitions(3, 9))
+    assert len(buffer) == 4
+    assert _stored_ids(buffer) == {8, 9, 10, 11}
+    buffer.add(**_transitions(12, 1))  # must overwrite the oldest survivor, 8
+    assert _stored_ids(buffer) == {9, 10, 11, 12}
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    capacity=st.integers(1, 12),
+    sizes=st.lists(st.integers(1, 15), min_size=1, max_size=8),
+)
+def test_ring_matches_a_keep_last_capacity_model(capacity: int, sizes: list[int]) -> None:
+    buffer = ReplayBuffer(capacity=capacity, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    added = 0
+    for n in sizes:
+        buffer.add(**_transitions(added, n))
+        added += n
+        assert len(buffer) == min(added, capacity)
+        assert _stored_ids(buffer) == set(range(max(0, added - capacity), added))
+
+
+def test_terminated_and_truncated_are_stored_separately() -> None:
+    buffer = ReplayBuffer(capacity=4, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    data = _transitions(0, 4)
+    data["terminated"] = np.array([True, False, False, True])
+    data["truncated"] = np.array([False, True, False, True])
+    buffer.add(**data)
+    np.testing.assert_array_equal(buffer.terminated, [True, False, False, True])
+    np.testing.assert_array_equal(buffer.truncated, [False, True, False, True])
+
+    batch = buffer.sample(200, np.random.default_rng(2))
+    ids = batch.obs[:, 0].astype(int)
+    np.testing.assert_array_equal(batch.terminated, data["terminated"][ids])
+    np.testing.assert_array_equal(batch.truncated, data["truncated"][ids])
+
+
+def test_add_rejects_arrays_that_would_broadcast() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    data = _transitions(0, 4)
+    data["objectives"] = data["objectives"][:, :1]  # (N, 1) would silently fill all objectives
+    with pytest.raises(ValueError, match="objectives"):
+        buffer.add(**data)
+    assert len(buffer) == 0
+
+
+def test_sampling_is_reproducible_for_the_same_seed() -> None:
+    buffer = ReplayBuffer(capacity=100, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 100))
+    a = buffer.sample(64, np.random.default_rng(7))
+    b = buffer.sample(64, np.random.default_rng(7))
+    c = buffer.sample(64, np.random.default_rng(8))
+    np.testing.assert_array_equal(a.obs, b.obs)
+    np.testing.assert_array_equal(a.actions, b.actions)
+    assert not np.array_equal(a.obs, c.obs)
+
+
+def test_sampling_an_empty_buffer_is_an_error() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    with pytest.raises(ValueError, match="empty"):
+        buffer.sample(1, np.random.default_rng(0))
+
+
+def test_state_dict_round_trips_through_a_weights_only_checkpoint() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 13))  # wrapped, write position mid-ring
+    file = io.BytesIO()
+    torch.save({"buffer": buffer.state_dict()}, file)
+    file.seek(0)
+    state = torch.load(file, weights_only=True)["buffer"]
+
+    restored = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    restored.load_state_dict(state)
+    assert len(restored) == len(buffer)
+    for name in ("obs", "actions", "objectives", "next_obs", "terminated", "truncated"):
+        np.testing.assert_array_equal(getattr(restored, name), getattr(buffer, name))
+    # Same future: the next add overwrites the same slot and sampling matches.
+    buffer.add(**_transitions(13, 1))
+    restored.add(**_transitions(13, 1))
+    np.testing.assert_array_equal(restored.obs, buffer.obs)
+    np.testing.assert_array_equal(
+        restored.sample(16, np.random.default_rng(3)).obs, buffer.sample(16, np.random.default_rng(3)).obs
+    )
+
+
+def test_state_dict_of_a_partly_filled_buffer_round_trips() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 4))
+    state = buffer.state_dict()
+    assert state["obs"].shape == (4, OBS_DIM)  # only the filled part is saved
+    restored = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    restored.load_state_dict(state)
+    assert len(restored) == 4
+    assert _stored_ids(restored) == {0, 1, 2, 3}
+
+
+def test_state_dict_is_a_snapshot_and_rejects_a_different_shape() -> None:
+    buffer = ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=N_OBJ)
+    buffer.add(**_transitions(0, 10))
+    state = buffer.state_dict()
+    buffer.add(**_transitions(10, 5))
+    assert int(state["obs"][0, 0]) == 0  # later adds do not leak into the snapshot
+    with pytest.raises(ValueError, match="n_objectives"):
+        ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=2).load_state_dict(state)

@@ -1,0 +1,91 @@
+"""The training loop: every method runs, reports its metrics, and is reproducible from its seed."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
+from prefmorl_cli.train import EpisodeRecorder, fixed_reward, train
+
+
+def tiny(method: str, **overrides) -> TrainConfig:
+    return TrainConfig(
+        method=method,
+        total_steps=4_000,
+        num_envs=4,
+        eval_every=2_000,
+        eval_episodes=8,
+        dqn=DQNConfig(hidden=(32, 32), learning_starts=500, buffer_size=5_000, batch_size=32),
+        learner=LearnerConfig(
+            hidden=(16, 16), episodes_per_round=4, updates_per_round=3, buffer_capacity=30, top_k=10
+        ),
+        **overrides,
+    )
+
+
+def test_same_seed_gives_the_same_metrics():
+    a, b = train(tiny("pmorl", seed=3)), train(tiny("pmorl", seed=3))
+    for name in ("episodes", "weight_updates", "evals"):
+        assert a.frames()[name].equals(b.frames()[name]), name
+    c = train(tiny("pmorl", seed=4))
+    assert not a.frames()["episodes"].equals(c.frames()["episodes"])
+
+
+@pytest.mark.parametrize("method", ["pmorl", "dqn", "expert"])
+def test_every_method_runs_and_reports_episodes_and_evaluations(method):
+    result = train(tiny(method))
+    frames = result.frames()
+    assert list(frames["evals"]["env_step"]) == [2_000, 4_000]
+    assert {"deliveries", "charges", "pickups", "crash_rate", "length"} <= set(frames["evals"])
+    episodes = frames["episodes"]
+    assert len(episodes) > 10 and {"env_step", "deliveries", "crashed", "epsilon", "length"} <= set(episodes)
+    assert episodes["length"].between(1, 100).all()
+    assert (len(frames["weight_updates"]) > 0) == (method == "pmorl")
+
+
+def test_pmorl_reports_loss_accuracy_and_mean_weights_per_update():
+    updates = train(tiny("pmorl", objectives=2)).frames()["weight_updates"]
+    assert {"loss", "holdout_accuracy", "w_delivery", "w_charging"} <= set(updates)
+    assert "w_acceleration" not in updates  # the two-objective setting does not see pickups
+    assert updates["loss"].notna().all() and updates["w_delivery"].between(0, 1).all()
+
+
+def test_dqn_baseline_rewards_only_deliveries_and_expert_uses_its_weights():
+    objectives = np.array([[1, 0, 0], [0, 1, 0], [0, 0, 1], [1, 1, 1]], dtype=np.float32)
+    dqn = fixed_reward(np.ones(1, dtype=np.float32))(None, None, objectives[:, :1])
+    assert dqn.tolist() == [1.0, 0.0, 0.0, 1.0]
+    expert = fixed_reward(np.array([1.0, 0.5, 0.25], dtype=np.float32))(None, None, objectives)
+    assert expert.tolist() == [1.0, 0.5, 0.25, 1.75]
+
+
+def test_episode_recorder_turns_finished_episodes_into_trajectories_of_their_events():
+    recorder = EpisodeRecorder(num_envs=2, episode_length=10, num_objectives=2)
+    obs = np.arange(20, dtype=np.float32).reshape(2, 10)
+    steps = [
+        (np.array([[0, 1, 0], [0, 0, 0]]), [False, False]),
+        (np.array([[0, 0, 0], [1, 0, 1]]), [False, False]),
+        (np.array([[1, 0, 0], [0, 0, 0]]), [True, False]),
+    ]
+    finished = []
+    for reward, done in steps:
+        finished += recorder.record(
+            obs, np.array([1, 2]), reward.astype(np.float32), [0, 1], np.array(done), np.array(done)
+        )
+    assert len(finished) == 1
+    episode = finished[0]
+    assert (
+        episode.metrics["deliveries"] == 1.0
+        and episode.metrics["charges"] == 1.0
+        and episode.metrics["length"] == 3
+    )
+    assert episode.trajectory.evaluation.tolist() == [1.0, 1.0]
+    assert episode.trajectory.num_events == 2  # the step with no event is not stored
+    assert recorder.length.tolist() == [0, 3]
+
+
+def test_bad_settings_are_refused_before_training():
+    with pytest.raises(ValueError, match="objectives"):
+        train(tiny("pmorl", objectives=4))
+    with pytest.raises(ValueError, match="gamma"):
+        train(TrainConfig(dqn=DQNConfig(gamma=1.5)))
