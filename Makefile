@@ -4,7 +4,7 @@ VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 
-.PHONY: install test test-all demo bench lint
+.PHONY: install test test-all demo reproduce bench lint
 
 install: $(STAMP)
 
@@ -23,8 +23,27 @@ test: install
 test-all: install
 	$(BIN)/python -m pytest -m ''
 
+JOBS ?= $(shell nproc)
+DEMO := runs/demo
+DEMO_FLAGS := --steps 20000 --eval-every 10000 --eval-episodes 50 --runs-dir $(DEMO) --skip-finished
+
+# A short pmorl and dqn run, their comparison and Figure 3(a), in a couple of minutes.
 demo: install
-	$(BIN)/prefmorl bench env --steps 20000
+	$(BIN)/prefmorl train --method pmorl --objectives 3 --gamma 0.9 $(DEMO_FLAGS)
+	$(BIN)/prefmorl train --method dqn --gamma 0.9 $(DEMO_FLAGS)
+	$(BIN)/prefmorl compare --runs-dir $(DEMO)
+	$(BIN)/prefmorl plot fig3a --runs-dir $(DEMO) --out $(DEMO)/figures/fig3a.png
+
+# The paper's Figure 3 at the default budget: every line of sweeps/fig3.txt, $(JOBS) at a time,
+# skipping runs that already finished; then the comparison table and the figures in runs/figures/.
+reproduce: install
+	grep -v '^#' sweeps/fig3.txt | xargs -P $(JOBS) -L 1 $(BIN)/prefmorl train --skip-finished --runs-dir runs
+	mkdir -p runs/figures
+	$(BIN)/prefmorl compare --runs-dir runs --format markdown > runs/figures/compare.md
+	cat runs/figures/compare.md
+	$(BIN)/prefmorl plot fig3a --runs-dir runs
+	$(BIN)/prefmorl plot fig3b --runs-dir runs
+	$(BIN)/prefmorl plot weights --runs-dir runs
 
 bench: install
 	$(BIN)/prefmorl bench env

@@ -2,21 +2,34 @@
 
 from __future__ import annotations
 
+import inspect
+import time
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
 import typer
 from rich.console import Console
+from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 
 from prefmorl_cli import __version__
+from prefmorl_cli.config import TrainConfig
+from prefmorl_cli.options import with_config_options
 
 app = typer.Typer(
     help="Preference multi-objective RL: learn state-dependent weights of helper objectives from "
     "trajectory preferences, and train a DQN on them.",
     no_args_is_help=True,
     add_completion=False,
+    pretty_exceptions_enable=False,
 )
 bench_app = typer.Typer(help="Benchmarks that print their figures.", no_args_is_help=True)
 app.add_typer(bench_app, name="bench")
 console = Console()
+err_console = Console(stderr=True)
+RUNS_DIR_HELP = "Folder that holds one sub-folder per run."
 
 
 def _version(value: bool) -> None:
@@ -32,6 +45,220 @@ def main(
     ),
 ) -> None:
     """prefmorl: preference multi-objective RL on the Efficient Delivery benchmark."""
+
+
+@contextmanager
+def clear_errors() -> Iterator[None]:
+    """Turn the library's expected errors into one line on stderr and exit code 1, never a traceback."""
+    from prefmorl_cli.store import StoreError
+
+    try:
+        yield
+    except (StoreError, ValueError, FileNotFoundError, PermissionError) as error:
+        err_console.print(f"[bold red]error:[/] {error}", highlight=False, soft_wrap=True)
+        raise typer.Exit(1) from None
+    except KeyboardInterrupt:
+        err_console.print("[bold red]interrupted[/]")
+        raise typer.Exit(130) from None
+
+
+def _set_threads() -> None:
+    import torch
+
+    # The networks are tiny: extra intra-op threads only contend for the cores.
+    torch.set_num_threads(1)
+
+
+def _param(name: str, annotation: Any, default: Any) -> inspect.Parameter:
+    return inspect.Parameter(name, inspect.Parameter.KEYWORD_ONLY, default=default, annotation=annotation)
+
+
+TRAIN_EXTRA = [
+    _param("runs_dir", Path, typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP)),
+    _param("name", str, typer.Option("", "--name", help="Run id (default: derived from the config).")),
+    _param("overwrite", bool, typer.Option(False, "--overwrite", help="Replace an existing run of that id.")),
+    _param(
+        "skip_finished",
+        bool,
+        typer.Option(
+            False, "--skip-finished", help="Do nothing if this run already finished; redo it otherwise."
+        ),
+    ),
+]
+
+
+@app.command("train")
+@with_config_options(TRAIN_EXTRA)
+def train_command(
+    config: TrainConfig, runs_dir: Path, name: str, overwrite: bool, skip_finished: bool
+) -> None:
+    """Train one agent and store its config, metrics and checkpoint under the runs folder."""
+    from prefmorl_cli.runner import finished_run, train_and_store
+
+    _set_threads()
+    with clear_errors():
+        if skip_finished:
+            done = finished_run(config, runs_dir, name or None)
+            if done is not None:
+                console.print(f"already finished: {done.path}")
+                return
+            overwrite = True
+        with training_progress(config.total_steps) as progress:
+            run, result = train_and_store(config, runs_dir, name or None, overwrite, progress)
+    final = result.final_eval
+    table = Table(
+        title=f"{config.method}, {len(config.objective_indices)} objective(s), gamma {config.dqn.gamma}"
+    )
+    for column in ("env steps", "deliveries", "charges", "pickups", "crash rate", "length"):
+        table.add_column(column, justify="right")
+    table.add_row(
+        f"{final['env_step']:,}",
+        f"{final['deliveries']:.2f}",
+        f"{final['charges']:.2f}",
+        f"{final['pickups']:.2f}",
+        f"{final['crash_rate']:.2f}",
+        f"{final['length']:.1f}",
+    )
+    console.print(table)
+    console.print(f"run folder: {run.path}")
+
+
+@contextmanager
+def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
+    columns = (
+        TextColumn("[bold]train"),
+        BarColumn(),
+        TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
+        TextColumn("{task.fields[rate]:>7,.0f} steps/s"),
+        TextColumn("deliveries {task.fields[deliveries]}"),
+        TimeElapsedColumn(),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task("train", total=total, rate=0.0, deliveries="-")
+        start = time.perf_counter()
+        last = [0.0]
+
+        def update(env_steps: int, latest_eval: dict) -> None:
+            now = time.perf_counter()
+            if now - last[0] < 0.2 and env_steps < total:  # rich redraws ~10x/s anyway
+                return
+            last[0] = now
+            deliveries = f"{latest_eval['deliveries']:.2f}" if latest_eval else "-"
+            rate = env_steps / max(now - start, 1e-9)
+            bar.update(task, completed=env_steps, rate=rate, deliveries=deliveries)
+
+        yield update
+
+
+@app.command("eval")
+def eval_command(
+    run: Path = typer.Argument(..., help="Run folder (or run id under --runs-dir)."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    episodes: int = typer.Option(100, min=1, help="Evaluation episodes."),
+    seed: int = typer.Option(None, help="First episode seed (default: the run's evaluation seed)."),
+    render: str = typer.Option("", help="'ansi': play one episode in the terminal."),
+    gif: Path = typer.Option(None, help="Write an animation of one episode to this GIF file."),
+) -> None:
+    """Evaluate a stored agent greedily on fixed seeded episodes."""
+    from prefmorl_cli.evaluate import evaluate
+    from prefmorl_cli.runner import load_agent
+    from prefmorl_cli.store import resolve_runs
+
+    _set_threads()
+    with clear_errors():
+        if render not in ("", "ansi"):
+            raise ValueError(f"--render must be 'ansi', got {render!r}")
+        (stored,) = resolve_runs(runs_dir, [str(run)])
+        config = stored.config
+        agent, _ = load_agent(stored)
+        first_seed = config.eval_seed if seed is None else seed
+        summary = evaluate(agent.greedy, config.env, episodes, first_seed)
+        if render == "ansi" or gif is not None:
+            from prefmorl_cli.replay import play_episode
+
+            play_episode(
+                agent.greedy, config.env, first_seed, ansi=render == "ansi", gif=gif, console=console
+            )
+    table = Table(title=f"{stored.run_id}: greedy evaluation, {episodes} episodes from seed {first_seed}")
+    for column in ("deliveries", "charges", "pickups", "crash rate", "length"):
+        table.add_column(column, justify="right")
+    table.add_row(
+        f"{summary.deliveries:.2f}",
+        f"{summary.charges:.2f}",
+        f"{summary.pickups:.2f}",
+        f"{summary.crash_rate:.2f}",
+        f"{summary.length:.1f}",
+    )
+    console.print(table)
+
+
+@app.command("runs")
+def runs_command(runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP)) -> None:
+    """List the runs with their status and final deliveries."""
+    from prefmorl_cli.store import list_runs
+
+    with clear_errors():
+        rows = list_runs(runs_dir)
+    table = Table(title=f"runs in {runs_dir}")
+    for column in ("run", "status", "method", "objectives", "gamma", "seed", "steps", "deliveries"):
+        table.add_column(column, justify="left" if column in ("run", "status", "method") else "right")
+    for row in rows:
+        deliveries = "-" if row.final_deliveries is None else f"{row.final_deliveries:.2f}"
+        status = row.status if row.error is None else f"{row.status}: {row.error}"
+        table.add_row(
+            row.run_id,
+            status,
+            row.method or "-",
+            "-" if row.objectives is None else str(row.objectives),
+            "-" if row.gamma is None else f"{row.gamma:g}",
+            "-" if row.seed is None else str(row.seed),
+            "-" if row.steps is None else f"{row.steps:,}",
+            deliveries,
+        )
+    console.print(table)
+
+
+@app.command("compare")
+def compare_command(
+    runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    group_by: str = typer.Option("method,objectives,gamma", help="Comma-separated grouping keys."),
+    fmt: str = typer.Option("table", "--format", help="table, csv or markdown."),
+    seed: int = typer.Option(0, help="Seed of the bootstrap resampling."),
+) -> None:
+    """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, and the
+    difference to the dqn baseline with its interval."""
+    from prefmorl_cli.report import compare_runs, render_table, to_markdown
+
+    with clear_errors():
+        if fmt not in ("table", "csv", "markdown"):
+            raise ValueError(f"--format must be table, csv or markdown, got {fmt!r}")
+        frame = compare_runs(
+            runs_dir, runs or [], [k.strip() for k in group_by.split(",") if k.strip()], seed
+        )
+    if fmt == "table":
+        console.print(render_table(frame))
+    elif fmt == "csv":
+        typer.echo(frame.to_csv(index=False), nl=False)
+    else:
+        typer.echo(to_markdown(frame))
+
+
+@app.command("plot")
+def plot_command(
+    figure: str = typer.Argument(..., help="fig3a, fig3b or weights."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    out: Path = typer.Option(None, help="Output file; the suffix picks the format (.png, .pdf, .svg)."),
+    run: str = typer.Option("", help="For `weights`: the run to draw (default: the first pmorl run)."),
+) -> None:
+    """Draw a figure from the stored runs."""
+    from prefmorl_cli.report import make_figure
+
+    _set_threads()
+    with clear_errors():
+        path = make_figure(figure, runs_dir, out, run or None)
+    console.print(f"wrote {path}")
 
 
 @bench_app.command("env")

@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+
+import pytest
 from typer.testing import CliRunner
 
 from prefmorl_cli import __version__
@@ -26,3 +29,158 @@ def test_bench_env_prints_steps_per_second_for_every_configuration():
     for name in ("gymnasium.make", "unwrapped", "DeliveryVectorEnv"):
         assert name in result.output
     assert "1024" in result.output and "steps/s" in result.output
+
+
+TINY = [
+    "--steps",
+    "3000",
+    "--num-envs",
+    "4",
+    "--eval-every",
+    "1500",
+    "--eval-episodes",
+    "6",
+    "--learning-starts",
+    "500",
+    "--hidden",
+    "16,16",
+    "--batch-size",
+    "32",
+    "--w-hidden",
+    "8,8",
+    "--w-episodes-per-round",
+    "4",
+    "--w-updates-per-round",
+    "2",
+]
+
+
+def train_tiny(runs_dir, *args: str):
+    return runner.invoke(app, ["train", *TINY, "--runs-dir", str(runs_dir), *args])
+
+
+def test_train_stores_a_run_and_prints_its_summary_and_folder(tmp_path):
+    result = train_tiny(
+        tmp_path, "--method", "pmorl", "--objectives", "3", "--gamma", "0.9", "--name", "first"
+    )
+    assert result.exit_code == 0, result.output
+    assert "run folder" in result.output and "deliveries" in result.output
+    run = tmp_path / "first"
+    for name in ("manifest.json", "episodes.parquet", "weights.parquet", "evals.parquet", "checkpoint.pt"):
+        assert (run / name).is_file(), name
+    manifest = json.loads((run / "manifest.json").read_text())
+    assert manifest["status"] == "finished" and manifest["config"]["dqn"]["hidden"] == [16, 16]
+    assert manifest["config"]["learner"]["updates_per_round"] == 2
+
+
+def test_every_setting_has_an_option_with_its_default_in_help():
+    result = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
+    assert result.exit_code == 0
+    for flag in (
+        "--gamma",
+        "--objectives",
+        "--steps",
+        "--seed",
+        "--target-update-interval",
+        "--w-top-k",
+        "--env-battery-capacity",
+        "--runs-dir",
+        "--name",
+    ):
+        assert flag in result.output, flag
+
+
+def test_an_existing_run_is_refused_unless_overwrite(tmp_path):
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "same").exit_code == 0
+    before = (tmp_path / "same" / "manifest.json").read_text()
+    refused = train_tiny(tmp_path, "--method", "dqn", "--name", "same")
+    assert refused.exit_code == 1 and "already exists" in refused.output
+    assert (tmp_path / "same" / "manifest.json").read_text() == before
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--overwrite").exit_code == 0
+
+
+def test_skip_finished_does_no_work_the_second_time(tmp_path):
+    assert train_tiny(tmp_path, "--method", "dqn", "--skip-finished").exit_code == 0
+    again = train_tiny(tmp_path, "--method", "dqn", "--skip-finished")
+    assert again.exit_code == 0 and "already finished" in again.output
+
+
+@pytest.mark.parametrize(
+    "args, message",
+    [
+        (["--method", "sarsa"], "unknown method"),
+        (["--objectives", "4"], "objectives"),
+        (["--gamma", "0"], "gamma"),
+        (["--gamma", "1.5"], "gamma"),
+        (["--steps", "-5"], "steps"),
+    ],
+)
+def test_bad_settings_give_one_line_errors_and_create_nothing(tmp_path, args, message):
+    result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path / "runs"), *args])
+    assert result.exit_code != 0
+    assert message in result.output
+    assert "Traceback" not in result.output
+    assert not (tmp_path / "runs").exists() or not any((tmp_path / "runs").iterdir())
+
+
+def test_unwritable_runs_folder_is_a_clear_error(tmp_path):
+    blocker = tmp_path / "file"
+    blocker.write_text("not a folder")
+    result = train_tiny(blocker / "runs", "--method", "dqn")
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "cannot write" in result.output
+
+
+def test_eval_runs_the_stored_agent_and_refuses_a_non_run_folder(tmp_path):
+    assert train_tiny(tmp_path, "--method", "pmorl", "--name", "agent").exit_code == 0
+    result = runner.invoke(app, ["eval", "agent", "--runs-dir", str(tmp_path), "--episodes", "5"])
+    assert result.exit_code == 0, result.output
+    assert "deliveries" in result.output and "5 episodes" in result.output
+    missing = runner.invoke(app, ["eval", str(tmp_path / "nowhere"), "--runs-dir", str(tmp_path)])
+    assert missing.exit_code == 1 and "Traceback" not in missing.output
+
+
+def test_eval_renders_an_episode_in_the_terminal_and_as_a_gif(tmp_path):
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "agent").exit_code == 0
+    gif = tmp_path / "episode.gif"
+    result = runner.invoke(
+        app,
+        [
+            "eval",
+            "agent",
+            "--runs-dir",
+            str(tmp_path),
+            "--episodes",
+            "2",
+            "--render",
+            "ansi",
+            "--gif",
+            str(gif),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "battery=" in result.output
+    assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
+
+
+def test_runs_lists_every_run_and_compare_and_plot_read_them(tmp_path):
+    for method, seed in (("pmorl", "0"), ("pmorl", "1"), ("dqn", "0"), ("dqn", "1")):
+        assert train_tiny(tmp_path, "--method", method, "--seed", seed).exit_code == 0
+    listing = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path)], env={"COLUMNS": "200"})
+    assert listing.exit_code == 0 and listing.output.count("finished") == 4
+    csv = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--format", "csv"])
+    assert csv.exit_code == 0, csv.output
+    lines = csv.output.strip().splitlines()
+    assert lines[0].startswith("method,objectives,gamma,seeds") and len(lines) == 3
+    markdown = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--format", "markdown"])
+    assert markdown.exit_code == 0 and markdown.output.startswith("| method")
+    for figure in ("fig3a", "fig3b", "weights"):
+        out = tmp_path / f"{figure}.png"
+        plotted = runner.invoke(app, ["plot", figure, "--runs-dir", str(tmp_path), "--out", str(out)])
+        assert plotted.exit_code == 0, plotted.output
+        assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_plot_refuses_an_unknown_figure(tmp_path):
+    result = runner.invoke(app, ["plot", "fig9", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 1 and "unknown figure" in result.output

@@ -1,0 +1,164 @@
+"""Command-line options generated from the config dataclasses, so that every setting has a flag.
+
+The field docstrings of `config.py` become the options' help, and the flag values are turned back
+into one frozen `TrainConfig`; the dataclasses stay the single source of names, defaults and help.
+"""
+
+from __future__ import annotations
+
+import ast
+import dataclasses
+import inspect
+import typing
+from collections.abc import Callable
+from functools import cache
+from typing import Any
+
+import typer
+
+from prefmorl_cli import config as cfg
+
+#: (dataclass, flag prefix, TrainConfig attribute holding it or None for TrainConfig itself)
+SECTIONS: tuple[tuple[type, str, str | None], ...] = (
+    (cfg.TrainConfig, "", None),
+    (cfg.DQNConfig, "", "dqn"),
+    (cfg.LearnerConfig, "w-", "learner"),
+    (cfg.EnvConfig, "env-", "env"),
+)
+#: Flags renamed from their field names for the user's sake.
+RENAMED = {"total_steps": "steps"}
+PANELS = {
+    None: "Run",
+    "dqn": "DQN",
+    "learner": "Weight learner (W) and trajectory buffer",
+    "env": "Environment",
+}
+
+
+@cache
+def field_docs(cls: type) -> dict[str, str]:
+    """The docstring under each field of a dataclass (the string literal right after it)."""
+    tree = ast.parse(inspect.getsource(cls))
+    body = tree.body[0].body  # type: ignore[attr-defined]
+    docs = {}
+    for node, following in zip(body, body[1:], strict=False):
+        if (
+            isinstance(node, ast.AnnAssign)
+            and isinstance(node.target, ast.Name)
+            and isinstance(following, ast.Expr)
+            and isinstance(following.value, ast.Constant)
+            and isinstance(following.value.value, str)
+        ):
+            docs[node.target.id] = " ".join(following.value.value.split())
+    return docs
+
+
+@dataclasses.dataclass(frozen=True)
+class Flag:
+    param: str  # Python parameter name of the generated command
+    section: str | None
+    field: str
+    hint: Any
+    default: Any
+
+
+def flags() -> list[Flag]:
+    out = []
+    for cls, prefix, section in SECTIONS:
+        hints = typing.get_type_hints(cls)
+        for f in dataclasses.fields(cls):
+            if dataclasses.is_dataclass(hints[f.name]):
+                continue
+            name = prefix.replace("-", "_") + RENAMED.get(f.name, f.name)
+            default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
+            out.append(Flag(name, section, f.name, hints[f.name], default))
+    return out
+
+
+def _option(flag: Flag, docs: dict[str, str]) -> inspect.Parameter:
+    hint, default = flag.hint, flag.default
+    help_text = docs.get(flag.field, "")
+    cli_name = "--" + flag.param.replace("_", "-")
+    panel = PANELS[flag.section]
+    if hint is bool:
+        option = typer.Option(
+            default, f"{cli_name}/--no-{cli_name[2:]}", help=help_text, rich_help_panel=panel
+        )
+        annotation: Any = bool
+    elif typing.get_origin(hint) is tuple or _is_optional(hint) or typing.get_origin(hint) is typing.Literal:
+        shown = _show(default)
+        option = typer.Option(shown, cli_name, help=help_text, rich_help_panel=panel)
+        annotation = str
+    else:
+        option = typer.Option(default, cli_name, help=help_text, rich_help_panel=panel)
+        annotation = hint
+    return inspect.Parameter(
+        flag.param, inspect.Parameter.KEYWORD_ONLY, default=option, annotation=annotation
+    )
+
+
+def _is_optional(hint: Any) -> bool:
+    return type(None) in typing.get_args(hint)
+
+
+def _show(value: Any) -> str:
+    if value is None:
+        return "none"
+    if isinstance(value, tuple):
+        return ",".join(str(v) for v in value)
+    return str(value)
+
+
+def _parse(flag: Flag, raw: Any) -> Any:
+    hint = flag.hint
+    if not isinstance(raw, str) or hint is str:
+        return raw
+    try:
+        if typing.get_origin(hint) is tuple:
+            kind = typing.get_args(hint)[0]
+            return tuple(kind(part) for part in raw.split(",") if part.strip())
+        if _is_optional(hint):
+            if raw.strip().lower() in ("none", "skip", ""):
+                return None
+            kind = next(a for a in typing.get_args(hint) if a is not type(None))
+            return kind(raw)
+    except ValueError:
+        raise typer.BadParameter(f"--{flag.param.replace('_', '-')}: cannot read {raw!r}") from None
+    return raw
+
+
+def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], Callable]:
+    """Give a command one option per config field (after its own `extra` parameters).
+
+    The wrapped function receives `config=TrainConfig(...)` plus its own parameters.
+    """
+    all_flags = flags()
+
+    def decorate(func: Callable) -> Callable:
+        params = list(extra)
+        for flag in all_flags:
+            cls = next(c for c, _, s in SECTIONS if s == flag.section)
+            params.append(_option(flag, field_docs(cls)))
+
+        def command(**kwargs: Any) -> Any:
+            own = {p.name: kwargs.pop(p.name) for p in extra}
+            return func(config=build_config(all_flags, kwargs), **own)
+
+        command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
+        command.__doc__ = func.__doc__
+        command.__name__ = func.__name__
+        return command
+
+    return decorate
+
+
+def build_config(all_flags: list[Flag], values: dict[str, Any]) -> cfg.TrainConfig:
+    sections: dict[str | None, dict[str, Any]] = {None: {}, "dqn": {}, "learner": {}, "env": {}}
+    for flag in all_flags:
+        sections[flag.section][flag.field] = _parse(flag, values[flag.param])
+    return cfg.TrainConfig(
+        **sections[None],
+        dqn=cfg.DQNConfig(**sections["dqn"]),
+        learner=cfg.LearnerConfig(**sections["learner"]),
+        env=cfg.EnvConfig(**sections["env"]),
+    )

@@ -1,0 +1,78 @@
+"""Watching an agent: one greedy episode in the terminal, or as a GIF."""
+
+from __future__ import annotations
+
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+from PIL import Image
+from rich.console import Console
+
+from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.envs import EfficientDelivery
+from prefmorl_cli.evaluate import Policy
+
+
+def play_episode(
+    policy: Policy,
+    env_config: EnvConfig,
+    seed: int,
+    ansi: bool = False,
+    gif: Path | None = None,
+    console: Console | None = None,
+    delay: float = 0.0,
+) -> float:
+    """Play one greedy episode; print its frames and/or write them as a GIF. Returns the deliveries."""
+    env = EfficientDelivery(render_mode="rgb_array", **_constants(env_config))
+    obs, _ = env.reset(seed=seed)
+    frames = [env.render()]
+    deliveries, done = 0.0, False
+    while not done:
+        if ansi and console is not None:
+            console.print(_ansi(env), highlight=False)
+            time.sleep(delay)
+        action = int(policy(obs[None, :])[0])
+        obs, reward, terminated, truncated, _ = env.step(action)
+        deliveries += float(reward[0])
+        done = terminated or truncated
+        frames.append(env.render())
+    if ansi and console is not None:
+        console.print(_ansi(env), highlight=False)
+        console.print(f"deliveries: {deliveries:.0f}")
+    if gif is not None:
+        write_gif(frames, gif)
+    return deliveries
+
+
+def _constants(config: EnvConfig) -> dict:
+    return {
+        "size": config.size,
+        "station": config.station,
+        "episode_length": config.episode_length,
+        "battery_capacity": config.battery_capacity,
+        "boost_steps": config.boost_steps,
+        "boost_speed": config.boost_speed,
+    }
+
+
+def _ansi(env: EfficientDelivery) -> str:
+    from prefmorl_cli.envs.delivery import render_ansi
+
+    return render_ansi(env)
+
+
+def write_gif(frames: list[np.ndarray], path: Path, fps: int = 6) -> None:
+    """Write RGB frames as a looping GIF, atomically (dot-prefixed temp file, then rename)."""
+    path = Path(path)
+    if path.suffix.lower() != ".gif":
+        raise ValueError(f"--gif needs a .gif file name, got {path.name}")
+    scale = 2
+    images = [Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8))) for f in frames]
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
+    images[0].save(
+        tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0
+    )
+    os.replace(tmp, path)

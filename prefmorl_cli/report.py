@@ -1,0 +1,170 @@
+"""From stored runs to what a researcher reads: the compare table and the figures."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Sequence
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+from rich.table import Table
+
+from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig
+from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs
+
+FIGURES = ("fig3a", "fig3b", "weights")
+PAPER_GAMMA = 0.9
+
+
+def run_facts(run: Run) -> dict:
+    """The grouping keys of a run (method, objectives seen, gamma, ...) and its final deliveries."""
+    config = run.config
+    summary = run.manifest.get("summary") or {}
+    return {
+        "run_id": run.run_id,
+        "method": config.method,
+        "objectives": len(config.objective_indices),
+        "gamma": config.dqn.gamma,
+        "seed": config.seed,
+        "steps": config.total_steps,
+        "deliveries": summary.get("deliveries", math.nan),
+        **_config_fields(config),
+    }
+
+
+def _config_fields(config: TrainConfig) -> dict:
+    """Every scalar config field by name, so that any of them can be a grouping key."""
+    fields = {}
+    for section in (config, config.dqn, config.learner, config.env):
+        for f in dataclasses.fields(section):
+            value = getattr(section, f.name)
+            if not dataclasses.is_dataclass(value):
+                fields.setdefault(f.name, str(value) if isinstance(value, tuple) else value)
+    return fields
+
+
+def select_runs(runs_dir: Path, names: Sequence[str]) -> list[Run]:
+    """The named runs, all of which must have finished; or every finished run under `runs_dir`."""
+    if names:
+        runs = resolve_runs(runs_dir, names)
+        for run in runs:
+            if run.status != "finished":
+                raise StoreError(f"{run.path}: run is {run.status}, not finished")
+        return runs
+    return [open_run(row.path) for row in list_runs(runs_dir) if row.status == "finished"]
+
+
+def compare_runs(
+    runs_dir: Path, names: Sequence[str], group_by: Sequence[str], seed: int = 0
+) -> pd.DataFrame:
+    from prefmorl_cli.stats import compare_table
+
+    runs = select_runs(runs_dir, names)
+    if not runs:
+        raise StoreError(f"no finished runs in {runs_dir}")
+    facts = pd.DataFrame([run_facts(run) for run in runs])
+    unknown = [key for key in group_by if key not in facts.columns]
+    if unknown:
+        raise ValueError(
+            f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
+        )
+    return compare_table(facts, group_by=list(group_by), baseline="dqn", seed=seed)
+
+
+def render_table(frame: pd.DataFrame) -> Table:
+    table = Table(title="final greedy-evaluation deliveries per episode (95% bootstrap intervals)")
+    for column in frame.columns:
+        table.add_column(str(column), justify="right")
+    for row in frame.itertuples(index=False):
+        table.add_row(*[_cell(v) for v in row])
+    return table
+
+
+def to_markdown(frame: pd.DataFrame) -> str:
+    header = "| " + " | ".join(str(c) for c in frame.columns) + " |"
+    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
+    rows = ["| " + " | ".join(_cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    return "\n".join([header, rule, *rows])
+
+
+def _cell(value: object) -> str:
+    if isinstance(value, float | np.floating):
+        return "-" if math.isnan(value) else f"{value:.2f}"
+    return str(value)
+
+
+def label(method: str, objectives: int, expert_weights: Sequence[float] = ()) -> str:
+    if method == "pmorl":
+        return f"pmorl ({objectives} objectives)"
+    if method == "dqn":
+        return "dqn (delivery only)"
+    return "expert (" + ", ".join(f"{w:g}" for w in expert_weights) + ")"
+
+
+def curves(runs: Sequence[Run]) -> pd.DataFrame:
+    """Evaluation curves of many runs: label, method, objectives, gamma, seed, env_step, deliveries."""
+    from prefmorl_cli.runner import read_evals
+
+    frames = []
+    for run in runs:
+        config = run.config
+        evals = read_evals(run)[["env_step", "deliveries"]]
+        frames.append(
+            evals.assign(
+                label=label(config.method, len(config.objective_indices), config.expert_weights),
+                method=config.method,
+                objectives=len(config.objective_indices),
+                gamma=config.dqn.gamma,
+                seed=config.seed,
+            )
+        )
+    return pd.concat(frames, ignore_index=True)
+
+
+def make_figure(name: str, runs_dir: Path, out: Path | None, run_name: str | None = None) -> Path:
+    from prefmorl_cli import plots
+
+    if name not in FIGURES:
+        raise ValueError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}")
+    path = out if out is not None else runs_dir / "figures" / f"{name}.png"
+    if name == "weights":
+        figure = _weights_figure(runs_dir, run_name)
+    else:
+        runs = select_runs(runs_dir, [])
+        if not runs:
+            raise StoreError(f"no finished runs in {runs_dir}")
+        data = curves(runs)
+        if name == "fig3a":
+            data = data[np.isclose(data["gamma"], PAPER_GAMMA)]
+            if data.empty:
+                raise StoreError(f"fig3a needs finished runs at gamma {PAPER_GAMMA} in {runs_dir}")
+            figure = plots.fig3a(data)
+        else:
+            data = data[(data["method"] == "dqn") | ((data["method"] == "pmorl") & (data["objectives"] == 3))]
+            if data.empty:
+                raise StoreError(f"fig3b needs finished pmorl (3 objectives) or dqn runs in {runs_dir}")
+            figure = plots.fig3b(data)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    plots.save_figure(figure, path)
+    return path
+
+
+def _weights_figure(runs_dir: Path, run_name: str | None):
+    from prefmorl_cli import plots
+    from prefmorl_cli.runner import load_agent
+
+    if run_name:
+        (run,) = resolve_runs(runs_dir, [run_name])
+    else:
+        learned = [r for r in select_runs(runs_dir, []) if r.config.method == "pmorl"]
+        if not learned:
+            raise StoreError(f"no finished pmorl run in {runs_dir} to draw weights from")
+        run = learned[0]
+    agent, learner = load_agent(run)
+    if learner is None:
+        raise StoreError(f"{run.path}: method {run.config.method} learns no weights")
+    names = [OBJECTIVE_NAMES[i] for i in run.config.objective_indices]
+    maps = plots.weight_maps(learner.weights, agent.greedy, run.config.env, names)
+    return plots.weights_figure(maps)

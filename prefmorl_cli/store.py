@@ -1,0 +1,727 @@
+"""The run store: one folder per run, `runs/<run-id>/`, holding everything a later command needs.
+
+A run folder holds:
+
+* `manifest.json`: the run id, the config (`to_dict(TrainConfig)` verbatim), the seed, library
+  versions, the git commit of the source tree, times, status, error and the final eval summary.
+  It is written first, so a folder without one is not a run.
+* `episodes.parquet`: one row per finished training episode, fixed wide columns.
+* `weights.parquet` and `evals.parquet`: metrics in long format, one row per (id, metric), so a new
+  metric is new rows and never a new column, and every file of a table has one explicit schema.
+* `checkpoint.pt`: `torch.save` of state dicts, tensors and plain values, read with
+  `torch.load(weights_only=True)`.
+
+Every file is written atomically: to a dot-prefixed temp file in the same folder, flushed and
+fsynced, then moved over the target with `os.replace`, so a reader sees the old file or the new one,
+never half of one, and globs (which skip dot files) never see the temp file.
+
+Every failure a user can cause or meet (missing, corrupt or unwritable files, a bad name) is a
+`StoreError` with a one-line message naming the run folder.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import platform
+import re
+import shutil
+import subprocess
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from datetime import UTC, datetime
+from hashlib import sha256
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import IO, Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+import torch
+
+import prefmorl_cli
+from prefmorl_cli.config import TrainConfig, from_dict, to_dict, validate
+
+__all__ = [
+    "ID_COLUMNS",
+    "RUN_TABLES",
+    "SCHEMAS",
+    "STATUSES",
+    "Run",
+    "RunRow",
+    "StoreError",
+    "create_run",
+    "list_runs",
+    "open_run",
+    "resolve_runs",
+    "run_id_for",
+    "tables_from_frames",
+    "to_long",
+    "to_wide",
+]
+
+
+class StoreError(Exception):
+    """A run folder cannot be created, read or written; the message is one line and names the folder."""
+
+
+MANIFEST = "manifest.json"
+CHECKPOINT = "checkpoint.pt"
+RUN_TABLES: tuple[str, ...] = ("episodes", "weights", "evals")
+STATUSES: tuple[str, ...] = ("running", "finished", "failed")
+MANIFEST_KEYS: tuple[str, ...] = (
+    "run_id",
+    "config",
+    "seed",
+    "versions",
+    "git_commit",
+    "created",
+    "started",
+    "ended",
+    "status",
+    "error",
+    "summary",
+)
+
+SCHEMAS: dict[str, pa.Schema] = {
+    "episodes": pa.schema(
+        [
+            pa.field("env_step", pa.int64(), nullable=False),
+            pa.field("episode", pa.int64(), nullable=False),
+            pa.field("env", pa.int64(), nullable=False),
+            pa.field("deliveries", pa.float64(), nullable=False),
+            pa.field("charges", pa.float64(), nullable=False),
+            pa.field("pickups", pa.float64(), nullable=False),
+            pa.field("crashed", pa.bool_(), nullable=False),
+            pa.field("length", pa.int64(), nullable=False),
+            pa.field("epsilon", pa.float64(), nullable=False),
+        ]
+    ),
+    # Long tables: `value` may be NaN (e.g. holdout accuracy with no strict pair), stored as null.
+    "weights": pa.schema(
+        [
+            pa.field("env_step", pa.int64(), nullable=False),
+            pa.field("update", pa.int64(), nullable=False),
+            pa.field("metric", pa.string(), nullable=False),
+            pa.field("value", pa.float64()),
+        ]
+    ),
+    "evals": pa.schema(
+        [
+            pa.field("env_step", pa.int64(), nullable=False),
+            pa.field("metric", pa.string(), nullable=False),
+            pa.field("value", pa.float64()),
+        ]
+    ),
+}
+
+#: The id columns of each long table: `to_wide(run.read_table(name), ID_COLUMNS[name])`.
+ID_COLUMNS: dict[str, tuple[str, ...]] = {"weights": ("env_step", "update"), "evals": ("env_step",)}
+
+_SAFE_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,199}")
+_GIT_TIMEOUT_S = 2.0
+
+
+# -- run ids ---------------------------------------------------------------------------------------
+
+
+def run_id_for(config: TrainConfig) -> str:
+    """A readable, deterministic id: `{method}-obj{n}-g{gamma}-s{seed}-{hash8}`.
+
+    `n` is the number of objectives the learner sees and `hash8` the first 8 hex digits of the
+    sha256 of the canonical JSON of the whole config, so the same config always gets the same id and
+    two configs that differ anywhere get different ones.
+    """
+    canonical = json.dumps(to_dict(config), sort_keys=True, separators=(",", ":"))
+    hash8 = sha256(canonical.encode()).hexdigest()[:8]
+    n = len(config.objective_indices)
+    return f"{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
+
+
+def check_run_id(run_id: str) -> None:
+    """Refuse ids that are not a safe folder name: letters, digits, - _ . and no leading dot."""
+    if not isinstance(run_id, str) or not _SAFE_ID.fullmatch(run_id):
+        raise StoreError(
+            f"invalid run id {run_id!r}: use letters, digits, '-', '_' and '.', not starting with a dot"
+        )
+
+
+# -- long and wide tables --------------------------------------------------------------------------
+
+
+def to_long(frame: pd.DataFrame, id_columns: Sequence[str]) -> pd.DataFrame:
+    """One row per (id, metric): the id columns (int64), `metric` (str) and `value` (float64).
+
+    Every column that is not an id column is a metric and must be numeric (bools become 0/1);
+    NaN values are kept. Rows come out in the frame's order, each row's metrics in column order.
+    A frame without columns (no records at all) gives an empty long table.
+    """
+    ids = list(id_columns)
+    if frame.columns.empty:
+        return _long_frame({c: np.zeros(0, np.int64) for c in ids}, np.zeros(0, object), np.zeros(0))
+    missing = [c for c in ids if c not in frame.columns]
+    if missing:
+        raise StoreError(f"cannot make a long table: no id column {', '.join(missing)}")
+    metrics = [c for c in frame.columns if c not in ids]
+    try:
+        values = frame[metrics].to_numpy(dtype=np.float64, na_value=np.nan)
+    except (TypeError, ValueError) as exc:
+        raise StoreError(f"cannot make a long table: a metric is not numeric ({_one_line(exc)})") from None
+    id_values = {c: _int_column(frame[c]) for c in ids}
+    repeated = {c: np.repeat(v, len(metrics)) for c, v in id_values.items()}
+    names = np.tile(np.asarray(metrics, dtype=object), len(frame))
+    return _long_frame(repeated, names, values.reshape(-1))
+
+
+def _int_column(column: pd.Series) -> np.ndarray:
+    """The values of an id column as int64; StoreError unless every one is a whole number."""
+    try:
+        values = pd.to_numeric(column).to_numpy()
+    except (TypeError, ValueError) as exc:
+        raise StoreError(f"cannot make a long table: id column {column.name} ({_one_line(exc)})") from None
+    with np.errstate(invalid="ignore"):  # NaN casts to garbage, caught by the comparison below
+        ints = values.astype(np.int64)
+    if not np.array_equal(ints, values):
+        raise StoreError(f"cannot make a long table: id column {column.name} holds non-integers")
+    return ints
+
+
+def _long_frame(ids: dict[str, np.ndarray], metrics: np.ndarray, values: np.ndarray) -> pd.DataFrame:
+    columns: dict[str, Any] = dict(ids)
+    columns["metric"] = pd.array(metrics, dtype="str")
+    columns["value"] = values.astype(np.float64)
+    return pd.DataFrame(columns)
+
+
+def to_wide(long_frame: pd.DataFrame, id_columns: Sequence[str]) -> pd.DataFrame:
+    """One column per metric (float64, in order of first appearance) next to the id columns (int64).
+
+    Rows are sorted by the id columns in the order given (env_step, then update). An (id, metric)
+    seen twice is a StoreError: the long table is not what the store writes.
+    """
+    ids = list(id_columns)
+    missing = [c for c in [*ids, "metric", "value"] if c not in long_frame.columns]
+    if missing:
+        raise StoreError(f"cannot make a wide table: no column {', '.join(missing)}")
+    if long_frame.empty:
+        return pd.DataFrame({c: np.zeros(0, np.int64) for c in ids})
+    try:
+        wide = long_frame.pivot(index=ids, columns="metric", values="value")
+    except ValueError as exc:
+        raise StoreError(f"cannot make a wide table: {_one_line(exc)}") from None
+    order = list(pd.unique(long_frame["metric"]))
+    wide = wide[order].astype(np.float64).reset_index().rename_axis(columns=None)
+    wide = wide.sort_values(ids, kind="stable").reset_index(drop=True)
+    return wide.astype({c: np.int64 for c in ids})
+
+
+def tables_from_frames(frames: Mapping[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
+    """The stored tables of `TrainResult.frames()`: episodes as they are, W updates and evals made long.
+
+    W updates get an `update` column counting them from 0 in record order; a method without W
+    (empty frame) gives an empty table, so every run has all three tables.
+    """
+    episodes = frames["episodes"]
+    if episodes.columns.empty:
+        episodes = SCHEMAS["episodes"].empty_table().to_pandas()
+    weights = frames["weight_updates"]
+    if not weights.columns.empty:
+        weights = weights.copy()
+        weights.insert(1, "update", np.arange(len(weights), dtype=np.int64))
+    return {
+        "episodes": episodes,
+        "weights": to_long(weights, ID_COLUMNS["weights"]),
+        "evals": to_long(frames["evals"], ID_COLUMNS["evals"]),
+    }
+
+
+# -- atomic files ----------------------------------------------------------------------------------
+
+
+def temp_path(path: Path) -> Path:
+    """The dot-prefixed temp file next to `path` that an atomic write goes through."""
+    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
+
+
+def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
+    """Call `write` on a temp file next to `path`, fsync it, then move it over `path` in one step.
+
+    On any failure the temp file is removed and `path` is left as it was.
+    """
+    tmp = temp_path(path)
+    try:
+        with open(tmp, "wb") as handle:
+            write(handle)
+            handle.flush()
+            os.fsync(handle.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    _fsync_dir(path.parent)
+
+
+def _fsync_dir(folder: Path) -> None:
+    """Make a rename durable; best effort (not every file system lets a folder be opened)."""
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        return
+    try:
+        os.fsync(fd)
+    except OSError:
+        pass
+    finally:
+        os.close(fd)
+
+
+def _json_bytes(data: Any) -> bytes:
+    return (json.dumps(data, indent=2, allow_nan=False) + "\n").encode()
+
+
+# -- one run ---------------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Run:
+    """A run folder. `run_id` is the folder name, the name `resolve_runs` accepts."""
+
+    path: Path
+    run_id: str
+
+    def __str__(self) -> str:
+        return str(self.path)
+
+    def _error(self, message: str) -> StoreError:
+        return StoreError(f"{self.path}: {message}")
+
+    # manifest
+
+    @property
+    def manifest(self) -> dict[str, Any]:
+        """The manifest as stored, read fresh on every access."""
+        file = self.path / MANIFEST
+        try:
+            text = file.read_text(encoding="utf-8")
+        except FileNotFoundError:
+            raise self._error(f"{MANIFEST} is missing") from None
+        except (OSError, UnicodeDecodeError) as exc:
+            raise self._error(f"cannot read {MANIFEST} ({_one_line(exc)})") from None
+        try:
+            data = json.loads(text)
+        except json.JSONDecodeError as exc:
+            raise self._error(f"{MANIFEST} is not valid JSON ({exc})") from None
+        _check_manifest(data, self._error)
+        return data
+
+    @property
+    def config(self) -> TrainConfig:
+        """The run's config, rebuilt from the manifest only (never from flags)."""
+        try:
+            config = from_dict(TrainConfig, self.manifest["config"])
+            validate(config)
+        except (TypeError, ValueError) as exc:
+            raise self._error(f"{MANIFEST} has an invalid config ({_one_line(exc)})") from None
+        return config
+
+    @property
+    def status(self) -> str:
+        """ "running", "finished" or "failed"."""
+        return self.manifest["status"]
+
+    def _update_manifest(self, **changes: Any) -> None:
+        manifest = self.manifest
+        manifest.update(changes)
+        self._write_manifest(manifest)
+
+    def _write_manifest(self, manifest: dict[str, Any]) -> None:
+        try:
+            payload = _json_bytes(manifest)
+        except (TypeError, ValueError) as exc:
+            raise self._error(f"cannot write {MANIFEST} ({_one_line(exc)})") from None
+        self._atomic(MANIFEST, lambda handle: handle.write(payload))
+
+    def mark_started(self) -> None:
+        """Status "running" from now; clears any end time and error of an earlier attempt."""
+        self._update_manifest(status="running", started=_now(), ended=None, error=None)
+
+    def mark_finished(self, summary: Mapping[str, Any]) -> None:
+        """Status "finished" with the final eval metrics (non-finite numbers are stored as null)."""
+        self._update_manifest(status="finished", ended=_now(), error=None, summary=_plain(dict(summary)))
+
+    def mark_failed(self, error: str) -> None:
+        """Status "failed" with the error message."""
+        self._update_manifest(status="failed", ended=_now(), error=str(error))
+
+    # tables
+
+    def table_path(self, name: str) -> Path:
+        """Where table `name` is stored; StoreError for a name that is not in RUN_TABLES."""
+        if name not in RUN_TABLES:
+            raise self._error(f"unknown table {name!r}; expected one of {', '.join(RUN_TABLES)}")
+        return self.path / f"{name}.parquet"
+
+    def write_table(self, name: str, frame: pd.DataFrame) -> None:
+        """Replace table `name` with `frame`, whose columns must be exactly the table's schema."""
+        path = self.table_path(name)
+        schema = SCHEMAS[name]
+        _check_columns(frame, schema, lambda msg: self._error(f"cannot write {name}: {msg}"))
+        try:
+            table = pa.Table.from_pandas(frame[schema.names], schema=schema, preserve_index=False)
+        except (pa.ArrowException, TypeError, ValueError) as exc:
+            raise self._error(f"cannot write {name}: {_one_line(exc)}") from None
+        self._atomic(path.name, lambda handle: pq.write_table(table, handle))
+
+    def read_table(self, name: str) -> pd.DataFrame:
+        """Table `name` as stored (long for weights and evals); StoreError if missing or corrupt."""
+        path = self.table_path(name)
+        if not path.is_file():
+            raise self._error(f"{path.name} is missing")
+        try:
+            table = pq.read_table(path)
+        except (pa.ArrowException, OSError) as exc:
+            raise self._error(f"{path.name} is corrupt ({_one_line(exc)})") from None
+        expected = SCHEMAS[name]
+        if not table.schema.equals(expected):
+            raise self._error(f"{path.name} has columns {', '.join(table.schema.names)}, not the schema")
+        return table.to_pandas()
+
+    # checkpoint
+
+    def save_checkpoint(self, state: Mapping[str, Any]) -> None:
+        """Save state dicts, tensors and plain values so `torch.load(weights_only=True)` reads them."""
+        if not isinstance(state, Mapping):
+            raise self._error(f"a checkpoint is a dict, got {type(state).__name__}")
+        problem = _not_plain(state, "state")
+        if problem:
+            raise self._error(f"cannot save checkpoint: {problem}")
+        self._atomic(CHECKPOINT, lambda handle: torch.save(dict(state), handle))
+
+    def load_checkpoint(self) -> dict[str, Any]:
+        """The dict passed to `save_checkpoint`, on the CPU."""
+        path = self.path / CHECKPOINT
+        if not path.is_file():
+            raise self._error(f"{CHECKPOINT} is missing")
+        try:
+            state = torch.load(path, map_location="cpu", weights_only=True)
+        except Exception as exc:  # torch.load raises many types (pickle, zip, runtime) on a bad file
+            raise self._error(f"{CHECKPOINT} is corrupt ({_one_line(exc)})") from None
+        if not isinstance(state, dict):
+            raise self._error(f"{CHECKPOINT} holds a {type(state).__name__}, not a dict")
+        return state
+
+    def _atomic(self, filename: str, write: Callable[[IO[bytes]], Any]) -> None:
+        try:
+            atomic_write(self.path / filename, write)
+        except OSError as exc:
+            raise self._error(f"cannot write {filename} ({_one_line(exc)})") from None
+
+
+def _check_manifest(data: Any, error: Callable[[str], StoreError]) -> None:
+    if not isinstance(data, dict):
+        raise error(f"{MANIFEST} is not a JSON object")
+    missing = [key for key in MANIFEST_KEYS if key not in data]
+    if missing:
+        raise error(f"{MANIFEST} lacks {', '.join(missing)}")
+    if data["status"] not in STATUSES:
+        raise error(f"{MANIFEST} has an unknown status {data['status']!r}")
+
+
+def _check_columns(frame: Any, schema: pa.Schema, error: Callable[[str], StoreError]) -> None:
+    if not isinstance(frame, pd.DataFrame):
+        raise error(f"expected a DataFrame, got {type(frame).__name__}")
+    columns = [str(c) for c in frame.columns]
+    missing = [c for c in schema.names if c not in columns]
+    extra = [c for c in columns if c not in schema.names]
+    if missing:
+        raise error(f"missing column(s) {', '.join(missing)}")
+    if extra:
+        raise error(f"unexpected column(s) {', '.join(extra)}")
+    if len(set(columns)) != len(columns):
+        raise error("duplicate column names")
+
+
+_PLAIN = (str, int, float, bool, type(None), torch.Tensor)
+
+
+def _not_plain(value: Any, where: str) -> str | None:
+    """Where `value` holds something `torch.load(weights_only=True)` would refuse, else None."""
+    if isinstance(value, Mapping):
+        for key, item in value.items():
+            if not isinstance(key, str | int):
+                return f"{where} has a {type(key).__name__} key"
+            problem = _not_plain(item, f"{where}.{key}")
+            if problem:
+                return problem
+        return None
+    if isinstance(value, list | tuple):
+        for i, item in enumerate(value):
+            problem = _not_plain(item, f"{where}[{i}]")
+            if problem:
+                return problem
+        return None
+    if isinstance(value, _PLAIN):
+        return None
+    return f"{where} is a {type(value).__name__}; save state dicts, tensors and plain values"
+
+
+def _plain(value: Any) -> Any:
+    """JSON-ready copy: NumPy scalars become Python ones, NaN and infinities become None."""
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_plain(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
+
+
+# -- creating and finding runs ---------------------------------------------------------------------
+
+
+def new_manifest(run_id: str, config: TrainConfig) -> dict[str, Any]:
+    """The manifest of a run that has just been created: status "running", not yet started."""
+    return {
+        "run_id": run_id,
+        "config": to_dict(config),
+        "seed": config.seed,
+        "versions": library_versions(),
+        "git_commit": git_commit(),
+        "created": _now(),
+        "started": None,
+        "ended": None,
+        "status": "running",
+        "error": None,
+        "summary": None,
+    }
+
+
+def create_run(
+    runs_dir: Path, config: TrainConfig, run_id: str | None = None, overwrite: bool = False
+) -> Run:
+    """Create `runs_dir/<run_id>/` with its manifest (the id defaults to `run_id_for(config)`).
+
+    The folder is built under a dot-prefixed temp name and moved into place, so a run folder never
+    exists without a manifest. With `overwrite`, an existing folder is moved aside, the new one moved
+    in, and only then the old one deleted: a failure midway leaves the old run or the new one.
+    """
+    runs_dir = Path(runs_dir)
+    run_id = run_id_for(config) if run_id is None else run_id
+    check_run_id(run_id)
+    try:
+        validate(config)
+    except ValueError as exc:
+        raise StoreError(f"invalid config: {exc}") from None
+    final = runs_dir / run_id
+    if (final.exists() or final.is_symlink()) and not overwrite:
+        raise StoreError(f"run {run_id} already exists in {runs_dir}; pass --overwrite to replace it")
+    _ensure_writable_dir(runs_dir)
+    building = runs_dir / f".{run_id}.tmp-{os.getpid()}"
+    try:
+        _remove(building)
+        building.mkdir()
+        payload = _json_bytes(new_manifest(run_id, config))
+        atomic_write(building / MANIFEST, lambda handle: handle.write(payload))
+        _move_into_place(building, final, overwrite)
+    except OSError as exc:
+        _remove_quietly(building)
+        raise StoreError(f"cannot write to {runs_dir}: {_one_line(exc)}") from None
+    except BaseException:
+        _remove_quietly(building)
+        raise
+    return Run(final, run_id)
+
+
+def _ensure_writable_dir(runs_dir: Path) -> None:
+    try:
+        runs_dir.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise StoreError(f"cannot write to {runs_dir}: {_one_line(exc)}") from None
+    if not runs_dir.is_dir():
+        raise StoreError(f"cannot write to {runs_dir}: not a directory")
+
+
+def _move_into_place(building: Path, final: Path, overwrite: bool) -> None:
+    exists = final.exists() or final.is_symlink()
+    if exists and not overwrite:  # created by someone else since the first check
+        raise StoreError(f"run {final.name} already exists in {final.parent}; pass --overwrite to replace it")
+    if not exists:
+        os.rename(building, final)
+        _fsync_dir(final.parent)
+        return
+    old = final.with_name(f".{final.name}.old-{os.getpid()}")
+    _remove(old)
+    os.rename(final, old)
+    try:
+        os.rename(building, final)
+    except BaseException:
+        os.rename(old, final)
+        raise
+    _fsync_dir(final.parent)
+    _remove_quietly(old)
+
+
+def _remove(path: Path) -> None:
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path)
+    elif path.exists() or path.is_symlink():
+        path.unlink()
+
+
+def _remove_quietly(path: Path) -> None:
+    try:
+        _remove(path)
+    except OSError:
+        pass
+
+
+def open_run(path: Path) -> Run:
+    """The run in folder `path`; StoreError unless it is a folder with a readable manifest and config."""
+    path = Path(path)
+    if not path.exists():
+        raise StoreError(f"{path} does not exist")
+    if not path.is_dir():
+        raise StoreError(f"{path} is not a directory")
+    if not (path / MANIFEST).exists():
+        raise StoreError(f"{path} is not a run folder (no {MANIFEST})")
+    run = Run(path, path.name)
+    run.config  # noqa: B018 - reads and checks the manifest and its config
+    return run
+
+
+@dataclass(frozen=True)
+class RunRow:
+    """One line of `list_runs`. A corrupt run has status "corrupt", the reason in `error`, None elsewhere."""
+
+    run_id: str
+    path: Path
+    status: str
+    method: str | None = None
+    objectives: int | None = None
+    gamma: float | None = None
+    seed: int | None = None
+    steps: int | None = None
+    final_deliveries: float | None = None
+    error: str | None = None
+
+
+def list_runs(runs_dir: Path) -> list[RunRow]:
+    """A row for every run folder in `runs_dir` (dot-prefixed folders skipped), sorted by run id.
+
+    A folder that cannot be read is listed as "corrupt" with the reason, so one bad run never hides
+    the others. A missing `runs_dir` gives [].
+    """
+    runs_dir = Path(runs_dir)
+    if not runs_dir.exists():
+        return []
+    if not runs_dir.is_dir():
+        raise StoreError(f"{runs_dir} is not a directory")
+    try:
+        folders = [p for p in runs_dir.iterdir() if p.is_dir() and not p.name.startswith(".")]
+    except OSError as exc:
+        raise StoreError(f"cannot list {runs_dir}: {_one_line(exc)}") from None
+    return sorted((_row(folder) for folder in folders), key=lambda row: row.run_id)
+
+
+def _row(folder: Path) -> RunRow:
+    try:
+        run = open_run(folder)
+        manifest, config = run.manifest, run.config
+    except StoreError as exc:
+        return RunRow(run_id=folder.name, path=folder, status="corrupt", error=str(exc))
+    summary = manifest["summary"] if isinstance(manifest["summary"], dict) else {}
+    deliveries = summary.get("deliveries")
+    return RunRow(
+        run_id=run.run_id,
+        path=folder,
+        status=manifest["status"],
+        method=config.method,
+        objectives=len(config.objective_indices),
+        gamma=config.dqn.gamma,
+        seed=config.seed,
+        steps=config.total_steps,
+        final_deliveries=float(deliveries) if isinstance(deliveries, int | float) else None,
+        error=manifest["error"],
+    )
+
+
+def resolve_runs(runs_dir: Path, names: Sequence[str]) -> list[Run]:
+    """The runs named by id (a folder of `runs_dir`) or by path, in order, each once.
+
+    An id wins over a path of the same name. Names that are neither give one StoreError listing all
+    of them; a named folder that is not a readable run gives its own StoreError.
+    """
+    runs_dir = Path(runs_dir)
+    runs: list[Run] = []
+    seen: set[Path] = set()
+    unknown: list[str] = []
+    for name in names:
+        folder = _locate(runs_dir, str(name))
+        if folder is None:
+            unknown.append(str(name))
+            continue
+        key = folder.resolve()
+        if key not in seen:
+            seen.add(key)
+            runs.append(open_run(folder))
+    if unknown:
+        raise StoreError(f"unknown run(s) {', '.join(unknown)}: neither a run id in {runs_dir} nor a folder")
+    return runs
+
+
+def _locate(runs_dir: Path, name: str) -> Path | None:
+    if _SAFE_ID.fullmatch(name) and (runs_dir / name).is_dir():
+        return runs_dir / name
+    path = Path(name)
+    return path if path.is_dir() else None
+
+
+# -- provenance ------------------------------------------------------------------------------------
+
+
+def library_versions() -> dict[str, str | None]:
+    """Versions of prefmorl, Python and the libraries that shape a run's numbers."""
+    versions: dict[str, str | None] = {
+        "prefmorl": prefmorl_cli.__version__,
+        "python": platform.python_version(),
+    }
+    for package in ("numpy", "torch", "gymnasium", "pandas"):
+        try:
+            versions[package] = version(package)
+        except PackageNotFoundError:
+            versions[package] = None
+    return versions
+
+
+def git_commit() -> str | None:
+    """HEAD of the git checkout that holds this package's source, or None (not a checkout, no git)."""
+    source = Path(prefmorl_cli.__file__).resolve().parent
+    tracked = _git(source, "ls-files", "--error-unmatch", "__init__.py")
+    if tracked is None:  # e.g. installed into a venv that happens to sit inside a checkout
+        return None
+    commit = _git(source, "rev-parse", "HEAD")
+    return commit if commit and re.fullmatch(r"[0-9a-f]{40,64}", commit) else None
+
+
+def _git(cwd: Path, *args: str) -> str | None:
+    try:
+        done = subprocess.run(
+            ["git", *args], cwd=cwd, capture_output=True, text=True, timeout=_GIT_TIMEOUT_S, check=False
+        )
+    except (OSError, subprocess.SubprocessError):
+        return None
+    return done.stdout.strip() if done.returncode == 0 else None
+
+
+def _now() -> str:
+    return datetime.now(UTC).isoformat(timespec="milliseconds")
+
+
+def _one_line(exc: BaseException) -> str:
+    lines = str(exc).strip().splitlines()
+    return lines[0] if lines else type(exc).__name__
