@@ -31,16 +31,8 @@ class EvalSummary:
 
 
 def make_env(config: EnvConfig, num_envs: int, **kwargs) -> DeliveryVectorEnv:
-    return DeliveryVectorEnv(
-        num_envs,
-        size=config.size,
-        station=config.station,
-        episode_length=config.episode_length,
-        battery_capacity=config.battery_capacity,
-        boost_steps=config.boost_steps,
-        boost_speed=config.boost_speed,
-        **kwargs,
-    )
+    """A batched env with the config's constants (the field names are the constructor's)."""
+    return DeliveryVectorEnv(num_envs, **asdict(config), **kwargs)
 
 
 def evaluate_episodes(

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import time
+from dataclasses import asdict
 from pathlib import Path
 
 import numpy as np
@@ -25,7 +26,7 @@ def play_episode(
     delay: float = 0.0,
 ) -> float:
     """Play one greedy episode; print its frames and/or write them as a GIF. Returns the deliveries."""
-    env = EfficientDelivery(render_mode="rgb_array", **_constants(env_config))
+    env = EfficientDelivery(render_mode="rgb_array", **asdict(env_config))
     obs, _ = env.reset(seed=seed)
     frames = [env.render()]
     deliveries, done = 0.0, False
@@ -44,17 +45,6 @@ def play_episode(
     if gif is not None:
         write_gif(frames, gif)
     return deliveries
-
-
-def _constants(config: EnvConfig) -> dict:
-    return {
-        "size": config.size,
-        "station": config.station,
-        "episode_length": config.episode_length,
-        "battery_capacity": config.battery_capacity,
-        "boost_steps": config.boost_steps,
-        "boost_speed": config.boost_speed,
-    }
 
 
 def _ansi(env: EfficientDelivery) -> str:

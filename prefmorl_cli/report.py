@@ -162,7 +162,9 @@ def _weights_figure(runs_dir: Path, run_name: str | None):
         if not learned:
             raise StoreError(f"no finished pmorl run in {runs_dir} to draw weights from")
         # The paper's main setting first: all objectives, gamma 0.9, the lowest seed.
-        run = min(learned, key=lambda r: (-r.config.objectives, r.config.dqn.gamma != PAPER_GAMMA, r.config.seed))
+        run = min(
+            learned, key=lambda r: (-r.config.objectives, r.config.dqn.gamma != PAPER_GAMMA, r.config.seed)
+        )
     agent, learner = load_agent(run)
     if learner is None:
         raise StoreError(f"{run.path}: method {run.config.method} learns no weights")
