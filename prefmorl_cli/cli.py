@@ -50,11 +50,12 @@ def main(
 @contextmanager
 def clear_errors() -> Iterator[None]:
     """Turn the library's expected errors into one line on stderr and exit code 1, never a traceback."""
+    from prefmorl_cli.runner import RunFailed
     from prefmorl_cli.store import StoreError
 
     try:
         yield
-    except (StoreError, ValueError, FileNotFoundError, PermissionError) as error:
+    except (StoreError, RunFailed, ValueError, FileNotFoundError, PermissionError) as error:
         err_console.print(f"[bold red]error:[/] {error}", highlight=False, soft_wrap=True)
         raise typer.Exit(1) from None
     except KeyboardInterrupt:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import traceback
 from pathlib import Path
 
 import pandas as pd
@@ -9,9 +10,22 @@ import pandas as pd
 from prefmorl_cli.config import TrainConfig, validate
 from prefmorl_cli.dqn import DQN
 from prefmorl_cli.envs.delivery import OBS_DIM
-from prefmorl_cli.store import Run, StoreError, create_run, open_run, run_id_for, tables_from_frames, to_wide
+from prefmorl_cli.store import (
+    Run,
+    StoreError,
+    atomic_write,
+    create_run,
+    open_run,
+    run_id_for,
+    tables_from_frames,
+    to_wide,
+)
 from prefmorl_cli.train import N_ACTIONS, ProgressFn, TrainResult, train
 from prefmorl_cli.weights import WeightLearner
+
+
+class RunFailed(Exception):
+    """Training raised; the run is marked failed and its traceback kept in error.log."""
 
 
 def train_and_store(
@@ -28,9 +42,15 @@ def train_and_store(
     try:
         result = train(config, progress=progress)
         store_result(run, result)
-    except BaseException as error:  # KeyboardInterrupt too: the run must not stay "running"
-        run.mark_failed(f"{type(error).__name__}: {error}")
+    except KeyboardInterrupt:
+        run.mark_failed("interrupted")  # the run must not stay "running"
         raise
+    except Exception as error:
+        message = f"{type(error).__name__}: {error}"
+        run.mark_failed(message)
+        log = run.path / "error.log"
+        atomic_write(log, lambda handle: handle.write(traceback.format_exc().encode()))
+        raise RunFailed(f"run {run.run_id} failed: {message} (traceback in {log})") from error
     run.mark_finished(result.final_eval)
     return run, result
 

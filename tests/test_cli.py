@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -184,3 +185,38 @@ def test_runs_lists_every_run_and_compare_and_plot_read_them(tmp_path):
 def test_plot_refuses_an_unknown_figure(tmp_path):
     result = runner.invoke(app, ["plot", "fig9", "--runs-dir", str(tmp_path)])
     assert result.exit_code == 1 and "unknown figure" in result.output
+
+
+def test_same_seed_gives_the_same_stored_metrics(tmp_path):
+    assert train_tiny(tmp_path, "--method", "pmorl", "--name", "a").exit_code == 0
+    assert train_tiny(tmp_path, "--method", "pmorl", "--name", "b").exit_code == 0
+    for table in ("episodes.parquet", "weights.parquet", "evals.parquet"):
+        a = pd.read_parquet(tmp_path / "a" / table)
+        b = pd.read_parquet(tmp_path / "b" / table)
+        assert len(a) > 0 and a.equals(b), table
+
+
+def test_a_run_that_fails_is_marked_failed_with_its_error(tmp_path, monkeypatch):
+    import prefmorl_cli.runner as runner_module
+
+    def explode(config, progress=None):
+        raise ValueError("the learner diverged")
+
+    monkeypatch.setattr(runner_module, "train", explode)
+    result = train_tiny(tmp_path, "--method", "dqn", "--name", "broken")
+    assert result.exit_code == 1 and "the learner diverged" in result.output
+    assert "Traceback" not in result.output
+    manifest = json.loads((tmp_path / "broken" / "manifest.json").read_text())
+    assert manifest["status"] == "failed" and "the learner diverged" in manifest["error"]
+    assert "explode" in (tmp_path / "broken" / "error.log").read_text()  # the traceback is kept
+    listing = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path)], env={"COLUMNS": "200"})
+    assert "failed" in listing.output
+
+
+def test_compare_refuses_a_named_run_that_did_not_finish(tmp_path, monkeypatch):
+    import prefmorl_cli.runner as runner_module
+
+    monkeypatch.setattr(runner_module, "train", lambda config, progress=None: 1 / 0)
+    train_tiny(tmp_path, "--method", "dqn", "--name", "broken")
+    result = runner.invoke(app, ["compare", "broken", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 1 and "not finished" in result.output
