@@ -26,6 +26,8 @@ DELIVERY, CHARGING, ACCELERATION = 0, 1, 2
 #: Uniforms drawn from an env's generator at once, at each reset and whenever they run out: two per
 #: spawn. Drawing in blocks lets the batched env spawn for many envs in one NumPy call.
 SPAWN_BLOCK = 32
+#: The state row (cell, target, accel, battery, boost_left, t) that each observation feature reads.
+_OBS_ROWS = np.array([0, 0, 1, 1, 2, 2, 2, 3, 4, 5])
 _SCALAR_SPAWNS = 8  # below this many envs at once, spawn one by one
 
 
@@ -342,12 +344,14 @@ class DeliveryVectorEnv(VectorEnv):
         n = num_envs
         self.rngs: list[np.random.Generator] = [seeding.np_random(None)[0] for _ in range(n)]
         # Cells are flat indices row * size + col; the accelerator's is -1 while it is absent.
-        self.cell = np.full(n, self.station_cell, dtype=np.int64)
-        self.target = np.zeros(n, dtype=np.int64)
-        self.accel = np.full(n, -1, dtype=np.int64)
-        self.battery = np.full(n, battery_capacity, dtype=np.int64)
-        self.boost_left = np.zeros(n, dtype=np.int64)
-        self.t = np.zeros(n, dtype=np.int64)
+        # One (6, N) array holds the integer state, so that a reset, a copy for `info` or the
+        # observation is one array call instead of six; the named rows are views into it.
+        self._state = np.zeros((6, n), dtype=np.int64)
+        self.cell, self.target, self.accel, self.battery, self.boost_left, self.t = self._state
+        self._initial = np.array(
+            [[self.station_cell], [0], [-1], [battery_capacity], [0], [0]], dtype=np.int64
+        )
+        self._state[:] = self._initial
         self.crashed = np.zeros(n, dtype=bool)
         self.objectives = np.zeros((n, NUM_OBJECTIVES), dtype=np.float32)
         self._needs_reset = np.zeros(n, dtype=bool)
@@ -375,46 +379,49 @@ class DeliveryVectorEnv(VectorEnv):
         return self._observations(), self._info()
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        # Whole-array operations only (no boolean-mask assignments, which cost several array
+        # calls each): at N = 1024 the per-call overhead of NumPy, not the arithmetic, sets the pace.
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if actions.min() < 0 or actions.max() > 3:
+        if (actions >> 2).any():  # catches negatives and values above 3 in one pass
             raise ValueError("actions must be 0, 1, 2 or 3")
         resetting = self._needs_reset  # NEXT_STEP: these reset now instead of moving
         moving = ~resetting
-        reward = np.zeros((self.num_envs, NUM_OBJECTIVES), dtype=np.float32)
 
         started_on_station = self.cell == self.station_cell
         self.t += moving
         self.battery -= moving
         boosted = moving & (self.boost_left > 0)
         self.boost_left -= boosted
-        active = moving
+        picked_any = np.zeros(self.num_envs, dtype=bool)
+        delivered_any = np.zeros(self.num_envs, dtype=bool)
+        active = moving.copy()  # narrowed in place below
         for sub in range(self.boost_speed):
             if sub:  # only boosted envs move a second (third, ...) cell
                 active = active & boosted
                 if not active.any():
                     break
             nxt = self._next_cell[self.cell * 4 + actions]
-            active = active & (nxt != self.cell)  # a border stops the move
-            self.cell = np.where(active, nxt, self.cell)
-            cell = self.cell
-            picked = active & (cell == self.accel)
+            active &= nxt != self.cell  # a border stops the move
+            np.copyto(self.cell, nxt, where=active)
+            picked = active & (self.cell == self.accel)
             if picked.any():
-                reward[picked, ACCELERATION] = 1.0
-                self.accel[picked] = -1
-                self.boost_left[picked] = self.boost_steps
-            delivered = active & (cell == self.target)
+                picked_any |= picked
+                np.copyto(self.accel, -1, where=picked)
+                np.copyto(self.boost_left, self.boost_steps, where=picked)
+            delivered = active & (self.cell == self.target)
             if delivered.any():
-                reward[delivered, DELIVERY] = 1.0
+                delivered_any |= delivered
                 self._spawn(np.flatnonzero(delivered))
-                active = active & ~delivered  # the UAV lands to drop the package
+                active &= ~delivered  # the UAV lands to drop the package
 
         on_station = self.cell == self.station_cell
         charged = moving & on_station
-        self.battery[charged] = self.battery_capacity
-        reward[charged & ~started_on_station, CHARGING] = 1.0
+        np.copyto(self.battery, self.battery_capacity, where=charged)
+        arrived = charged & ~started_on_station
         terminated = moving & ~on_station & (self.battery <= 0)
         self.crashed |= terminated
         truncated = moving & ~terminated & (self.t >= self.episode_length)
+        reward = np.stack([delivered_any, arrived, picked_any], axis=1).astype(np.float32)
         self.objectives = reward.copy()
 
         if resetting.any():
@@ -440,10 +447,7 @@ class DeliveryVectorEnv(VectorEnv):
         return None
 
     def _reset_envs(self, idx: np.ndarray) -> None:
-        self.cell[idx] = self.station_cell
-        self.battery[idx] = self.battery_capacity
-        self.boost_left[idx] = 0
-        self.t[idx] = 0
+        self._state[:, idx] = self._initial  # target and accelerator are drawn by _spawn
         self.crashed[idx] = False
         self.objectives[idx] = 0.0
         self._spawn(idx)
@@ -500,50 +504,48 @@ class DeliveryVectorEnv(VectorEnv):
             num_free[uav] = len(allowed)
         self._free_cells, self._num_free = free, num_free
         scale = float(max(size - 1, 1))
-        # One extra all-zero row at the end, which index -1 (no accelerator) reads.
-        coords = np.zeros((cells + 1, 2), dtype=np.float64)
-        coords[:cells, 0], coords[:cells, 1] = rows / scale, cols / scale
-        self._row_obs = coords[:, 0].astype(np.float32)
-        self._col_obs = coords[:, 1].astype(np.float32)
+        # Observation features as lookups: one float64 column per feature, each indexed by its
+        # state row plus an offset (+1 for the accelerator, whose -1 means absent and reads 0),
+        # rounded once to float32 exactly as the single env rounds its observation.
+        columns = [
+            rows / scale,
+            cols / scale,
+            rows / scale,
+            cols / scale,
+            np.concatenate([[0.0], np.ones(cells)]),
+            np.concatenate([[0.0], rows / scale]),
+            np.concatenate([[0.0], cols / scale]),
+            np.arange(self.battery_capacity + 1) / self.battery_capacity,
+            np.arange(self.boost_steps + 1) / max(self.boost_steps, 1),
+            (self.episode_length - np.arange(self.episode_length + 1)) / self.episode_length,
+        ]
+        starts = np.cumsum([0] + [len(c) for c in columns[:-1]])
+        shift = np.array([0, 0, 0, 0, 1, 1, 1, 0, 0, 0])
+        self._obs_table = np.concatenate(columns).astype(np.float32)
+        self._obs_offsets = (starts + shift).astype(np.int64)
         # Integer (row, col) of each cell, with the same extra (0, 0) row for "absent".
         self._row_col = np.zeros((cells + 1, 2), dtype=np.int64)
         self._row_col[:cells, 0], self._row_col[:cells, 1] = rows, cols
-        self._battery_obs = (np.arange(self.battery_capacity + 1) / self.battery_capacity).astype(np.float32)
-        self._boost_obs = (np.arange(self.boost_steps + 1) / max(self.boost_steps, 1)).astype(np.float32)
-        steps_left = self.episode_length - np.arange(self.episode_length + 1)
-        self._time_obs = (steps_left / self.episode_length).astype(np.float32)
 
     def _observations(self) -> np.ndarray:
-        # Filled feature-major (each row contiguous), then transposed once into (N, 10).
-        obs = np.empty((OBS_DIM, self.num_envs), dtype=np.float32)
-        np.take(self._row_obs, self.cell, out=obs[0])
-        np.take(self._col_obs, self.cell, out=obs[1])
-        np.take(self._row_obs, self.target, out=obs[2])
-        np.take(self._col_obs, self.target, out=obs[3])
-        np.greater_equal(self.accel, 0, out=obs[4])
-        np.take(self._row_obs, self.accel, out=obs[5])
-        np.take(self._col_obs, self.accel, out=obs[6])
-        np.take(self._battery_obs, self.battery, out=obs[7])
-        np.take(self._boost_obs, self.boost_left, out=obs[8])
-        np.take(self._time_obs, self.t, out=obs[9])
-        return np.ascontiguousarray(obs.T)
+        # Feature j of env i is _obs_table[state[_OBS_ROWS[j], i] + _obs_offsets[j]]: one gather.
+        index = np.add(self._state[_OBS_ROWS].T, self._obs_offsets, order="C")  # (N, 10), row-major
+        return self._obs_table[index]
 
     def _info(self) -> dict[str, Any]:
+        state = self._state.copy()  # one fresh copy; the entries below are views into it
+        cells = self._row_col[state[:3]]  # (3, N, 2): uav, target, accelerator (absent: (0, 0))
         return {
-            "uav": self._cells(self.cell),
-            "target": self._cells(self.target),
-            "accel": self._cells(self.accel),
-            "_accel": self.accel >= 0,
-            "battery": self.battery.copy(),
-            "boost_left": self.boost_left.copy(),
-            "t": self.t.copy(),
+            "uav": cells[0],
+            "target": cells[1],
+            "accel": cells[2],
+            "_accel": state[2] >= 0,
+            "battery": state[3],
+            "boost_left": state[4],
+            "t": state[5],
             "objectives": self.objectives.copy(),
             "crashed": self.crashed.copy(),
         }
-
-    def _cells(self, flat: np.ndarray) -> np.ndarray:
-        """(N, 2) integer (row, col) of flat cells; -1 (absent) reads as (0, 0)."""
-        return self._row_col[flat]
 
 
 class _EnvView:
