@@ -127,12 +127,12 @@ def train_command(
 @contextmanager
 def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
     columns = (
-        TextColumn("[bold]train"),
-        BarColumn(),
-        TextColumn("{task.completed:>9,.0f}/{task.total:,.0f} steps"),
-        TextColumn("{task.fields[rate]:>7,.0f} steps/s"),
+        BarColumn(bar_width=16),
+        TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
+        TextColumn("{task.fields[rate]:,.0f}/s"),
         TextColumn("deliveries {task.fields[deliveries]}"),
         TimeElapsedColumn(),
+        TextColumn("ETA"),
         TimeRemainingColumn(),
     )
     with Progress(*columns, console=console, transient=False) as bar:

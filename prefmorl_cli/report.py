@@ -23,14 +23,14 @@ def run_facts(run: Run) -> dict:
     config = run.config
     summary = run.manifest.get("summary") or {}
     return {
+        **_config_fields(config),
         "run_id": run.run_id,
         "method": config.method,
-        "objectives": len(config.objective_indices),
+        "objectives": len(config.objective_indices),  # what the learner sees: dqn has 1
         "gamma": config.dqn.gamma,
         "seed": config.seed,
         "steps": config.total_steps,
         "deliveries": summary.get("deliveries", math.nan),
-        **_config_fields(config),
     }
 
 
@@ -73,25 +73,54 @@ def compare_runs(
     return compare_table(facts, group_by=list(group_by), baseline="dqn", seed=seed)
 
 
+def readable(frame: pd.DataFrame) -> pd.DataFrame:
+    """The compare table with each estimate and its interval in one cell: `5.31 [5.16, 5.47]`."""
+    out = frame.drop(columns=[c for c in frame.columns if c.endswith(("_low", "_high"))])
+    for name, low, high in _estimates(frame):
+        out[name] = [
+            _interval(v, lo, hi) for v, lo, hi in zip(frame[name], frame[low], frame[high], strict=True)
+        ]
+    return out
+
+
+def _estimates(frame: pd.DataFrame) -> list[tuple[str, str, str]]:
+    diff = next(c for c in frame.columns if c.startswith("diff_vs_"))
+    return [
+        ("mean", "mean_low", "mean_high"),
+        ("iqm", "iqm_low", "iqm_high"),
+        (diff, "diff_low", "diff_high"),
+    ]
+
+
+def _interval(value: float, low: float, high: float) -> str:
+    if math.isnan(value):
+        return "-"
+    if math.isnan(low):
+        return f"{value:.2f}"
+    return f"{value:.2f} [{low:.2f}, {high:.2f}]"
+
+
 def render_table(frame: pd.DataFrame) -> Table:
-    table = Table(title="final greedy-evaluation deliveries per episode (95% bootstrap intervals)")
-    for column in frame.columns:
+    table = Table(title="final greedy-evaluation deliveries per episode, 95% bootstrap intervals")
+    shown = readable(frame)
+    for column in shown.columns:
         table.add_column(str(column), justify="right")
-    for row in frame.itertuples(index=False):
+    for row in shown.itertuples(index=False):
         table.add_row(*[_cell(v) for v in row])
     return table
 
 
 def to_markdown(frame: pd.DataFrame) -> str:
-    header = "| " + " | ".join(str(c) for c in frame.columns) + " |"
-    rule = "|" + "|".join("---" for _ in frame.columns) + "|"
-    rows = ["| " + " | ".join(_cell(v) for v in row) + " |" for row in frame.itertuples(index=False)]
+    shown = readable(frame)
+    header = "| " + " | ".join(str(c) for c in shown.columns) + " |"
+    rule = "|" + "|".join("---" for _ in shown.columns) + "|"
+    rows = ["| " + " | ".join(_cell(v) for v in row) + " |" for row in shown.itertuples(index=False)]
     return "\n".join([header, rule, *rows])
 
 
 def _cell(value: object) -> str:
     if isinstance(value, float | np.floating):
-        return "-" if math.isnan(value) else f"{value:.2f}"
+        return "-" if math.isnan(value) else f"{value:g}"
     return str(value)
 
 
