@@ -613,8 +613,10 @@ class RunRow:
 def list_runs(runs_dir: Path) -> list[RunRow]:
     """A row for every run folder in `runs_dir` (dot-prefixed folders skipped), sorted by run id.
 
-    A folder that cannot be read is listed as "corrupt" with the reason, so one bad run never hides
-    the others. A missing `runs_dir` gives [].
+    A run whose manifest cannot be read is listed as "corrupt" with the reason, so one bad run never
+    hides the others. Folders without a manifest are not runs (`figures/`, a folder of runs) and are
+    left out: `create_run` renames a run folder into place only once its manifest is written.
+    A missing `runs_dir` gives [].
     """
     runs_dir = Path(runs_dir)
     if not runs_dir.exists():
@@ -622,7 +624,11 @@ def list_runs(runs_dir: Path) -> list[RunRow]:
     if not runs_dir.is_dir():
         raise StoreError(f"{runs_dir} is not a directory")
     try:
-        folders = [p for p in runs_dir.iterdir() if p.is_dir() and not p.name.startswith(".")]
+        folders = [
+            p
+            for p in runs_dir.iterdir()
+            if p.is_dir() and not p.name.startswith(".") and (p / MANIFEST).exists()
+        ]
     except OSError as exc:
         raise StoreError(f"cannot list {runs_dir}: {_one_line(exc)}") from None
     return sorted((_row(folder) for folder in folders), key=lambda row: row.run_id)

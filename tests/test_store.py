@@ -441,22 +441,21 @@ def test_mark_finished_stores_the_summary_as_plain_json(run):
 # -- listing and resolving -------------------------------------------------------------------------
 
 
-def test_list_runs_shows_a_corrupt_run_while_listing_the_good_ones(tmp_path):
+def test_list_runs_shows_a_corrupt_run_while_listing_the_good_ones_and_skips_non_runs(tmp_path):
     runs_dir = tmp_path / "runs"
     good = create_run(runs_dir, CONFIG, run_id="b-good")
     good.mark_finished({"deliveries": 3.0})
     create_run(runs_dir, TrainConfig(method="dqn"), run_id="d-running")
     (runs_dir / "a-broken").mkdir()
     (runs_dir / "a-broken" / "manifest.json").write_text("{truncated")
-    (runs_dir / "c-empty").mkdir()
+    (runs_dir / "c-empty").mkdir()  # no manifest: not a run (a figures folder, say)
     (runs_dir / ".d-running.tmp-1").mkdir()
     (runs_dir / "README.md").write_text("not a run")
 
     rows = list_runs(runs_dir)
-    assert [row.run_id for row in rows] == ["a-broken", "b-good", "c-empty", "d-running"]
-    broken, finished, empty, running = rows
+    assert [row.run_id for row in rows] == ["a-broken", "b-good", "d-running"]
+    broken, finished, running = rows
     assert broken.status == "corrupt" and "manifest.json is not valid JSON" in broken.error
-    assert empty.status == "corrupt" and "no manifest.json" in empty.error
     assert (finished.status, finished.method, finished.objectives) == ("finished", "pmorl", 2)
     assert finished.gamma == 0.95
     assert (finished.seed, finished.steps, finished.final_deliveries) == (7, 1_234, 3.0)
