@@ -154,34 +154,48 @@ def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
 
 @app.command("eval")
 def eval_command(
-    run: Path = typer.Argument(..., help="Run folder (or run id under --runs-dir)."),
+    run: Path = typer.Argument(
+        None, help="Run folder (or run id under --runs-dir); optional with --planner."
+    ),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
     episodes: int = typer.Option(100, min=1, help="Evaluation episodes."),
     seed: int = typer.Option(None, help="First episode seed (default: the run's evaluation seed)."),
     render: str = typer.Option("", help="'ansi': play one episode in the terminal."),
     gif: Path = typer.Option(None, help="Write an animation of one episode to this GIF file."),
+    planner: bool = typer.Option(
+        False, "--planner", help="Evaluate the scripted planner instead of an agent."
+    ),
 ) -> None:
-    """Evaluate a stored agent greedily on fixed seeded episodes."""
-    from prefmorl_cli.evaluate import evaluate
-    from prefmorl_cli.runner import load_agent
+    """Evaluate a stored agent (or the scripted planner) greedily on fixed seeded episodes."""
+    from prefmorl_cli.evaluate import evaluate_episodes, summarise
     from prefmorl_cli.store import resolve_runs
 
     _set_threads()
     with clear_errors():
         if render not in ("", "ansi"):
             raise ValueError(f"--render must be 'ansi', got {render!r}")
-        (stored,) = resolve_runs(runs_dir, [str(run)])
-        config = stored.config
-        agent, _ = load_agent(stored)
+        if run is None and not planner:
+            raise ValueError("name a RUN to evaluate, or pass --planner")
+        config = resolve_runs(runs_dir, [str(run)])[0].config if run is not None else TrainConfig()
         first_seed = config.eval_seed if seed is None else seed
-        summary = evaluate(agent.greedy, config.env, episodes, first_seed)
+        if planner:
+            from prefmorl_cli.planner import Planner, evaluate_planner
+
+            name, policy = "planner", None
+            summary = summarise(evaluate_planner(config.env, episodes, first_seed))
+            player = Planner(config.env)
+        else:
+            from prefmorl_cli.runner import load_agent
+
+            (stored,) = resolve_runs(runs_dir, [str(run)])
+            agent, _ = load_agent(stored)
+            name, policy, player = stored.run_id, agent.greedy, None
+            summary = summarise(evaluate_episodes(policy, config.env, episodes, first_seed))
         if render == "ansi" or gif is not None:
             from prefmorl_cli.replay import play_episode
 
-            play_episode(
-                agent.greedy, config.env, first_seed, ansi=render == "ansi", gif=gif, console=console
-            )
-    table = Table(title=f"{stored.run_id}: greedy evaluation, {episodes} episodes from seed {first_seed}")
+            play_episode(policy, config.env, first_seed, render == "ansi", gif, console, planner=player)
+    table = Table(title=f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}")
     for column in ("deliveries", "charges", "pickups", "crash rate", "length"):
         table.add_column(column, justify="right")
     table.add_row(
@@ -227,17 +241,17 @@ def compare_command(
     group_by: str = typer.Option("method,objectives,gamma", help="Comma-separated grouping keys."),
     fmt: str = typer.Option("table", "--format", help="table, csv or markdown."),
     seed: int = typer.Option(0, help="Seed of the bootstrap resampling."),
+    planner: bool = typer.Option(True, "--planner/--no-planner", help="Add the mean as % of the planner's."),
 ) -> None:
-    """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, and the
-    difference to the dqn baseline with its interval."""
+    """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, the
+    difference to the dqn baseline with its interval, and the mean as % of the scripted planner's."""
     from prefmorl_cli.report import compare_runs, render_table, to_markdown
 
     with clear_errors():
         if fmt not in ("table", "csv", "markdown"):
             raise ValueError(f"--format must be table, csv or markdown, got {fmt!r}")
-        frame = compare_runs(
-            runs_dir, runs or [], [k.strip() for k in group_by.split(",") if k.strip()], seed
-        )
+        keys = [k.strip() for k in group_by.split(",") if k.strip()]
+        frame = compare_runs(runs_dir, runs or [], keys, seed, planner)
     if fmt == "table":
         console.print(render_table(frame))
     elif fmt == "csv":

@@ -38,19 +38,29 @@ def make_env(config: EnvConfig, num_envs: int, **kwargs) -> DeliveryVectorEnv:
 def evaluate_episodes(
     policy: Policy, env_config: EnvConfig, episodes: int = 100, seed: int = 1_000_000
 ) -> pd.DataFrame:
-    """One row per episode (seeds `seed`, `seed + 1`, ...): deliveries, charges, pickups, crashed, length.
+    """One row per episode (seeds `seed`, `seed + 1`, ...): deliveries, charges, pickups, crashed, length."""
+    return play_episodes(lambda obs, info, running: policy(obs), env_config, episodes, seed)
 
-    All episodes run side by side in one batched env; an env's steps after its episode ended are
-    not counted.
+
+def play_episodes(
+    act: Callable[[np.ndarray, dict, np.ndarray], np.ndarray],
+    env_config: EnvConfig,
+    episodes: int,
+    seed: int,
+) -> pd.DataFrame:
+    """Run one episode per seed side by side in one batched env; `act(obs, info, running)` picks actions.
+
+    An env's steps after its episode ended are not counted, so every player is scored on exactly
+    the same episodes.
     """
     venv = make_env(env_config, episodes)
-    obs, _ = venv.reset(seed=[seed + i for i in range(episodes)])
+    obs, info = venv.reset(seed=[seed + i for i in range(episodes)])
     totals = np.zeros((episodes, 3))
     running = np.ones(episodes, dtype=bool)
     crashed = np.zeros(episodes, dtype=bool)
     length = np.zeros(episodes, dtype=np.int64)
     while running.any():
-        obs, reward, terminated, truncated, _ = venv.step(policy(obs))
+        obs, reward, terminated, truncated, info = venv.step(act(obs, info, running))
         totals[running] += reward[running]
         length += running
         crashed |= running & terminated

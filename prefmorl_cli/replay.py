@@ -14,28 +14,31 @@ from rich.console import Console
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
 from prefmorl_cli.evaluate import Policy
+from prefmorl_cli.planner import Planner
 
 
 def play_episode(
-    policy: Policy,
+    policy: Policy | None,
     env_config: EnvConfig,
     seed: int,
     ansi: bool = False,
     gif: Path | None = None,
     console: Console | None = None,
+    planner: Planner | None = None,
     delay: float = 0.0,
 ) -> float:
-    """Play one greedy episode; print its frames and/or write them as a GIF. Returns the deliveries."""
+    """Play one episode with a greedy `policy` (or a `planner` reading the raw state); print its
+    frames and/or write them as a GIF. Returns the deliveries."""
     env = EfficientDelivery(render_mode="rgb_array", **asdict(env_config))
-    obs, _ = env.reset(seed=seed)
+    obs, info = env.reset(seed=seed)
     frames = [env.render()]
     deliveries, done = 0.0, False
     while not done:
         if ansi and console is not None:
             console.print(_ansi(env), highlight=False)
             time.sleep(delay)
-        action = int(policy(obs[None, :])[0])
-        obs, reward, terminated, truncated, _ = env.step(action)
+        action = planner.act(info) if planner is not None else int(policy(obs[None, :])[0])
+        obs, reward, terminated, truncated, info = env.step(action)
         deliveries += float(reward[0])
         done = terminated or truncated
         frames.append(env.render())

@@ -5,13 +5,14 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Sequence
+from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from rich.table import Table
 
-from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig
+from prefmorl_cli.config import OBJECTIVE_NAMES, EnvConfig, TrainConfig
 from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs
 
 FIGURES = ("fig3a", "fig3b", "weights")
@@ -57,8 +58,9 @@ def select_runs(runs_dir: Path, names: Sequence[str]) -> list[Run]:
 
 
 def compare_runs(
-    runs_dir: Path, names: Sequence[str], group_by: Sequence[str], seed: int = 0
+    runs_dir: Path, names: Sequence[str], group_by: Sequence[str], seed: int = 0, planner: bool = True
 ) -> pd.DataFrame:
+    """The compare table of the runs; with `planner`, the mean as % of the scripted planner's."""
     from prefmorl_cli.stats import compare_table
 
     runs = select_runs(runs_dir, names)
@@ -70,7 +72,26 @@ def compare_runs(
         raise ValueError(
             f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
         )
-    return compare_table(facts, group_by=list(group_by), baseline="dqn", seed=seed)
+    table = compare_table(facts, group_by=list(group_by), baseline="dqn", seed=seed)
+    if planner:
+        reference = {run.run_id: planner_reference(run.config) for run in runs}
+        facts["planner"] = facts["run_id"].map(reference)
+        means = facts.groupby(list(group_by))["planner"].mean().rename("planner_mean").reset_index()
+        table = table.merge(means, on=list(group_by), how="left")
+        table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
+    return table
+
+
+@lru_cache(maxsize=16)
+def _planner_mean(env: EnvConfig, episodes: int, seed: int) -> float:
+    from prefmorl_cli.planner import evaluate_planner
+
+    return float(evaluate_planner(env, episodes, seed)["deliveries"].mean())
+
+
+def planner_reference(config: TrainConfig) -> float:
+    """The scripted planner's mean deliveries on the run's own evaluation episodes."""
+    return _planner_mean(config.env, config.eval_episodes, config.eval_seed)
 
 
 def readable(frame: pd.DataFrame) -> pd.DataFrame:
@@ -80,6 +101,8 @@ def readable(frame: pd.DataFrame) -> pd.DataFrame:
         out[name] = [
             _interval(v, lo, hi) for v, lo, hi in zip(frame[name], frame[low], frame[high], strict=True)
         ]
+    if "pct_of_planner" in out:
+        out["% of planner"] = [f"{v:.0f}%" for v in out.pop("pct_of_planner")]
     return out
 
 
@@ -169,7 +192,8 @@ def make_figure(name: str, runs_dir: Path, out: Path | None, run_name: str | Non
             data = data[np.isclose(data["gamma"], PAPER_GAMMA)]
             if data.empty:
                 raise StoreError(f"fig3a needs finished runs at gamma {PAPER_GAMMA} in {runs_dir}")
-            figure = plots.fig3a(data)
+            reference = next(r for r in runs if math.isclose(r.config.dqn.gamma, PAPER_GAMMA))
+            figure = plots.fig3a(data, planner=planner_reference(reference.config))
         else:
             data = data[(data["method"] == "dqn") | ((data["method"] == "pmorl") & (data["objectives"] == 3))]
             if data.empty:

@@ -173,6 +173,7 @@ def test_runs_lists_every_run_and_compare_and_plot_read_them(tmp_path):
     assert csv.exit_code == 0, csv.output
     lines = csv.output.strip().splitlines()
     assert lines[0].startswith("method,objectives,gamma,seeds") and len(lines) == 3
+    assert lines[0].endswith(",pct_of_planner")
     markdown = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--format", "markdown"])
     assert markdown.exit_code == 0 and markdown.output.startswith("| method")
     for figure in ("fig3a", "fig3b", "weights"):
@@ -220,3 +221,11 @@ def test_compare_refuses_a_named_run_that_did_not_finish(tmp_path, monkeypatch):
     train_tiny(tmp_path, "--method", "dqn", "--name", "broken")
     result = runner.invoke(app, ["compare", "broken", "--runs-dir", str(tmp_path)])
     assert result.exit_code == 1 and "not finished" in result.output
+
+
+def test_eval_planner_needs_no_run_and_plays_the_same_seeded_episodes(tmp_path):
+    result = runner.invoke(app, ["eval", "--planner", "--episodes", "10", "--seed", "5"])
+    assert result.exit_code == 0, result.output
+    assert "planner" in result.output and "10 episodes from seed 5" in result.output
+    nothing = runner.invoke(app, ["eval", "--runs-dir", str(tmp_path)])
+    assert nothing.exit_code == 1 and "--planner" in nothing.output
