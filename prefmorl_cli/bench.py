@@ -47,18 +47,34 @@ def _time_vector(num_envs: int, steps: int, seed: int) -> float:
     return time.perf_counter() - start
 
 
-def bench_env(steps: int = 200_000, seed: int = 0) -> list[EnvBenchResult]:
-    """Random-action env steps per second: the single env (made and unwrapped) and the batched env."""
+def bench_env(steps: int = 200_000, seed: int = 0, repeats: int = 3) -> list[EnvBenchResult]:
+    """Random-action env steps per second: the single env (made and unwrapped) and the batched env.
+
+    Each figure is the best of `repeats` timings, as `timeit` reports, so that another process
+    briefly taking the core does not count against the env.
+    """
+
+    def best(time_once) -> float:
+        return min(time_once() for _ in range(repeats))
+
     results = [
         EnvBenchResult(
-            "gymnasium.make (default wrappers)", 1, steps, _time_single(gym.make(ENV_ID), steps, seed)
+            "gymnasium.make (default wrappers)",
+            1,
+            steps,
+            best(lambda: _time_single(gym.make(ENV_ID), steps, seed)),
         ),
         EnvBenchResult(
-            "EfficientDelivery (unwrapped)", 1, steps, _time_single(EfficientDelivery(), steps, seed)
+            "EfficientDelivery (unwrapped)",
+            1,
+            steps,
+            best(lambda: _time_single(EfficientDelivery(), steps, seed)),
         ),
     ]
     for n in (1, 64, 1024):
-        vector_steps = steps if n > 1 else steps // 4
+        vector_steps = steps if n > 1 else steps // 10  # N = 1 is all overhead: a tenth says as much
         total = max(vector_steps // n, 1) * n
-        results.append(EnvBenchResult("DeliveryVectorEnv", n, total, _time_vector(n, total, seed)))
+        results.append(
+            EnvBenchResult("DeliveryVectorEnv", n, total, best(lambda n=n, t=total: _time_vector(n, t, seed)))
+        )
     return results

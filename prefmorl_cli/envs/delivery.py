@@ -28,7 +28,7 @@ DELIVERY, CHARGING, ACCELERATION = 0, 1, 2
 SPAWN_BLOCK = 32
 #: The state row (cell, target, accel, battery, boost_left, t) that each observation feature reads.
 _OBS_ROWS = np.array([0, 0, 1, 1, 2, 2, 2, 3, 4, 5])
-_SCALAR_SPAWNS = 8  # below this many envs at once, spawn one by one
+_SCALAR_SPAWNS = 3  # up to this many envs at once, spawn one by one
 
 
 def draw_spawn(u_target: float, u_accel: float, size: int, station: int, uav: int) -> tuple[int, int]:
@@ -421,7 +421,8 @@ class DeliveryVectorEnv(VectorEnv):
         terminated = moving & ~on_station & (self.battery <= 0)
         self.crashed |= terminated
         truncated = moving & ~terminated & (self.t >= self.episode_length)
-        reward = np.stack([delivered_any, arrived, picked_any], axis=1).astype(np.float32)
+        reward = np.empty((self.num_envs, NUM_OBJECTIVES), dtype=np.float32)
+        reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered_any, arrived, picked_any
         self.objectives = reward.copy()
 
         if resetting.any():
@@ -524,17 +525,18 @@ class DeliveryVectorEnv(VectorEnv):
         self._obs_table = np.concatenate(columns).astype(np.float32)
         self._obs_offsets = (starts + shift).astype(np.int64)
         # Integer (row, col) of each cell, with the same extra (0, 0) row for "absent".
-        self._row_col = np.zeros((cells + 1, 2), dtype=np.int64)
-        self._row_col[:cells, 0], self._row_col[:cells, 1] = rows, cols
+        self._row, self._col = np.append(rows, 0), np.append(cols, 0)
 
     def _observations(self) -> np.ndarray:
         # Feature j of env i is _obs_table[state[_OBS_ROWS[j], i] + _obs_offsets[j]]: one gather.
-        index = np.add(self._state[_OBS_ROWS].T, self._obs_offsets, order="C")  # (N, 10), row-major
+        index = self._state.T[:, _OBS_ROWS]  # (N, 10), row-major
+        index += self._obs_offsets
         return self._obs_table[index]
 
     def _info(self) -> dict[str, Any]:
         state = self._state.copy()  # one fresh copy; the entries below are views into it
-        cells = self._row_col[state[:3]]  # (3, N, 2): uav, target, accelerator (absent: (0, 0))
+        # (3, N, 2): uav, target, accelerator; index -1 (absent) reads the tables' last entry, (0, 0).
+        cells = np.stack([self._row.take(state[:3]), self._col.take(state[:3])], axis=-1)
         return {
             "uav": cells[0],
             "target": cells[1],
