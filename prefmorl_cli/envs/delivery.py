@@ -459,10 +459,11 @@ class DeliveryVectorEnv(VectorEnv):
         self._next_uniform[idx] = 0
 
     def _spawn(self, idx: np.ndarray) -> None:
-        exhausted = idx[self._next_uniform[idx] + 2 > SPAWN_BLOCK]
-        if exhausted.size:
-            self._refill_uniforms(exhausted)
         pos = self._next_uniform[idx]
+        exhausted = pos > SPAWN_BLOCK - 2
+        if exhausted.any():
+            self._refill_uniforms(idx[exhausted])
+            pos = self._next_uniform[idx]
         self._next_uniform[idx] = pos + 2
         if idx.size <= _SCALAR_SPAWNS:  # a few deliveries: plain Python beats a dozen array calls
             for i, p in zip(idx.tolist(), pos.tolist(), strict=True):
@@ -473,13 +474,14 @@ class DeliveryVectorEnv(VectorEnv):
             return
         # draw_spawn for many envs at once, through the table of k-th free cells (see _build_tables).
         uav = self.cell[idx]
-        row = self._free_cells[uav]
-        k = (self._uniforms[idx, pos] * self._num_free[uav]).astype(np.int64)
-        target = row[np.arange(idx.size), k]
-        k = (self._uniforms[idx, pos + 1] * (self._num_free[uav] - 1)).astype(np.int64)
-        accel = row[np.arange(idx.size), k]
+        free = self._num_free[uav]
+        row = uav * (self.size * self.size)  # start of row `uav` of the flat table
+        u = self._uniforms.reshape(-1)[(idx * SPAWN_BLOCK + pos)[:, None] + [0, 1]]  # (M, 2)
+        target = self._free_cells[row + (u[:, 0] * free).astype(np.int64)]
+        k = row + (u[:, 1] * (free - 1)).astype(np.int64)
         # Skipping the delivery cell too: the k-th free cell at or past it is the (k + 1)-th.
-        accel = np.where(accel >= target, row[np.arange(idx.size), k + 1], accel)
+        accel = self._free_cells[k]
+        accel = np.where(accel >= target, self._free_cells[k + 1], accel)
         self.target[idx], self.accel[idx] = target, accel
 
     def _build_tables(self) -> None:
@@ -503,7 +505,7 @@ class DeliveryVectorEnv(VectorEnv):
             allowed = [c for c in range(cells) if c != self.station_cell and c != uav]
             free[uav, : len(allowed)] = allowed
             num_free[uav] = len(allowed)
-        self._free_cells, self._num_free = free, num_free
+        self._free_cells, self._num_free = free.reshape(-1), num_free
         scale = float(max(size - 1, 1))
         # Observation features as lookups: one float64 column per feature, each indexed by its
         # state row plus an offset (+1 for the accelerator, whose -1 means absent and reads 0),
@@ -525,7 +527,7 @@ class DeliveryVectorEnv(VectorEnv):
         self._obs_table = np.concatenate(columns).astype(np.float32)
         self._obs_offsets = (starts + shift).astype(np.int64)
         # Integer (row, col) of each cell, with the same extra (0, 0) row for "absent".
-        self._row, self._col = np.append(rows, 0), np.append(cols, 0)
+        self._row_col = np.stack([np.append(rows, 0), np.append(cols, 0)], axis=1)
 
     def _observations(self) -> np.ndarray:
         # Feature j of env i is _obs_table[state[_OBS_ROWS[j], i] + _obs_offsets[j]]: one gather.
@@ -536,7 +538,7 @@ class DeliveryVectorEnv(VectorEnv):
     def _info(self) -> dict[str, Any]:
         state = self._state.copy()  # one fresh copy; the entries below are views into it
         # (3, N, 2): uav, target, accelerator; index -1 (absent) reads the tables' last entry, (0, 0).
-        cells = np.stack([self._row.take(state[:3]), self._col.take(state[:3])], axis=-1)
+        cells = self._row_col.take(state[:3], axis=0)
         return {
             "uav": cells[0],
             "target": cells[1],
