@@ -97,10 +97,3 @@ def load_agent(run: Run) -> tuple[DQN, WeightLearner | None]:
 def read_evals(run: Run) -> pd.DataFrame:
     """The run's evaluation curve, one column per metric."""
     return to_wide(run.read_table("evals"), ["env_step"])
-
-
-def final_deliveries(run: Run) -> float:
-    summary = run.manifest.get("summary") or {}
-    if "deliveries" not in summary:
-        raise StoreError(f"{run.path}: run has no final evaluation (status {run.status})")
-    return float(summary["deliveries"])

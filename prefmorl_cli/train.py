@@ -14,7 +14,7 @@ from prefmorl_cli.buffer import ReplayBuffer
 from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, validate
 from prefmorl_cli.dqn import DQN, linear_epsilon
 from prefmorl_cli.envs.delivery import OBS_DIM
-from prefmorl_cli.evaluate import EvalSummary, evaluate, make_env
+from prefmorl_cli.evaluate import evaluate, make_env
 from prefmorl_cli.trajectories import Trajectory, TrajectoryBuffer
 from prefmorl_cli.weights import WeightLearner
 
@@ -209,8 +209,3 @@ class EpisodeRecorder:
             self.totals[i] = 0.0
             self.length[i] = 0
         return finished
-
-
-def final_summary(result: TrainResult) -> EvalSummary:
-    last = {k: v for k, v in result.final_eval.items() if k != "env_step"}
-    return EvalSummary(**last)
