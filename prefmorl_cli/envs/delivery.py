@@ -410,8 +410,9 @@ class DeliveryVectorEnv(VectorEnv):
                 np.copyto(self.boost_left, self.boost_steps, where=picked)
             delivered = active & (self.cell == self.target)
             if delivered.any():
+                # Its new delivery location and accelerator are drawn below, with the resets: the
+                # move has ended, so nothing else in this step reads them.
                 delivered_any |= delivered
-                self._spawn(np.flatnonzero(delivered))
                 active &= ~delivered  # the UAV lands to drop the package
 
         on_station = self.cell == self.station_cell
@@ -426,7 +427,10 @@ class DeliveryVectorEnv(VectorEnv):
         self.objectives = reward.copy()
 
         if resetting.any():
-            self._reset_envs(np.flatnonzero(resetting))
+            self._restart(np.flatnonzero(resetting))
+        spawning = delivered_any | resetting
+        if spawning.any():
+            self._spawn(np.flatnonzero(spawning))  # one call for every env that needs new spawns
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
             final_obs, final_info = self._observations(), self._info()
@@ -448,10 +452,14 @@ class DeliveryVectorEnv(VectorEnv):
         return None
 
     def _reset_envs(self, idx: np.ndarray) -> None:
-        self._state[:, idx] = self._initial  # target and accelerator are drawn by _spawn
+        self._restart(idx)
+        self._spawn(idx)
+
+    def _restart(self, idx: np.ndarray) -> None:
+        """The start state of an episode, but for the delivery location and accelerator (`_spawn`)."""
+        self._state[:, idx] = self._initial
         self.crashed[idx] = False
         self.objectives[idx] = 0.0
-        self._spawn(idx)
 
     def _refill_uniforms(self, idx: np.ndarray) -> None:
         for i in idx.tolist():
@@ -476,9 +484,10 @@ class DeliveryVectorEnv(VectorEnv):
         uav = self.cell[idx]
         free = self._num_free[uav]
         row = uav * (self.size * self.size)  # start of row `uav` of the flat table
-        u = self._uniforms.reshape(-1)[(idx * SPAWN_BLOCK + pos)[:, None] + [0, 1]]  # (M, 2)
-        target = self._free_cells[row + (u[:, 0] * free).astype(np.int64)]
-        k = row + (u[:, 1] * (free - 1)).astype(np.int64)
+        first = idx * SPAWN_BLOCK + pos  # flat index of each env's next uniform
+        uniforms = self._uniforms.reshape(-1)
+        target = self._free_cells[row + (uniforms[first] * free).astype(np.int64)]
+        k = row + (uniforms[first + 1] * (free - 1)).astype(np.int64)
         # Skipping the delivery cell too: the k-th free cell at or past it is the (k + 1)-th.
         accel = self._free_cells[k]
         accel = np.where(accel >= target, self._free_cells[k + 1], accel)
