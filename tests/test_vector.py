@@ -97,7 +97,7 @@ def test_vector_env_is_a_gymnasium_vector_env_with_batched_spaces():
     venv = DeliveryVectorEnv(5)
     assert isinstance(venv, VectorEnv)
     obs, info = venv.reset(seed=0)
-    assert obs.shape == (5, 10) and obs.dtype == np.float32
+    assert obs.shape == (5, 10) and obs.dtype == np.float32 and obs.flags["C_CONTIGUOUS"]
     assert venv.single_observation_space.contains(obs[0]) and venv.observation_space.contains(obs)
     assert venv.action_space.shape == (5,) and venv.single_action_space.n == 4
     _, reward, terminated, truncated, info = venv.step(venv.action_space.sample())

@@ -382,7 +382,7 @@ class DeliveryVectorEnv(VectorEnv):
         # Whole-array operations only (no boolean-mask assignments, which cost several array
         # calls each): at N = 1024 the per-call overhead of NumPy, not the arithmetic, sets the pace.
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
-        if (actions >> 2).any():  # catches negatives and values above 3 in one pass
+        if actions.view(np.uint64).max() > 3:  # negatives wrap to huge values: one pass catches both
             raise ValueError("actions must be 0, 1, 2 or 3")
         resetting = self._needs_reset  # NEXT_STEP: these reset now instead of moving
         moving = ~resetting
@@ -426,8 +426,9 @@ class DeliveryVectorEnv(VectorEnv):
         reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered_any, arrived, picked_any
         self.objectives = reward.copy()
 
-        if resetting.any():
-            self._restart(np.flatnonzero(resetting))
+        if resetting.any():  # their reward, terminated and truncated are already all zero
+            np.copyto(self._state, self._initial, where=resetting)
+            np.copyto(self.crashed, False, where=resetting)
         spawning = delivered_any | resetting
         if spawning.any():
             self._spawn(np.flatnonzero(spawning))  # one call for every env that needs new spawns
@@ -534,15 +535,15 @@ class DeliveryVectorEnv(VectorEnv):
         starts = np.cumsum([0] + [len(c) for c in columns[:-1]])
         shift = np.array([0, 0, 0, 0, 1, 1, 1, 0, 0, 0])
         self._obs_table = np.concatenate(columns).astype(np.float32)
-        self._obs_offsets = (starts + shift).astype(np.int64)
+        self._obs_offsets = (starts + shift).astype(np.int64)[:, None]
         # Integer (row, col) of each cell, with the same extra (0, 0) row for "absent".
         self._row_col = np.stack([np.append(rows, 0), np.append(cols, 0)], axis=1)
 
     def _observations(self) -> np.ndarray:
         # Feature j of env i is _obs_table[state[_OBS_ROWS[j], i] + _obs_offsets[j]]: one gather.
-        index = self._state.T[:, _OBS_ROWS]  # (N, 10), row-major
+        index = self._state.take(_OBS_ROWS, axis=0)  # (10, N)
         index += self._obs_offsets
-        return self._obs_table[index]
+        return np.ascontiguousarray(self._obs_table.take(index).T)
 
     def _info(self) -> dict[str, Any]:
         state = self._state.copy()  # one fresh copy; the entries below are views into it
