@@ -384,7 +384,12 @@ class DeliveryVectorEnv(VectorEnv):
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if actions.view(np.uint64).max() > 3:  # negatives wrap to huge values: one pass catches both
             raise ValueError("actions must be 0, 1, 2 or 3")
-        resetting = self._needs_reset  # NEXT_STEP: these reset now instead of moving
+        resetting = self._needs_reset  # NEXT_STEP: these start their new episode instead of moving
+        if resetting.any():
+            # Restarted first, they sit full on the station at t = 0 through the rest of the step,
+            # so no check below can fire for them; their spawns are drawn with the deliveries'.
+            np.copyto(self._state, self._initial, where=resetting)
+            np.copyto(self.crashed, False, where=resetting)
         moving = ~resetting
 
         started_on_station = self.cell == self.station_cell
@@ -416,19 +421,15 @@ class DeliveryVectorEnv(VectorEnv):
                 active &= ~delivered  # the UAV lands to drop the package
 
         on_station = self.cell == self.station_cell
-        charged = moving & on_station
-        np.copyto(self.battery, self.battery_capacity, where=charged)
-        arrived = charged & ~started_on_station
-        terminated = moving & ~on_station & (self.battery <= 0)
+        np.copyto(self.battery, self.battery_capacity, where=on_station)
+        arrived = on_station & ~started_on_station
+        terminated = ~on_station & (self.battery <= 0)
         self.crashed |= terminated
-        truncated = moving & ~terminated & (self.t >= self.episode_length)
+        truncated = ~terminated & (self.t >= self.episode_length)
         reward = np.empty((self.num_envs, NUM_OBJECTIVES), dtype=np.float32)
         reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered_any, arrived, picked_any
         self.objectives = reward.copy()
 
-        if resetting.any():  # their reward, terminated and truncated are already all zero
-            np.copyto(self._state, self._initial, where=resetting)
-            np.copyto(self.crashed, False, where=resetting)
         spawning = delivered_any | resetting
         if spawning.any():
             self._spawn(np.flatnonzero(spawning))  # one call for every env that needs new spawns
