@@ -397,8 +397,7 @@ class DeliveryVectorEnv(VectorEnv):
         self.battery -= moving
         boosted = moving & (self.boost_left > 0)
         self.boost_left -= boosted
-        picked_any = np.zeros(self.num_envs, dtype=bool)
-        delivered_any = np.zeros(self.num_envs, dtype=bool)
+        picked_any = delivered_any = np.zeros(self.num_envs, dtype=bool)
         active = moving.copy()  # narrowed in place below
         for sub in range(self.boost_speed):
             if sub:  # only boosted envs move a second (third, ...) cell
@@ -410,22 +409,23 @@ class DeliveryVectorEnv(VectorEnv):
             np.copyto(self.cell, nxt, where=active)
             picked = active & (self.cell == self.accel)
             if picked.any():
-                picked_any |= picked
+                picked_any = picked_any | picked
                 np.copyto(self.accel, -1, where=picked)
                 np.copyto(self.boost_left, self.boost_steps, where=picked)
             delivered = active & (self.cell == self.target)
             if delivered.any():
                 # Its new delivery location and accelerator are drawn below, with the resets: the
                 # move has ended, so nothing else in this step reads them.
-                delivered_any |= delivered
+                delivered_any = delivered_any | delivered
                 active &= ~delivered  # the UAV lands to drop the package
 
         on_station = self.cell == self.station_cell
         np.copyto(self.battery, self.battery_capacity, where=on_station)
-        arrived = on_station & ~started_on_station
-        terminated = ~on_station & (self.battery <= 0)
+        # For booleans, a > b is a & ~b in one call.
+        arrived = np.greater(on_station, started_on_station)
+        terminated = np.greater(self.battery <= 0, on_station)
         self.crashed |= terminated
-        truncated = ~terminated & (self.t >= self.episode_length)
+        truncated = np.greater(self.t >= self.episode_length, terminated)
         reward = np.empty((self.num_envs, NUM_OBJECTIVES), dtype=np.float32)
         reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered_any, arrived, picked_any
         self.objectives = reward.copy()
@@ -491,8 +491,8 @@ class DeliveryVectorEnv(VectorEnv):
         target = self._free_cells[row + (uniforms[first] * free).astype(np.int64)]
         k = row + (uniforms[first + 1] * (free - 1)).astype(np.int64)
         # Skipping the delivery cell too: the k-th free cell at or past it is the (k + 1)-th.
+        k += self._free_cells[k] >= target
         accel = self._free_cells[k]
-        accel = np.where(accel >= target, self._free_cells[k + 1], accel)
         self.target[idx], self.accel[idx] = target, accel
 
     def _build_tables(self) -> None:
