@@ -176,7 +176,8 @@ def eval_command(
             raise ValueError(f"--render must be 'ansi', got {render!r}")
         if run is None and not planner:
             raise ValueError("name a RUN to evaluate, or pass --planner")
-        config = resolve_runs(runs_dir, [str(run)])[0].config if run is not None else TrainConfig()
+        stored = resolve_runs(runs_dir, [str(run)])[0] if run is not None else None
+        config = stored.config if stored is not None else TrainConfig()
         first_seed = config.eval_seed if seed is None else seed
         if planner:
             from prefmorl_cli.planner import Planner, evaluate_planner
@@ -187,7 +188,6 @@ def eval_command(
         else:
             from prefmorl_cli.runner import load_agent
 
-            (stored,) = resolve_runs(runs_dir, [str(run)])
             agent, _ = load_agent(stored)
             name, policy, player = stored.run_id, agent.greedy, None
             summary = summarise(evaluate_episodes(policy, config.env, episodes, first_seed))

@@ -49,7 +49,7 @@ import numpy as np
 import pandas as pd
 
 from prefmorl_cli.config import EnvConfig
-from prefmorl_cli.envs.delivery import MOVES
+from prefmorl_cli.envs.delivery import neighbour_cells
 from prefmorl_cli.evaluate import play_episodes
 
 #: Value (in deliveries) of a state that cannot avoid a crash before the episode ends.
@@ -88,11 +88,7 @@ class _Tables:
     def _build_moves(self) -> None:
         size, cells, speed = self.size, self.cells, self.speed
         rows, cols = np.divmod(np.arange(cells), size)
-        nxt = np.empty((cells, 4), dtype=np.int64)
-        for a, (dr, dc) in enumerate(MOVES):
-            r, c = rows + dr, cols + dc
-            inside = (r >= 0) & (r < size) & (c >= 0) & (c < size)
-            nxt[:, a] = np.where(inside, r * size + c, -1)
+        nxt = neighbour_cells(size)
         self.next_list = nxt.tolist()  # -1: the border blocks the move
         # Cells entered by a boosted move, in order (-1 once the border stops it), and where it ends.
         path = np.full((cells, 4, speed), -1, dtype=np.int64)
@@ -557,18 +553,6 @@ def planner_actions(
         if mask[i]:
             actions[i] = planner.act_flat(cells[i], targets[i], accels[i], battery[i], boost[i], t[i])
     return actions
-
-
-def planner_policy_from_infos(
-    env_config: EnvConfig = _DEFAULT_ENV,
-) -> Callable[[Mapping[str, Any], np.ndarray | None], np.ndarray]:
-    """A function `(info, running=None) -> actions` that plays the planner on a batched env's `info`."""
-    planner = Planner(env_config)
-
-    def policy(info: Mapping[str, Any], running: np.ndarray | None = None) -> np.ndarray:
-        return planner_actions(planner, info, running)
-
-    return policy
 
 
 def evaluate_planner(env_config: EnvConfig, episodes: int = 100, seed: int = 1_000_000) -> pd.DataFrame:

@@ -11,6 +11,7 @@ from prefmorl_cli.config import TrainConfig, validate
 from prefmorl_cli.dqn import DQN
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.store import (
+    MANIFEST,
     Run,
     StoreError,
     atomic_write,
@@ -58,7 +59,7 @@ def train_and_store(
 def finished_run(config: TrainConfig, runs_dir: Path, run_id: str | None = None) -> Run | None:
     """The stored run of this config if it finished with exactly this config, else None."""
     path = Path(runs_dir) / (run_id or run_id_for(config))
-    if not (path / "manifest.json").exists():
+    if not (path / MANIFEST).exists():
         return None
     try:
         run = open_run(path)

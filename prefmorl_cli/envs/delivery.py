@@ -31,6 +31,18 @@ _OBS_ROWS = np.array([0, 0, 1, 1, 2, 2, 2, 3, 4, 5])
 _SCALAR_SPAWNS = 3  # up to this many envs at once, spawn one by one
 
 
+def neighbour_cells(size: int) -> np.ndarray:
+    """(size * size, 4) flat cell entered by each action from each cell; -1 where the border blocks it."""
+    cells = size * size
+    rows, cols = np.divmod(np.arange(cells), size)
+    table = np.empty((cells, 4), dtype=np.int64)
+    for action, (d_row, d_col) in enumerate(MOVES):
+        r, c = rows + d_row, cols + d_col
+        inside = (r >= 0) & (r < size) & (c >= 0) & (c < size)
+        table[:, action] = np.where(inside, r * size + c, -1)
+    return table
+
+
 def draw_spawn(u_target: float, u_accel: float, size: int, station: int, uav: int) -> tuple[int, int]:
     """Flat cells of a new delivery location and accelerator from two uniforms in [0, 1).
 
@@ -503,11 +515,9 @@ class DeliveryVectorEnv(VectorEnv):
         """
         size, cells = self.size, self.size * self.size
         rows, cols = np.divmod(np.arange(cells), size)
-        next_cell = np.empty((cells, 4), dtype=np.int64)
-        for action, (d_row, d_col) in enumerate(MOVES):
-            r, c = rows + d_row, cols + d_col
-            inside = (r >= 0) & (r < size) & (c >= 0) & (c < size)
-            next_cell[:, action] = np.where(inside, r * size + c, np.arange(cells))  # blocked: stay
+        next_cell = neighbour_cells(size)
+        blocked = next_cell < 0
+        next_cell[blocked] = np.broadcast_to(np.arange(cells)[:, None], next_cell.shape)[blocked]  # stay
         self._next_cell = next_cell.reshape(-1)
         # Row u lists, in order, the cells that are neither the station nor u (padded at the end).
         free = np.full((cells, cells), -1, dtype=np.int64)
