@@ -107,21 +107,24 @@ def train_command(
         with training_progress(config.total_steps) as progress:
             run, result = train_and_store(config, runs_dir, name or None, overwrite, progress)
     final = result.final_eval
-    table = Table(
-        title=f"{config.method}, {len(config.objective_indices)} objective(s), gamma {config.dqn.gamma}"
-    )
-    for column in ("env steps", "deliveries", "charges", "pickups", "crash rate", "length"):
+    title = f"{config.method}, {len(config.objective_indices)} objective(s), gamma {config.dqn.gamma}"
+    console.print(eval_table(f"{title}, after {final['env_step']:,} env steps", final))
+    console.print(f"run folder: {run.path}")
+
+
+def eval_table(title: str, summary: dict) -> Table:
+    """One row of greedy-evaluation means, as `train` ends and `eval` prints them."""
+    table = Table(title=title)
+    for column in ("deliveries", "charges", "pickups", "crash rate", "length"):
         table.add_column(column, justify="right")
     table.add_row(
-        f"{final['env_step']:,}",
-        f"{final['deliveries']:.2f}",
-        f"{final['charges']:.2f}",
-        f"{final['pickups']:.2f}",
-        f"{final['crash_rate']:.2f}",
-        f"{final['length']:.1f}",
+        f"{summary['deliveries']:.2f}",
+        f"{summary['charges']:.2f}",
+        f"{summary['pickups']:.2f}",
+        f"{summary['crash_rate']:.2f}",
+        f"{summary['length']:.1f}",
     )
-    console.print(table)
-    console.print(f"run folder: {run.path}")
+    return table
 
 
 @contextmanager
@@ -195,17 +198,8 @@ def eval_command(
             from prefmorl_cli.replay import play_episode
 
             play_episode(policy, config.env, first_seed, render == "ansi", gif, console, planner=player)
-    table = Table(title=f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}")
-    for column in ("deliveries", "charges", "pickups", "crash rate", "length"):
-        table.add_column(column, justify="right")
-    table.add_row(
-        f"{summary.deliveries:.2f}",
-        f"{summary.charges:.2f}",
-        f"{summary.pickups:.2f}",
-        f"{summary.crash_rate:.2f}",
-        f"{summary.length:.1f}",
-    )
-    console.print(table)
+    title = f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}"
+    console.print(eval_table(title, summary.to_dict()))
 
 
 @app.command("runs")
