@@ -163,3 +163,30 @@ def test_ansi_and_rgb_render_show_the_sub_envs():
     frames.reset(seed=0)
     images = frames.render()
     assert len(images) == 2 and images[0].dtype == np.uint8
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_state_dict_restores_the_steps_that_follow(mode: AutoresetMode) -> None:
+    rng = np.random.default_rng(5)
+    source = DeliveryVectorEnv(16, autoreset_mode=mode)
+    source.reset(seed=11)
+    for _ in range(250):  # far enough that spawn blocks have been refilled and episodes ended
+        source.step(rng.integers(4, size=16))
+    snapshot = source.state_dict()
+    restored = DeliveryVectorEnv(16, autoreset_mode=mode)
+    restored.reset(seed=999)  # a different stream, overwritten by the snapshot
+    restored.load_state_dict(snapshot)
+    for _ in range(400):
+        actions = rng.integers(4, size=16)
+        a, b = source.step(actions), restored.step(actions)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            np.testing.assert_array_equal(x, y)
+        assert a[4].keys() == b[4].keys()
+        for key in ("uav", "target", "accel", "battery", "t", "objectives", "crashed"):
+            np.testing.assert_array_equal(a[4][key], b[4][key])
+
+
+def test_state_dict_of_another_size_is_refused() -> None:
+    snapshot = DeliveryVectorEnv(4).state_dict()
+    with pytest.raises(ValueError, match="4 envs"):
+        DeliveryVectorEnv(5).load_state_dict(snapshot)

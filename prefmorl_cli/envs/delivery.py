@@ -457,6 +457,36 @@ class DeliveryVectorEnv(VectorEnv):
             info = self._info()
         return self._observations(), reward, terminated, truncated, info
 
+    def state_dict(self) -> dict[str, Any]:
+        """Everything that decides the next steps: copies of the arrays, and the generators' states.
+
+        The generators' states are plain dicts of ints; restoring the snapshot into an env of the
+        same settings makes the following steps identical to those of the env it was taken from.
+        """
+        return {
+            "num_envs": self.num_envs,
+            "state": self._state.copy(),
+            "crashed": self.crashed.copy(),
+            "objectives": self.objectives.copy(),
+            "needs_reset": self._needs_reset.copy(),
+            "uniforms": self._uniforms.copy(),
+            "next_uniform": self._next_uniform.copy(),
+            "rngs": [rng.bit_generator.state for rng in self.rngs],
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Restore `state_dict()` output; the number of envs must match."""
+        if int(state["num_envs"]) != self.num_envs:
+            raise ValueError(f"state is of {state['num_envs']} envs, this env has {self.num_envs}")
+        self._state[:] = np.asarray(state["state"])  # in place: the named rows are views into it
+        self.crashed[:] = np.asarray(state["crashed"])
+        self.objectives[:] = np.asarray(state["objectives"])
+        self._needs_reset[:] = np.asarray(state["needs_reset"])
+        self._uniforms[:] = np.asarray(state["uniforms"])
+        self._next_uniform[:] = np.asarray(state["next_uniform"])
+        for rng, rng_state in zip(self.rngs, state["rngs"], strict=True):
+            rng.bit_generator.state = rng_state
+
     def render(self) -> str | list[np.ndarray] | None:
         """The first env's frame (`ansi`), or every env's frame (`rgb_array`)."""
         if self.render_mode == "ansi":
