@@ -77,39 +77,36 @@ def _param(name: str, annotation: Any, default: Any) -> inspect.Parameter:
 TRAIN_EXTRA = [
     _param("runs_dir", Path, typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP)),
     _param("name", str, typer.Option("", "--name", help="Run id (default: derived from the config).")),
-    _param("overwrite", bool, typer.Option(False, "--overwrite", help="Replace an existing run of that id.")),
     _param(
-        "skip_finished",
+        "overwrite",
         bool,
-        typer.Option(
-            False, "--skip-finished", help="Do nothing if this run already finished; redo it otherwise."
-        ),
+        typer.Option(False, "--overwrite", help="Start the run over, replacing what is stored under its id."),
     ),
 ]
 
 
 @app.command("train")
 @with_config_options(TRAIN_EXTRA)
-def train_command(
-    config: TrainConfig, runs_dir: Path, name: str, overwrite: bool, skip_finished: bool
-) -> None:
-    """Train one agent and store its config, metrics and checkpoint under the runs folder."""
-    from prefmorl_cli.runner import finished_run, train_and_store
+def train_command(config: TrainConfig, runs_dir: Path, name: str, overwrite: bool) -> None:
+    """Train one agent and store its config, metrics and checkpoint under the runs folder.
+
+    The same config run again does nothing if it finished, and resumes from its last checkpoint if
+    it was interrupted (failed, killed or crashed).
+    """
+    from prefmorl_cli.runner import train_and_store
 
     _set_threads()
     with clear_errors():
-        if skip_finished:
-            done = finished_run(config, runs_dir, name or None)
-            if done is not None:
-                console.print(f"already finished: {done.path}")
-                return
-            overwrite = True
+        say = lambda message: err_console.print(message, highlight=False)  # noqa: E731
         with training_progress(config.total_steps) as progress:
-            run, result = train_and_store(config, runs_dir, name or None, overwrite, progress)
-    final = result.final_eval
+            outcome = train_and_store(config, runs_dir, name or None, overwrite, progress, say)
+    if outcome.action == "skipped":
+        console.print(f"already finished: {outcome.run.path} (--overwrite trains it again)")
+        return
+    final = outcome.summary
     title = f"{config.method}, {len(config.objective_indices)} objective(s), gamma {config.dqn.gamma}"
     console.print(eval_table(f"{title}, after {final['env_step']:,} env steps", final))
-    console.print(f"run folder: {run.path}")
+    console.print(f"run folder: {outcome.run.path}")
 
 
 def eval_table(title: str, summary: dict) -> Table:
@@ -142,14 +139,18 @@ def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
         task = bar.add_task("train", total=total, rate=0.0, deliveries="-")
         start = time.perf_counter()
         last = [0.0]
+        first: list[int] = []  # the step a resumed run starts from, for an honest rate
 
         def update(env_steps: int, latest_eval: dict) -> None:
             now = time.perf_counter()
+            if not first:
+                first.append(env_steps)
+                bar.update(task, completed=env_steps)
             if now - last[0] < 0.2 and env_steps < total:  # rich redraws ~10x/s anyway
                 return
             last[0] = now
             deliveries = f"{latest_eval['deliveries']:.2f}" if latest_eval else "-"
-            rate = env_steps / max(now - start, 1e-9)
+            rate = (env_steps - first[0]) / max(now - start, 1e-9)
             bar.update(task, completed=env_steps, rate=rate, deliveries=deliveries)
 
         yield update

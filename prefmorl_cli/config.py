@@ -121,6 +121,8 @@ class TrainConfig:
     """Episodes per greedy evaluation."""
     eval_seed: int = 1_000_000
     """First env seed of the fixed evaluation episodes (seeds eval_seed, eval_seed + 1, ...)."""
+    checkpoint_every: int = 25_000
+    """Env steps between the checkpoints an interrupted run resumes from (results do not depend on it)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
@@ -135,6 +137,19 @@ class TrainConfig:
         return OBJECTIVE_SETS[self.objectives]
 
 
+#: Fields that decide how a run is stored, never what it computes: left out of the run's identity,
+#: so that changing them neither renames a run nor makes a finished one look different.
+NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every",)
+
+
+def identity(config: TrainConfig) -> dict[str, Any]:
+    """The config as a dict without the fields that cannot change a run's results."""
+    data = to_dict(config)
+    for name in NON_IDENTITY_FIELDS:
+        data.pop(name)
+    return data
+
+
 def validate(config: TrainConfig) -> None:
     """Raise ValueError with a one-line message when a setting is out of range."""
     if config.method not in METHODS:
@@ -145,6 +160,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"gamma must be in (0, 1], got {config.dqn.gamma}")
     if config.total_steps <= 0:
         raise ValueError(f"steps must be positive, got {config.total_steps}")
+    if config.checkpoint_every <= 0:
+        raise ValueError(f"checkpoint_every must be positive, got {config.checkpoint_every}")
     if config.num_envs <= 0:
         raise ValueError(f"num_envs must be positive, got {config.num_envs}")
     if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:

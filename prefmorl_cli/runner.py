@@ -1,32 +1,70 @@
-"""A training run end to end: create its folder, train, store metrics and the agent; and load it back."""
+"""A training run end to end, and only once: lock it, resume or start it, checkpoint it, store it.
+
+`train_and_store` is what `prefmorl train` and every sweep worker call. Whatever stops a process
+(an exception, Ctrl-C, SIGTERM, SIGKILL, a power cut), running the same config again continues from
+the newest valid checkpoint and ends with exactly the metrics and parameters of an uninterrupted run.
+"""
 
 from __future__ import annotations
 
+import signal
+import threading
+import time
 import traceback
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import pandas as pd
 
-from prefmorl_cli.config import TrainConfig, validate
+from prefmorl_cli.config import TrainConfig, identity, validate
 from prefmorl_cli.dqn import DQN
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.store import (
+    HEARTBEAT_EVERY_S,
     MANIFEST,
     Run,
+    RunLock,
     StoreError,
     atomic_write,
     create_run,
+    finished_problem,
     open_run,
     run_id_for,
     tables_from_frames,
     to_wide,
 )
-from prefmorl_cli.train import N_ACTIONS, ProgressFn, TrainResult, train
+from prefmorl_cli.train import N_ACTIONS, ProgressFn, Session, TrainResult, train
 from prefmorl_cli.weights import WeightLearner
+
+Say = Callable[[str], None]
 
 
 class RunFailed(Exception):
     """Training raised; the run is marked failed and its traceback kept in error.log."""
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the process was so that cleanup runs as for Ctrl-C."""
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """What `train_and_store` did: "trained" (from `resumed_from` env steps, 0 if fresh) or "skipped"."""
+
+    action: str
+    run: Run
+    result: TrainResult | None = None
+    resumed_from: int = 0
+
+    @property
+    def summary(self) -> dict[str, Any]:
+        """The final evaluation, from this process's training or, when skipped, from the manifest."""
+        if self.result is not None:
+            return self.result.final_eval
+        return dict(self.run.manifest["summary"] or {})
 
 
 def train_and_store(
@@ -35,35 +73,130 @@ def train_and_store(
     run_id: str | None = None,
     overwrite: bool = False,
     progress: ProgressFn | None = None,
-) -> tuple[Run, TrainResult]:
-    """Train one run into `runs_dir/<run-id>/`; a failure marks the run failed with its error."""
+    say: Say | None = None,
+) -> Outcome:
+    """Train `config` into `runs_dir/<run id>/` unless it already finished there; resume if it was cut short.
+
+    The run's lock is held throughout, so a second process on the same run gets `RunLocked`
+    instead of training it twice. A finished run of the same config is skipped; an unfinished one
+    (failed, killed or crashed) resumes from its newest checkpoint that loads. `overwrite` starts
+    over. A failure marks the run failed (traceback in error.log) and raises RunFailed; Ctrl-C or
+    SIGTERM marks it killed and re-raises KeyboardInterrupt.
+    """
     validate(config)  # bad settings never create a folder
-    run = create_run(runs_dir, config, run_id=run_id, overwrite=overwrite)
-    run.mark_started()
+    say = say or (lambda message: None)
+    run_id = run_id or run_id_for(config)
+    with RunLock(Path(runs_dir), run_id), sigterm_as_interrupt():
+        run = _prepare(config, Path(runs_dir), run_id, overwrite)
+        if run.status == "finished":
+            return Outcome("skipped", run)
+        config = run.config  # the manifest's, so that what is stored is what ran
+        resume = _resume_point(run, say)
+        run.mark_started()
+        try:
+            result = train(
+                config,
+                progress=_beating(run, progress),
+                checkpoint=lambda step, session: commit_checkpoint(run, step, session),
+                resume=resume[1] if resume else None,
+            )
+            store_result(run, result)
+        except KeyboardInterrupt as stop:
+            run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
+            raise
+        except Exception as error:
+            message = f"{type(error).__name__}: {error}"
+            run.mark_failed(message)
+            log = run.path / "error.log"
+            atomic_write(log, lambda handle: handle.write(traceback.format_exc().encode()))
+            raise RunFailed(f"run {run.run_id} failed: {message} (traceback in {log})") from error
+        run.mark_finished(result.final_eval)
+        run.clear_resume_points()
+    return Outcome("trained", run, result, resume[0] if resume else 0)
+
+
+def _prepare(config: TrainConfig, runs_dir: Path, run_id: str, overwrite: bool) -> Run:
+    """The run folder to work in (created if new): the caller holds the run's lock."""
+    path = runs_dir / run_id
+    if overwrite or not (path / MANIFEST).exists():
+        return create_run(runs_dir, config, run_id=run_id, overwrite=overwrite)
     try:
-        result = train(config, progress=progress)
-        store_result(run, result)
-    except KeyboardInterrupt:
-        run.mark_failed("interrupted")  # the run must not stay "running"
-        raise
-    except Exception as error:
-        message = f"{type(error).__name__}: {error}"
-        run.mark_failed(message)
-        log = run.path / "error.log"
-        atomic_write(log, lambda handle: handle.write(traceback.format_exc().encode()))
-        raise RunFailed(f"run {run.run_id} failed: {message} (traceback in {log})") from error
-    run.mark_finished(result.final_eval)
-    return run, result
+        run = open_run(path)
+        stored = run.config
+    except StoreError as exc:
+        raise StoreError(f"{exc}; pass --overwrite to replace the run") from None
+    if identity(stored) != identity(config):
+        raise StoreError(f"run {run_id} in {runs_dir} has another config; pass --overwrite to replace it")
+    if run.status == "finished":
+        problem = finished_problem(run)
+        if problem:
+            raise StoreError(f"{problem}; pass --overwrite to train it again")
+    return run
+
+
+def _resume_point(run: Run, say: Say) -> tuple[int, dict[str, Any]] | None:
+    loaded = run.load_resume_point()
+    if loaded is None:
+        if run.manifest.get("attempts"):
+            say(f"no usable checkpoint in {run.path}: starting from step 0")
+        return None
+    step, state, problems = loaded
+    for problem in problems:
+        say(f"skipped a checkpoint: {problem}")
+    say(f"resuming {run.run_id} from env step {step:,}")
+    return step, state
+
+
+def commit_checkpoint(run: Run, env_step: int, session: Session) -> None:
+    """Checkpoint, then the metrics up to that step, then the manifest: each a complete file."""
+    run.save_resume_point(env_step, session.state_dict())
+    for name, table in tables_from_frames(session.result.frames()).items():
+        run.write_table(name, table)
+    run.beat(env_step)
+
+
+def _beating(run: Run, progress: ProgressFn | None) -> ProgressFn:
+    """The caller's progress hook, plus a heartbeat in the manifest every few seconds."""
+    last = time.monotonic()
+
+    def hook(env_step: int, metrics: dict[str, Any]) -> None:
+        nonlocal last
+        now = time.monotonic()
+        if now - last >= HEARTBEAT_EVERY_S:
+            last = now
+            run.beat(env_step)
+        if progress is not None:
+            progress(env_step, metrics)
+
+    return hook
+
+
+@contextmanager
+def sigterm_as_interrupt() -> Iterator[None]:
+    """Turn SIGTERM into `Terminated` (Python's default would skip every `finally`)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield  # signal handlers can only be set from the main thread
+        return
+
+    def handler(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)  # one is enough: let the cleanup finish
+        raise Terminated()
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def finished_run(config: TrainConfig, runs_dir: Path, run_id: str | None = None) -> Run | None:
-    """The stored run of this config if it finished with exactly this config, else None."""
+    """The stored run of this config if it finished with the same identity and reads back, else None."""
     path = Path(runs_dir) / (run_id or run_id_for(config))
     if not (path / MANIFEST).exists():
         return None
     try:
         run = open_run(path)
-        if run.status == "finished" and run.config == config:
+        if run.status == "finished" and identity(run.config) == identity(config) and not finished_problem(run):
             return run
     except StoreError:
         pass  # a corrupt run is redone
@@ -71,7 +204,7 @@ def finished_run(config: TrainConfig, runs_dir: Path, run_id: str | None = None)
 
 
 def store_result(run: Run, result: TrainResult) -> None:
-    """Checkpoint first, then the metrics, so that a stored metric always has its agent."""
+    """Agent first, then the metrics, so that a stored metric always has its agent."""
     run.save_checkpoint(
         {
             "dqn": result.agent.state_dict(),

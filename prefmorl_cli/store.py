@@ -8,8 +8,22 @@ A run folder holds:
 * `episodes.parquet`: one row per finished training episode, fixed wide columns.
 * `weights.parquet` and `evals.parquet`: metrics in long format, one row per (id, metric), so a new
   metric is new rows and never a new column, and every file of a table has one explicit schema.
-* `checkpoint.pt`: `torch.save` of state dicts, tensors and plain values, read with
-  `torch.load(weights_only=True)`.
+* `checkpoint.pt`: the trained agent of a finished run: `torch.save` of state dicts, tensors and
+  plain values, read with `torch.load(weights_only=True)`.
+* `checkpoints/step-<env step>.pt` while a run is unfinished: the whole training state (networks,
+  optimisers, both buffers, the envs, every generator, the metrics so far), from which an
+  interrupted run resumes bit for bit. The two newest are kept; they are removed once the run
+  finishes.
+
+The manifest's `status` goes running -> finished | failed | killed; while running, the process
+refreshes `heartbeat` (and `env_step`) every few seconds, so a run that stopped beating without a
+final status (its process was SIGKILLed, the machine died) is reported as "crashed". A process
+works in a run only while holding its lock, `<runs dir>/.locks/<run id>.lock` (an `flock`, freed by
+the kernel when the process dies, however it dies).
+
+A checkpoint is committed in this order: the checkpoint file, then the metrics tables up to its step,
+then the manifest; so a stored metric always has its checkpoint, and the newest checkpoint that
+loads is the point to resume from (a corrupt newer one is reported and skipped).
 
 Every file is written atomically: to a dot-prefixed temp file in the same folder, flushed and
 fsynced, then moved over the target with `os.replace`, so a reader sees the old file or the new one,
@@ -21,9 +35,11 @@ Every failure a user can cause or meet (missing, corrupt or unwritable files, a 
 
 from __future__ import annotations
 
+import fcntl
 import json
 import math
 import os
+import socket
 import platform
 import re
 import shutil
@@ -43,7 +59,7 @@ import pyarrow.parquet as pq
 import torch
 
 import prefmorl_cli
-from prefmorl_cli.config import TrainConfig, from_dict, to_dict, validate
+from prefmorl_cli.config import TrainConfig, from_dict, identity, to_dict, validate
 
 __all__ = [
     "ID_COLUMNS",
@@ -51,8 +67,12 @@ __all__ = [
     "SCHEMAS",
     "STATUSES",
     "Run",
+    "RunLock",
+    "RunLocked",
     "RunRow",
     "StoreError",
+    "is_stale",
+    "run_row",
     "create_run",
     "list_runs",
     "open_run",
@@ -68,10 +88,20 @@ class StoreError(Exception):
     """A run folder cannot be created, read or written; the message is one line and names the folder."""
 
 
+class RunLocked(StoreError):
+    """Another process holds the run's lock."""
+
+
 MANIFEST = "manifest.json"
 CHECKPOINT = "checkpoint.pt"
+CHECKPOINTS = "checkpoints"
+LOCKS = ".locks"
+KEEP_CHECKPOINTS = 2
 RUN_TABLES: tuple[str, ...] = ("episodes", "weights", "evals")
-STATUSES: tuple[str, ...] = ("running", "finished", "failed")
+STATUSES: tuple[str, ...] = ("running", "finished", "failed", "killed")
+#: A running run whose heartbeat is older than this is shown as crashed (it beats every few seconds).
+STALE_AFTER_S = 60.0
+HEARTBEAT_EVERY_S = 5.0
 MANIFEST_KEYS: tuple[str, ...] = (
     "run_id",
     "config",
@@ -132,10 +162,11 @@ def run_id_for(config: TrainConfig) -> str:
     """A readable, deterministic id: `{method}-obj{n}-g{gamma}-s{seed}-{hash8}`.
 
     `n` is the number of objectives the learner sees and `hash8` the first 8 hex digits of the
-    sha256 of the canonical JSON of the whole config, so the same config always gets the same id and
-    two configs that differ anywhere get different ones.
+    sha256 of the canonical JSON of the config's identity (every field that can change a result),
+    so the same config always gets the same id and two configs that could differ in their results
+    get different ones.
     """
-    canonical = json.dumps(to_dict(config), sort_keys=True, separators=(",", ":"))
+    canonical = json.dumps(identity(config), sort_keys=True, separators=(",", ":"))
     hash8 = sha256(canonical.encode()).hexdigest()[:8]
     n = len(config.objective_indices)
     return f"{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
@@ -329,7 +360,7 @@ class Run:
 
     @property
     def status(self) -> str:
-        """ "running", "finished" or "failed"."""
+        """ "running", "finished", "failed" or "killed", as stored (see `RunRow.status` for "crashed")."""
         return self.manifest["status"]
 
     def _update_manifest(self, **changes: Any) -> None:
@@ -345,8 +376,23 @@ class Run:
         self._atomic(MANIFEST, lambda handle: handle.write(payload))
 
     def mark_started(self) -> None:
-        """Status "running" from now; clears any end time and error of an earlier attempt."""
-        self._update_manifest(status="running", started=_now(), ended=None, error=None)
+        """Status "running" from now, by this process; clears the end time and error of an earlier attempt."""
+        now = _now()
+        attempts = int(self.manifest.get("attempts") or 0) + 1
+        self._update_manifest(
+            status="running",
+            started=now,
+            ended=None,
+            error=None,
+            heartbeat=now,
+            attempts=attempts,
+            pid=os.getpid(),
+            host=socket.gethostname(),
+        )
+
+    def beat(self, env_step: int) -> None:
+        """Refresh the heartbeat of a running run, with the env steps done so far."""
+        self._update_manifest(heartbeat=_now(), env_step=int(env_step))
 
     def mark_finished(self, summary: Mapping[str, Any]) -> None:
         """Status "finished" with the final eval metrics (non-finite numbers are stored as null)."""
@@ -355,6 +401,10 @@ class Run:
     def mark_failed(self, error: str) -> None:
         """Status "failed" with the error message."""
         self._update_manifest(status="failed", ended=_now(), error=str(error))
+
+    def mark_killed(self, reason: str) -> None:
+        """Status "killed" (SIGTERM, Ctrl-C): the last checkpoint stays the point to resume from."""
+        self._update_manifest(status="killed", ended=_now(), error=str(reason))
 
     # tables
 
@@ -392,25 +442,69 @@ class Run:
     # checkpoint
 
     def save_checkpoint(self, state: Mapping[str, Any]) -> None:
-        """Save state dicts, tensors and plain values so `torch.load(weights_only=True)` reads them."""
-        if not isinstance(state, Mapping):
-            raise self._error(f"a checkpoint is a dict, got {type(state).__name__}")
-        problem = _not_plain(state, "state")
-        if problem:
-            raise self._error(f"cannot save checkpoint: {problem}")
-        self._atomic(CHECKPOINT, lambda handle: torch.save(dict(state), handle))
+        """Save the trained agent: state dicts, tensors, NumPy arrays (stored as tensors) and plain values."""
+        self._save_state(CHECKPOINT, state)
 
     def load_checkpoint(self) -> dict[str, Any]:
         """The dict passed to `save_checkpoint`, on the CPU."""
-        path = self.path / CHECKPOINT
+        return self._load_state(self.path / CHECKPOINT)
+
+    def save_resume_point(self, env_step: int, state: Mapping[str, Any]) -> None:
+        """Save a training state to resume from at `env_step`; only the newest two are kept."""
+        folder = self.path / CHECKPOINTS
+        try:
+            folder.mkdir(exist_ok=True)
+        except OSError as exc:
+            raise self._error(f"cannot write {CHECKPOINTS}/ ({_one_line(exc)})") from None
+        self._save_state(f"{CHECKPOINTS}/step-{int(env_step):012d}.pt", state)
+        for old in self.resume_points()[KEEP_CHECKPOINTS:]:
+            old[1].unlink(missing_ok=True)
+
+    def resume_points(self) -> list[tuple[int, Path]]:
+        """(env step, file) of the stored training states, newest first."""
+        folder = self.path / CHECKPOINTS
+        if not folder.is_dir():
+            return []
+        points = []
+        for file in folder.glob("step-*.pt"):  # glob skips the dot-prefixed temp files
+            match = re.fullmatch(r"step-(\d+)\.pt", file.name)
+            if match:
+                points.append((int(match.group(1)), file))
+        return sorted(points, reverse=True)
+
+    def load_resume_point(self) -> tuple[int, dict[str, Any], list[str]] | None:
+        """The newest training state that loads: (env step, state, problems with newer ones), or None."""
+        problems: list[str] = []
+        for step, file in self.resume_points():
+            try:
+                return step, self._load_state(file), problems
+            except StoreError as exc:
+                problems.append(str(exc))
+        return None
+
+    def clear_resume_points(self) -> None:
+        """Remove the training states (a finished run keeps only its agent in `checkpoint.pt`)."""
+        _remove_quietly(self.path / CHECKPOINTS)
+
+    def _save_state(self, filename: str, state: Mapping[str, Any]) -> None:
+        if not isinstance(state, Mapping):
+            raise self._error(f"a checkpoint is a dict, got {type(state).__name__}")
+        state = _tensors(state)
+        problem = _not_plain(state, "state")
+        if problem:
+            raise self._error(f"cannot save checkpoint: {problem}")
+        self._atomic(filename, lambda handle: torch.save(dict(state), handle))
+
+    def _load_state(self, path: Path) -> dict[str, Any]:
+        name = str(path.relative_to(self.path))
         if not path.is_file():
-            raise self._error(f"{CHECKPOINT} is missing")
+            raise self._error(f"{name} is missing")
         try:
             state = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as exc:  # torch.load raises many types (pickle, zip, runtime) on a bad file
-            raise self._error(f"{CHECKPOINT} is corrupt ({_one_line(exc)})") from None
+            raise self._error(f"{name} is corrupt ({_one_line(exc)})") from None
         if not isinstance(state, dict):
-            raise self._error(f"{CHECKPOINT} holds a {type(state).__name__}, not a dict")
+            raise self._error(f"{name} holds a {type(state).__name__}, not a dict")
         return state
 
     def _atomic(self, filename: str, write: Callable[[IO[bytes]], Any]) -> None:
@@ -445,6 +539,23 @@ def _check_columns(frame: Any, schema: pa.Schema, error: Callable[[str], StoreEr
 
 
 _PLAIN = (str, int, float, bool, type(None), torch.Tensor)
+
+
+def _tensors(value: Any) -> Any:
+    """A copy of `value` with NumPy arrays as tensors and NumPy scalars as Python ones.
+
+    `torch.load(weights_only=True)` refuses NumPy objects; tensors made from arrays come back
+    bit for bit with the same dtype, which is what a bit-exact resume needs.
+    """
+    if isinstance(value, Mapping):
+        return {k: _tensors(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return type(value)(_tensors(v) for v in value)
+    if isinstance(value, np.ndarray):
+        return torch.from_numpy(np.array(value, copy=True, order="C"))
+    if isinstance(value, np.generic):
+        return value.item()
+    return value
 
 
 def _not_plain(value: Any, where: str) -> str | None:
@@ -498,6 +609,11 @@ def new_manifest(run_id: str, config: TrainConfig) -> dict[str, Any]:
         "status": "running",
         "error": None,
         "summary": None,
+        "heartbeat": None,
+        "env_step": 0,
+        "attempts": 0,
+        "pid": os.getpid(),
+        "host": socket.gethostname(),
     }
 
 
@@ -596,16 +712,24 @@ def open_run(path: Path) -> Run:
 
 @dataclass(frozen=True)
 class RunRow:
-    """One line of `list_runs`. A corrupt run has status "corrupt", the reason in `error`, None elsewhere."""
+    """One line of `list_runs`.
+
+    `status` is the manifest's, except "crashed" for a run left "running" whose process is gone
+    (its heartbeat stopped) and "corrupt" for a run whose manifest cannot be read. `health` is
+    "ok" (finished, with readable tables and agent), "incomplete" (not finished: it can be resumed)
+    or "corrupt" (the reason in `error`).
+    """
 
     run_id: str
     path: Path
     status: str
+    health: str = "ok"
     method: str | None = None
     objectives: int | None = None
     gamma: float | None = None
     seed: int | None = None
     steps: int | None = None
+    env_step: int | None = None
     final_deliveries: float | None = None
     error: str | None = None
 
@@ -631,29 +755,84 @@ def list_runs(runs_dir: Path) -> list[RunRow]:
         ]
     except OSError as exc:
         raise StoreError(f"cannot list {runs_dir}: {_one_line(exc)}") from None
-    return sorted((_row(folder) for folder in folders), key=lambda row: row.run_id)
+    return sorted((run_row(folder) for folder in folders), key=lambda row: row.run_id)
 
 
-def _row(folder: Path) -> RunRow:
+def run_row(folder: Path) -> RunRow:
+    """The `list_runs` row of one run folder; never raises for a bad run."""
     try:
         run = open_run(folder)
         manifest, config = run.manifest, run.config
     except StoreError as exc:
-        return RunRow(run_id=folder.name, path=folder, status="corrupt", error=str(exc))
+        return RunRow(run_id=folder.name, path=folder, status="corrupt", health="corrupt", error=str(exc))
+    status, health, error = manifest["status"], "incomplete", manifest["error"]
+    if status == "running" and is_stale(manifest):
+        status = "crashed"
+    if status == "finished":
+        problem = finished_problem(run)
+        health, error = ("corrupt", problem) if problem else ("ok", error)
     summary = manifest["summary"] if isinstance(manifest["summary"], dict) else {}
     deliveries = summary.get("deliveries")
     return RunRow(
         run_id=run.run_id,
         path=folder,
-        status=manifest["status"],
+        status=status,
+        health=health,
         method=config.method,
         objectives=len(config.objective_indices),
         gamma=config.dqn.gamma,
         seed=config.seed,
         steps=config.total_steps,
+        env_step=config.total_steps if status == "finished" else manifest.get("env_step"),
         final_deliveries=float(deliveries) if isinstance(deliveries, int | float) else None,
-        error=manifest["error"],
+        error=error,
     )
+
+
+def finished_problem(run: Run) -> str | None:
+    """Why a finished run cannot be read back (a table or its agent missing or corrupt), or None.
+
+    Only the Parquet footers are read and the checkpoint's presence checked, so listing stays fast.
+    """
+    for name in RUN_TABLES:
+        path = run.table_path(name)
+        if not path.is_file():
+            return f"{run.path}: {path.name} is missing"
+        try:
+            schema = pq.read_schema(path)
+        except (pa.ArrowException, OSError) as exc:
+            return f"{run.path}: {path.name} is corrupt ({_one_line(exc)})"
+        if not schema.equals(SCHEMAS[name]):
+            return f"{run.path}: {path.name} does not have the table's schema"
+    if not (run.path / CHECKPOINT).is_file():
+        return f"{run.path}: {CHECKPOINT} is missing"
+    return None
+
+
+def is_stale(manifest: Mapping[str, Any], now: datetime | None = None) -> bool:
+    """Whether a "running" manifest's process is gone: dead on this host, or silent for too long."""
+    if manifest.get("host") == socket.gethostname() and isinstance(manifest.get("pid"), int):
+        if not _pid_alive(manifest["pid"]):
+            return True
+    beat = manifest.get("heartbeat") or manifest.get("started") or manifest.get("created")
+    try:
+        last = datetime.fromisoformat(beat)
+    except (TypeError, ValueError):
+        return True
+    now = now or datetime.now(UTC)
+    return (now - last).total_seconds() > STALE_AFTER_S
+
+
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # alive, owned by someone else
+    except OSError:
+        return False
+    return True
 
 
 def resolve_runs(runs_dir: Path, names: Sequence[str]) -> list[Run]:
@@ -685,6 +864,67 @@ def _locate(runs_dir: Path, name: str) -> Path | None:
         return runs_dir / name
     path = Path(name)
     return path if path.is_dir() else None
+
+
+# -- locks -----------------------------------------------------------------------------------------
+
+
+class RunLock:
+    """An exclusive `flock` on `<runs dir>/.locks/<run id>.lock`, held while a process works in a run.
+
+    The lock lives outside the run folder so that it can be taken before the folder exists and
+    survives the folder being replaced. The kernel frees it when the process dies, however it dies,
+    so a crashed run never stays locked. `flock` needs a file system that honours it (local disks
+    and NFSv4 do).
+    """
+
+    def __init__(self, runs_dir: Path, run_id: str) -> None:
+        check_run_id(run_id)
+        self.runs_dir = Path(runs_dir)
+        self.path = self.runs_dir / LOCKS / f"{run_id}.lock"
+        self.run_id = run_id
+        self._fd: int | None = None
+
+    def acquire(self) -> None:
+        """Take the lock now or raise RunLocked naming the holder."""
+        try:
+            self.path.parent.mkdir(parents=True, exist_ok=True)
+            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
+        except OSError as exc:
+            raise StoreError(f"cannot write to {self.runs_dir}: {_one_line(exc)}") from None
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            holder = _read_holder(fd)
+            os.close(fd)
+            raise RunLocked(f"run {self.run_id} is being worked on by another process{holder}") from None
+        except OSError as exc:
+            os.close(fd)
+            raise StoreError(f"cannot lock run {self.run_id} ({_one_line(exc)})") from None
+        os.ftruncate(fd, 0)
+        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
+        self._fd = fd
+
+    def release(self) -> None:
+        if self._fd is not None:
+            fcntl.flock(self._fd, fcntl.LOCK_UN)
+            os.close(self._fd)
+            self._fd = None
+
+    def __enter__(self) -> RunLock:
+        self.acquire()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.release()
+
+
+def _read_holder(fd: int) -> str:
+    try:
+        holder = json.loads(os.pread(fd, 4096, 0) or b"{}")
+        return f" (pid {int(holder['pid'])} on {holder['host']})"
+    except (OSError, ValueError, KeyError, TypeError):
+        return ""
 
 
 # -- provenance ------------------------------------------------------------------------------------

@@ -48,64 +48,150 @@ class TrainResult:
 ProgressFn = Callable[[int, dict[str, Any]], None]
 """Called with the env steps done and the latest metrics, so a caller can draw a progress bar."""
 
+CheckpointFn = Callable[[int, "Session"], None]
+"""Called with the env steps done and the session every `checkpoint_every` steps, at a point from
+which `train(config, resume=session.state_dict())` continues exactly as this run goes on."""
 
-def train(config: TrainConfig, progress: ProgressFn | None = None) -> TrainResult:
-    """Train one agent as `config.method` says and return it with its metrics."""
-    validate(config)
-    env_rng, explore_rng, replay_rng, learner_rng = (
-        np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(4)
-    )
-    torch.manual_seed(config.seed)
-    objectives = list(config.objective_indices)
-    n = config.num_envs
 
-    envs = make_env(config.env, n, autoreset_mode="SameStep")
-    agent = DQN(OBS_DIM, N_ACTIONS, config.dqn)
-    replay = ReplayBuffer(config.dqn.buffer_size, OBS_DIM, len(objectives))
-    learner, trajectories = None, None
-    if config.method == "pmorl":
-        learner = WeightLearner(OBS_DIM, N_ACTIONS, len(objectives), config.learner)
-        trajectories = TrajectoryBuffer(config.learner.buffer_capacity, config.learner.top_k)
-    reward_fn = learner.reward if learner is not None else fixed_reward(_fixed_weights(config))
-    result = TrainResult(config, agent, learner)
-    episodes = EpisodeRecorder(n, config.env.episode_length, len(objectives))
+def train(
+    config: TrainConfig,
+    progress: ProgressFn | None = None,
+    checkpoint: CheckpointFn | None = None,
+    resume: dict[str, Any] | None = None,
+) -> TrainResult:
+    """Train one agent as `config.method` says and return it with its metrics.
 
-    obs, _ = envs.reset(seed=env_rng.integers(2**31, size=n).tolist())
-    env_steps, due_updates, episodes_since_fit, next_eval = 0, 0.0, 0, config.eval_every
-    while env_steps < config.total_steps:
-        epsilon = linear_epsilon(env_steps, config.total_steps, config.dqn)
-        actions = agent.act(obs, epsilon, explore_rng)
-        next_obs, reward, terminated, truncated, info = envs.step(actions)
-        env_steps += n
+    With `resume` (a `Session.state_dict()` taken by `checkpoint`), training continues from that
+    point and ends exactly as the uninterrupted run would have: same metrics, same parameters.
+    """
+    s = Session(config)
+    if resume is not None:
+        s.load_state_dict(resume)
+    n, objectives, result = config.num_envs, list(s.objectives), s.result
+    while s.env_steps < config.total_steps:
+        epsilon = linear_epsilon(s.env_steps, config.total_steps, config.dqn)
+        actions = s.agent.act(s.obs, epsilon, s.explore_rng)
+        next_obs, reward, terminated, truncated, info = s.envs.step(actions)
+        s.env_steps += n
         done = terminated | truncated
         # SAME_STEP autoreset: a finished env already shows its next episode; store the true last state.
         final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
-        replay.add(obs, actions, reward[:, objectives], final_obs, terminated, truncated)
+        s.replay.add(s.obs, actions, reward[:, objectives], final_obs, terminated, truncated)
 
-        for episode in episodes.record(obs, actions, reward, objectives, done, terminated):
-            result.episodes.append({"env_step": env_steps, "epsilon": epsilon, **episode.metrics})
-            if trajectories is not None:
-                trajectories.add(episode.trajectory)
-                episodes_since_fit += 1
-        if learner is not None and episodes_since_fit >= config.learner.episodes_per_round:
-            episodes_since_fit = 0
-            result.weight_updates.extend(fit_weights(learner, trajectories, learner_rng, env_steps))
+        for episode in s.episodes.record(s.obs, actions, reward, objectives, done, terminated):
+            result.episodes.append({"env_step": s.env_steps, "epsilon": epsilon, **episode.metrics})
+            if s.trajectories is not None:
+                s.trajectories.add(episode.trajectory)
+                s.episodes_since_fit += 1
+        if s.learner is not None and s.episodes_since_fit >= config.learner.episodes_per_round:
+            s.episodes_since_fit = 0
+            result.weight_updates.extend(fit_weights(s.learner, s.trajectories, s.learner_rng, s.env_steps))
 
-        if env_steps >= config.dqn.learning_starts:
-            due_updates += n / config.dqn.train_freq
-            while due_updates >= 1.0:
-                batch = replay.sample(config.dqn.batch_size, replay_rng)
-                agent.update(batch, reward_fn(batch.obs, batch.actions, batch.objectives))
-                due_updates -= 1.0
+        if s.env_steps >= config.dqn.learning_starts:
+            s.due_updates += n / config.dqn.train_freq
+            while s.due_updates >= 1.0:
+                batch = s.replay.sample(config.dqn.batch_size, s.replay_rng)
+                s.agent.update(batch, s.reward_fn(batch.obs, batch.actions, batch.objectives))
+                s.due_updates -= 1.0
 
-        if env_steps >= next_eval or env_steps >= config.total_steps:
-            next_eval += config.eval_every
-            summary = evaluate(agent.greedy, config.env, config.eval_episodes, config.eval_seed)
-            result.evals.append({"env_step": env_steps, **summary.to_dict()})
-        obs = next_obs
+        if s.env_steps >= s.next_eval or s.env_steps >= config.total_steps:
+            s.next_eval += config.eval_every
+            summary = evaluate(s.agent.greedy, config.env, config.eval_episodes, config.eval_seed)
+            result.evals.append({"env_step": s.env_steps, **summary.to_dict()})
+        s.obs = next_obs
+        if checkpoint is not None and s.checkpoint_due() and s.env_steps < config.total_steps:
+            checkpoint(s.env_steps, s)
         if progress is not None:
-            progress(env_steps, result.evals[-1] if result.evals else {})
+            progress(s.env_steps, result.evals[-1] if result.evals else {})
     return result
+
+
+class Session:
+    """Everything a run changes as it trains, built from its config, with a state dict to resume from.
+
+    One seed feeds `SeedSequence(seed).spawn(4)`: one generator each for the envs' seeds,
+    exploration, replay sampling and the weight learner; torch is seeded once before the networks
+    are built.
+    """
+
+    def __init__(self, config: TrainConfig) -> None:
+        validate(config)
+        self.config = config
+        env_rng, self.explore_rng, self.replay_rng, self.learner_rng = (
+            np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(4)
+        )
+        torch.manual_seed(config.seed)
+        self.objectives = config.objective_indices
+        n = config.num_envs
+        self.envs = make_env(config.env, n, autoreset_mode="SameStep")
+        self.agent = DQN(OBS_DIM, N_ACTIONS, config.dqn)
+        self.replay = ReplayBuffer(config.dqn.buffer_size, OBS_DIM, len(self.objectives))
+        self.learner: WeightLearner | None = None
+        self.trajectories: TrajectoryBuffer | None = None
+        if config.method == "pmorl":
+            self.learner = WeightLearner(OBS_DIM, N_ACTIONS, len(self.objectives), config.learner)
+            self.trajectories = TrajectoryBuffer(config.learner.buffer_capacity, config.learner.top_k)
+        self.reward_fn = self.learner.reward if self.learner is not None else fixed_reward(_fixed_weights(config))
+        self.result = TrainResult(config, self.agent, self.learner)
+        self.episodes = EpisodeRecorder(n, config.env.episode_length, len(self.objectives))
+        self.obs, _ = self.envs.reset(seed=env_rng.integers(2**31, size=n).tolist())
+        self.env_steps = 0
+        self.due_updates = 0.0
+        self.episodes_since_fit = 0
+        self.next_eval = config.eval_every
+
+    def checkpoint_due(self) -> bool:
+        """Whether the last batch of env steps crossed a multiple of `checkpoint_every`."""
+        every = self.config.checkpoint_every
+        return self.env_steps // every > (self.env_steps - self.config.num_envs) // every
+
+    def state_dict(self) -> dict[str, Any]:
+        """The whole training state as state dicts, arrays and plain values (copies, not views)."""
+        generators = {
+            name: getattr(self, name).bit_generator.state
+            for name in ("explore_rng", "replay_rng", "learner_rng")
+        }
+        return {
+            "env_steps": self.env_steps,
+            "due_updates": self.due_updates,
+            "episodes_since_fit": self.episodes_since_fit,
+            "next_eval": self.next_eval,
+            "obs": self.obs.copy(),
+            "generators": generators,
+            "torch_rng": torch.get_rng_state(),
+            "envs": self.envs.state_dict(),
+            "dqn": self.agent.state_dict(),
+            "replay": self.replay.state_dict(),
+            "weights": self.learner.state_dict() if self.learner is not None else None,
+            "trajectories": self.trajectories.state_dict() if self.trajectories is not None else None,
+            "recorder": self.episodes.state_dict(),
+            "records": {
+                "episodes": list(self.result.episodes),
+                "weight_updates": list(self.result.weight_updates),
+                "evals": list(self.result.evals),
+            },
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.env_steps = int(state["env_steps"])
+        self.due_updates = float(state["due_updates"])
+        self.episodes_since_fit = int(state["episodes_since_fit"])
+        self.next_eval = int(state["next_eval"])
+        self.obs = np.asarray(state["obs"], dtype=np.float32).copy()
+        for name, generator_state in state["generators"].items():
+            getattr(self, name).bit_generator.state = generator_state
+        torch.set_rng_state(state["torch_rng"])
+        self.envs.load_state_dict(state["envs"])
+        self.agent.load_state_dict(state["dqn"])
+        self.replay.load_state_dict(state["replay"])
+        if self.learner is not None and self.trajectories is not None:
+            self.learner.load_state_dict(state["weights"])
+            self.trajectories.load_state_dict(state["trajectories"])
+        self.episodes.load_state_dict(state["recorder"])
+        records = state["records"]
+        self.result.episodes = [dict(r) for r in records["episodes"]]
+        self.result.weight_updates = [dict(r) for r in records["weight_updates"]]
+        self.result.evals = [dict(r) for r in records["evals"]]
 
 
 def fixed_reward(weights: np.ndarray) -> RewardFn:
@@ -173,6 +259,21 @@ class EpisodeRecorder:
         self.length = np.zeros(num_envs, dtype=np.int64)
         self.count = 0
         self._rows = np.arange(num_envs)
+
+    def state_dict(self) -> dict[str, Any]:
+        return {
+            "obs": self.obs.copy(),
+            "actions": self.actions.copy(),
+            "objectives": self.objectives.copy(),
+            "totals": self.totals.copy(),
+            "length": self.length.copy(),
+            "count": self.count,
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        for name in ("obs", "actions", "objectives", "totals", "length"):
+            getattr(self, name)[:] = np.asarray(state[name])
+        self.count = int(state["count"])
 
     def record(
         self,

@@ -91,19 +91,25 @@ def test_every_setting_has_an_option_with_its_default_in_help():
         assert flag in result.output, flag
 
 
-def test_an_existing_run_is_refused_unless_overwrite(tmp_path):
+def test_a_finished_run_is_skipped_and_leaves_its_files_untouched(tmp_path):
     assert train_tiny(tmp_path, "--method", "dqn", "--name", "same").exit_code == 0
     before = (tmp_path / "same" / "manifest.json").read_text()
-    refused = train_tiny(tmp_path, "--method", "dqn", "--name", "same")
-    assert refused.exit_code == 1 and "already exists" in refused.output
-    assert (tmp_path / "same" / "manifest.json").read_text() == before
-    assert train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--overwrite").exit_code == 0
-
-
-def test_skip_finished_does_no_work_the_second_time(tmp_path):
-    assert train_tiny(tmp_path, "--method", "dqn", "--skip-finished").exit_code == 0
-    again = train_tiny(tmp_path, "--method", "dqn", "--skip-finished")
+    again = train_tiny(tmp_path, "--method", "dqn", "--name", "same")
     assert again.exit_code == 0 and "already finished" in again.output
+    assert (tmp_path / "same" / "manifest.json").read_text() == before
+    redone = train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--overwrite")
+    assert redone.exit_code == 0 and "already finished" not in redone.output
+    assert json.loads((tmp_path / "same" / "manifest.json").read_text())["created"] != json.loads(before)["created"]
+
+
+def test_a_name_holding_another_config_is_refused_unless_overwrite(tmp_path):
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "same").exit_code == 0
+    before = (tmp_path / "same" / "manifest.json").read_text()
+    refused = train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--gamma", "0.8")
+    assert refused.exit_code == 1 and "another config" in refused.output
+    assert "Traceback" not in refused.output
+    assert (tmp_path / "same" / "manifest.json").read_text() == before
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--gamma", "0.8", "--overwrite").exit_code == 0
 
 
 @pytest.mark.parametrize(
@@ -200,7 +206,7 @@ def test_same_seed_gives_the_same_stored_metrics(tmp_path):
 def test_a_run_that_fails_is_marked_failed_with_its_error(tmp_path, monkeypatch):
     import prefmorl_cli.runner as runner_module
 
-    def explode(config, progress=None):
+    def explode(config, **kwargs):
         raise ValueError("the learner diverged")
 
     monkeypatch.setattr(runner_module, "train", explode)
