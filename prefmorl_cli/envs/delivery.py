@@ -364,6 +364,9 @@ class DeliveryVectorEnv(VectorEnv):
             [[self.station_cell], [0], [-1], [battery_capacity], [0], [0]], dtype=np.int64
         )
         self._state[:] = self._initial
+        # A NEXT_STEP restart as the step sees it (see `step`): no delivery location or accelerator
+        # to hit, and a clock and battery that the step's own tick brings to the start values.
+        self._parked = np.array([[size * size], [-1], [-1], [battery_capacity], [0], [-1]], dtype=np.int64)
         self.crashed = np.zeros(n, dtype=bool)
         self.objectives = np.zeros((n, NUM_OBJECTIVES), dtype=np.float32)
         self._needs_reset = np.zeros(n, dtype=bool)
@@ -397,56 +400,58 @@ class DeliveryVectorEnv(VectorEnv):
         if actions.view(np.uint64).max() > 3:  # negatives wrap to huge values: one pass catches both
             raise ValueError("actions must be 0, 1, 2 or 3")
         resetting = self._needs_reset  # NEXT_STEP: these start their new episode instead of moving
-        if resetting.any():
-            # Restarted first, they sit full on the station at t = 0 through the rest of the step,
-            # so no check below can fire for them; their spawns are drawn with the deliveries'.
-            np.copyto(self._state, self._initial, where=resetting)
+        if np.count_nonzero(resetting):  # count_nonzero: a third of the cost of any()
+            # Parked on the virtual cell, whose every move lands on the station and which counts
+            # as starting there, they end the step full on the station at t = 0 without a reward;
+            # their spawns are drawn with the deliveries'.
+            np.copyto(self._state, self._parked, where=resetting)
             np.copyto(self.crashed, False, where=resetting)
-        moving = ~resetting
 
-        started_on_station = self.cell == self.station_cell
-        self.t += moving
-        self.battery -= moving
-        boosted = moving & (self.boost_left > 0)
+        boosted = self.boost_left > 0
         self.boost_left -= boosted
-        picked_any = delivered_any = np.zeros(self.num_envs, dtype=bool)
-        active = moving.copy()  # narrowed in place below
-        for sub in range(self.boost_speed):
-            if sub:  # only boosted envs move a second (third, ...) cell
-                active = active & boosted
-                if not active.any():
-                    break
-            nxt = self._next_cell[self.cell * 4 + actions]
-            active &= nxt != self.cell  # a border stops the move
-            np.copyto(self.cell, nxt, where=active)
-            picked = active & (self.cell == self.accel)
-            if picked.any():
-                picked_any = picked_any | picked
-                np.copyto(self.accel, -1, where=picked)
-                np.copyto(self.boost_left, self.boost_steps, where=picked)
-            delivered = active & (self.cell == self.target)
-            if delivered.any():
-                # Its new delivery location and accelerator are drawn below, with the resets: the
-                # move has ended, so nothing else in this step reads them.
-                delivered_any = delivered_any | delivered
-                active &= ~delivered  # the UAV lands to drop the package
+        key = np.multiply(self.cell, 8)  # the tables' index: cell * 8 + boosted * 4 + action
+        key += actions
+        np.add(key, 4, out=key, where=boosted)
+        started_on_station = self._starts_on_station.take(key)
+        cell, target, accel = self.cell, self.target, self.accel
+        # The cells a move enters, from the first to the last; a border repeats the cell before it.
+        # A move ends on its last cell unless it delivers on an earlier one: the earliest wins.
+        entered = [path.take(key) for path in self._paths[:-1]]
+        self._paths[-1].take(key, out=cell)
+        hits = [c == target for c in entered]
+        for c, hit in zip(reversed(entered), reversed(hits), strict=True):
+            np.copyto(cell, c, where=hit)
+        delivered = cell == target
+        picked = cell == accel
+        reached = None  # where the cells entered so far have not delivered (None: everywhere)
+        for j, c in enumerate(entered):
+            here = c == accel
+            if reached is not None:
+                here &= reached
+            picked |= here
+            if j + 1 < len(entered):
+                reached = ~hits[j] if reached is None else np.greater(reached, hits[j])
+        np.copyto(accel, -1, where=picked)
+        np.copyto(self.boost_left, self.boost_steps, where=picked)
 
-        on_station = self.cell == self.station_cell
+        self.t += 1
+        self.battery -= 1
+        on_station = cell == self.station_cell
         np.copyto(self.battery, self.battery_capacity, where=on_station)
         # For booleans, a > b is a & ~b in one call.
         arrived = np.greater(on_station, started_on_station)
-        terminated = np.greater(self.battery <= 0, on_station)
+        terminated = self.battery <= 0  # never on the station, which has just refilled it
         self.crashed |= terminated
         truncated = np.greater(self.t >= self.episode_length, terminated)
         reward = np.empty((self.num_envs, NUM_OBJECTIVES), dtype=np.float32)
-        reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered_any, arrived, picked_any
+        reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered, arrived, picked
         self.objectives = reward.copy()
 
-        spawning = delivered_any | resetting
-        if spawning.any():
+        spawning = delivered | resetting
+        if np.count_nonzero(spawning):
             self._spawn(np.flatnonzero(spawning))  # one call for every env that needs new spawns
         done = terminated | truncated
-        if self.autoreset_mode == AutoresetMode.SAME_STEP and done.any():
+        if self.autoreset_mode == AutoresetMode.SAME_STEP and np.count_nonzero(done):
             final_obs, final_info = self._observations(), self._info()
             self._reset_envs(np.flatnonzero(done))
             info = self._info()
@@ -548,7 +553,19 @@ class DeliveryVectorEnv(VectorEnv):
         next_cell = neighbour_cells(size)
         blocked = next_cell < 0
         next_cell[blocked] = np.broadcast_to(np.arange(cells)[:, None], next_cell.shape)[blocked]  # stay
-        self._next_cell = next_cell.reshape(-1)
+        # Move tables indexed by cell * 8 + boosted * 4 + action: path j holds the cell entered j-th
+        # (an unboosted move enters one, so all its paths hold it). The extra virtual cell `cells`,
+        # where NEXT_STEP parks a restarting env, moves to the station whatever the action.
+        paths = np.empty((self.boost_speed, cells + 1, 2, 4), dtype=np.int64)
+        at = np.arange(cells)[:, None]
+        for j in range(self.boost_speed):
+            paths[j, :cells, 0] = next_cell
+            at = next_cell[at, np.arange(4)]
+            paths[j, :cells, 1] = at
+        paths[:, cells] = self.station_cell
+        self._paths = list(paths.reshape(self.boost_speed, -1))
+        starts = np.append(np.arange(cells) == self.station_cell, True)  # the virtual cell: as if there
+        self._starts_on_station = np.repeat(starts, 8)
         # Row u lists, in order, the cells that are neither the station nor u (padded at the end).
         free = np.full((cells, cells), -1, dtype=np.int64)
         num_free = np.empty(cells, dtype=np.int64)
