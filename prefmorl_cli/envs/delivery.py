@@ -593,15 +593,21 @@ class DeliveryVectorEnv(VectorEnv):
         starts = np.cumsum([0] + [len(c) for c in columns[:-1]])
         shift = np.array([0, 0, 0, 0, 1, 1, 1, 0, 0, 0])
         self._obs_table = np.concatenate(columns).astype(np.float32)
-        self._obs_offsets = (starts + shift).astype(np.int64)[:, None]
+        # Gathered straight into the (N, 10) layout of the observations, which saves transposing
+        # them: flat index into the (6, N) state, and the offset, of feature j of env i.
+        n = self.num_envs
+        self._obs_gather = _OBS_ROWS[None, :] * n + np.arange(n)[:, None]
+        self._obs_offsets = np.tile((starts + shift).astype(np.int64), (n, 1))
         # Integer (row, col) of each cell, with the same extra (0, 0) row for "absent".
         self._row_col = np.stack([np.append(rows, 0), np.append(cols, 0)], axis=1)
 
     def _observations(self) -> np.ndarray:
-        # Feature j of env i is _obs_table[state[_OBS_ROWS[j], i] + _obs_offsets[j]]: one gather.
-        index = self._state.take(_OBS_ROWS, axis=0)  # (10, N)
+        # Feature j of env i is _obs_table[state[_OBS_ROWS[j], i] + offset of j]. The offsets are a
+        # full (N, 10) array: broadcasting a row of 10 runs NumPy's inner loop N times. Indices are in
+        # range by construction, and mode="wrap" skips the bounds checks that cost a third of a gather.
+        index = self._state.take(self._obs_gather, mode="wrap")
         index += self._obs_offsets
-        return np.ascontiguousarray(self._obs_table.take(index).T)
+        return self._obs_table.take(index, mode="wrap")
 
     def _info(self) -> dict[str, Any]:
         state = self._state.copy()  # one fresh copy; the entries below are views into it
