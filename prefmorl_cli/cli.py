@@ -205,28 +205,123 @@ def eval_command(
 
 @app.command("runs")
 def runs_command(runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP)) -> None:
-    """List the runs with their status and final deliveries."""
+    """List the runs: status (running, finished, failed, killed, crashed), health, progress, deliveries."""
     from prefmorl_cli.store import list_runs
 
     with clear_errors():
         rows = list_runs(runs_dir)
     table = Table(title=f"runs in {runs_dir}")
-    for column in ("run", "status", "method", "objectives", "gamma", "seed", "steps", "deliveries"):
-        table.add_column(column, justify="left" if column in ("run", "status", "method") else "right")
+    columns = ("run", "status", "health", "method", "objectives", "gamma", "seed", "steps", "deliveries")
+    for column in columns:
+        table.add_column(column, justify="left" if column in ("run", "status", "health", "method") else "right")
     for row in rows:
         deliveries = "-" if row.final_deliveries is None else f"{row.final_deliveries:.2f}"
         status = row.status if row.error is None else f"{row.status}: {row.error}"
+        if row.steps is None:
+            steps = "-"
+        elif row.env_step is not None and row.env_step < row.steps:
+            steps = f"{row.env_step:,}/{row.steps:,}"
+        else:
+            steps = f"{row.steps:,}"
         table.add_row(
             row.run_id,
             status,
+            row.health,
             row.method or "-",
             "-" if row.objectives is None else str(row.objectives),
             "-" if row.gamma is None else f"{row.gamma:g}",
             "-" if row.seed is None else str(row.seed),
-            "-" if row.steps is None else f"{row.steps:,}",
+            steps,
             deliveries,
         )
     console.print(table)
+
+
+@app.command("sweep")
+def sweep_command(
+    spec: Path = typer.Argument(..., help="Sweep file (TOML): the grid of settings, see sweeps/fig3.toml."),
+    engine: str = typer.Option("local", help="local: a subprocess per run; ray: Ray tasks."),
+    workers: int = typer.Option(None, help="Runs at once (default: the number of cores)."),
+    address: str = typer.Option(None, help="Ray cluster address ('auto' for the one this machine is in)."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    dry_run: bool = typer.Option(False, "--dry-run", help="List the runs and whether each is done; train none."),
+) -> None:
+    """Run every config of a sweep file that has not finished: skip finished runs, resume interrupted ones."""
+    from prefmorl_cli.sweep import SweepError, load_sweep, run_sweep
+
+    with clear_errors():
+        try:
+            sweep = load_sweep(spec)
+            if dry_run:
+                console.print(sweep_plan(sweep.configs, runs_dir))
+                return
+            with sweep_progress(sweep.name, len(sweep.configs)) as report:
+                state = run_sweep(sweep.configs, runs_dir, engine, workers, address, report)
+        except SweepError as error:
+            raise ValueError(str(error)) from None
+    console.print(sweep_summary(state))
+    if state.count("failed") or state.count("killed"):
+        raise typer.Exit(1)
+
+
+def sweep_plan(configs: list, runs_dir: Path) -> Table:
+    from prefmorl_cli.runner import finished_run
+    from prefmorl_cli.store import run_id_for
+
+    table = Table(title=f"{len(configs)} runs")
+    for column in ("run", "method", "objectives", "gamma", "seed", "steps", "done"):
+        table.add_column(column)
+    for c in configs:
+        done = finished_run(c, runs_dir) is not None
+        table.add_row(
+            run_id_for(c), c.method, str(len(c.objective_indices)), f"{c.dqn.gamma:g}", str(c.seed),
+            f"{c.total_steps:,}", "yes" if done else "no",
+        )  # fmt: skip
+    return table
+
+
+def sweep_summary(state: Any) -> Table:
+    """Counts per outcome, and a line for every run that did not end well."""
+    table = Table(title=f"sweep: {state.done} of {state.total} runs")
+    table.add_column("outcome")
+    table.add_column("runs", justify="right")
+    for status in ("trained", "skipped", "elsewhere", "failed", "killed"):
+        if state.count(status):
+            label = "running in another process" if status == "elsewhere" else status
+            table.add_row(label, str(state.count(status)))
+    for outcome in state.outcomes:
+        if outcome["status"] in ("failed", "killed"):
+            err_console.print(f"{outcome['status']}: {outcome['run_id']}: {outcome['message']}", highlight=False)
+    return table
+
+
+@contextmanager
+def sweep_progress(name: str, total: int) -> Iterator[Callable[[Any], None]]:
+    columns = (
+        TextColumn("{task.description}"),
+        BarColumn(bar_width=20),
+        TextColumn("{task.completed}/{task.total} runs"),
+        TextColumn("{task.fields[counts]}"),
+        TimeElapsedColumn(),
+        TextColumn("ETA"),
+        TimeRemainingColumn(),
+    )
+    with Progress(*columns, console=console, transient=False) as bar:
+        task = bar.add_task(f"sweep {name}", total=total, counts="")
+        skipped_at_start: list[int] = []
+
+        def update(state: Any) -> None:
+            if not skipped_at_start:  # runs finished before this sweep must not speed up the ETA
+                skipped_at_start.append(state.done)
+                bar.reset(task, total=total - state.done, counts="")
+            counts = (
+                f"{state.running} running, {state.count('failed')} failed"
+                + (f", {state.count('killed')} killed" if state.count("killed") else "")
+                + (f", {skipped_at_start[0]} already done" if skipped_at_start[0] else "")
+            )
+            bar.update(task, completed=state.done - skipped_at_start[0], counts=counts)
+
+        yield update
 
 
 @app.command("compare")

@@ -102,7 +102,8 @@ def train_and_store(
             )
             store_result(run, result)
         except KeyboardInterrupt as stop:
-            run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
+            with signals_ignored():  # a second Ctrl-C or SIGTERM must not cut the marking short
+                run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
             raise
         except Exception as error:
             message = f"{type(error).__name__}: {error}"
@@ -187,6 +188,20 @@ def sigterm_as_interrupt() -> Iterator[None]:
         yield
     finally:
         signal.signal(signal.SIGTERM, previous)
+
+
+@contextmanager
+def signals_ignored() -> Iterator[None]:
+    """SIGINT and SIGTERM ignored for the duration (main thread only; elsewhere a no-op)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = {sig: signal.signal(sig, signal.SIG_IGN) for sig in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
 
 
 def finished_run(config: TrainConfig, runs_dir: Path, run_id: str | None = None) -> Run | None:

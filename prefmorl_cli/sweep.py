@@ -1,0 +1,513 @@
+"""Sweeps: a grid of configs from a small TOML file, run on this machine or as Ray tasks.
+
+A sweep file names settings by their config field (`method`, `seed`, `dqn.gamma`, `env.size`, ...):
+
+    [base]                      # shared by every run of the sweep
+    total_steps = 300_000
+    seed = [0, 1, 2, 3, 4]      # a list is an axis of the grid
+
+    [[grid]]                    # one block per family of settings; the sweep is their union
+    method = "pmorl"
+    objectives = [2, 3]
+    dqn.gamma = 0.9
+
+Each `[[grid]]` block, merged over `[base]`, is expanded into the product of its lists. A field that
+itself holds a sequence (`expert_weights`, `dqn.hidden`) takes a list as its value; a list of lists
+is an axis of such values.
+
+Every run is `run_one(config, runs_dir)`: `runner.train_and_store` under the run's lock, so a sweep is
+idempotent (finished runs are skipped, interrupted ones resume from their checkpoint) and any number
+of sweeps can share a runs folder. The `local` engine runs each in its own subprocess over a bounded
+pool (one crashed run costs only itself); the `ray` engine submits the same `run_one` as Ray tasks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+import tomllib
+import typing
+import uuid
+from collections import deque
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from prefmorl_cli.config import TrainConfig, from_dict, to_dict, validate
+
+ENGINES: tuple[str, ...] = ("local", "ray")
+LOGS = ".sweep-logs"
+#: Seconds the local engine gives its workers to mark their runs killed before it SIGKILLs them.
+STOP_GRACE_S = 30.0
+
+
+class SweepError(Exception):
+    """A sweep cannot start: a bad sweep file, an engine that is missing or unreachable. One line."""
+
+
+# -- the sweep file --------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """The configs of a sweep file, in file order, each once."""
+
+    name: str
+    configs: tuple[TrainConfig, ...]
+
+
+def load_sweep(path: Path) -> Sweep:
+    """Read and expand a sweep file; SweepError naming the file and the setting on any problem."""
+    path = Path(path)
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise SweepError(f"{path}: no such sweep file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise SweepError(f"{path}: cannot read it ({exc})") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise SweepError(f"{path}: not valid TOML ({exc})") from None
+    try:
+        configs = expand(data)
+    except (ValueError, TypeError) as exc:
+        raise SweepError(f"{path}: {exc}") from None
+    return Sweep(str(data.get("name", path.stem)), tuple(configs))
+
+
+def expand(data: Mapping[str, Any]) -> list[TrainConfig]:
+    """The configs of a parsed sweep file (see the module docstring); duplicates are dropped."""
+    unknown = sorted(set(data) - {"name", "base", "grid"})
+    if unknown:
+        raise ValueError(f"unknown top-level key(s) {', '.join(unknown)}; expected name, [base], [[grid]]")
+    base = _flatten(data.get("base", {}), "base")
+    blocks = data.get("grid", [{}])
+    if not isinstance(blocks, list) or not all(isinstance(b, dict) for b in blocks):
+        raise ValueError("grid must be an array of tables: [[grid]] blocks")
+    configs: list[TrainConfig] = []
+    seen: set[str] = set()
+    for number, block in enumerate(blocks, start=1):
+        settings = {**base, **_flatten(block, f"grid block {number}")}
+        axes = {path: _values(path, value) for path, value in settings.items()}
+        for combination in itertools.product(*axes.values()):
+            config = _config(dict(zip(axes, combination, strict=True)))
+            key = json.dumps(to_dict(config), sort_keys=True)
+            if key not in seen:
+                seen.add(key)
+                configs.append(config)
+    if not configs:
+        raise ValueError("the sweep has no runs (an axis is an empty list)")
+    return configs
+
+
+def _flatten(table: Any, where: str, prefix: str = "") -> dict[str, Any]:
+    if not isinstance(table, dict):
+        raise ValueError(f"{where} must be a table")
+    flat: dict[str, Any] = {}
+    for key, value in table.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            flat.update(_flatten(value, where, f"{path}."))
+        else:
+            flat[path] = value
+    return flat
+
+
+def _field_hint(path: str) -> Any:
+    """The type of the config field at a dotted path; ValueError naming an unknown setting."""
+    cls: Any = TrainConfig
+    parts = path.split(".")
+    for i, part in enumerate(parts):
+        hints = typing.get_type_hints(cls)
+        if part not in hints:
+            raise ValueError(f"unknown setting {path!r}")
+        hint = hints[part]
+        if dataclasses.is_dataclass(hint) and i < len(parts) - 1:
+            cls = hint
+        elif i < len(parts) - 1 or dataclasses.is_dataclass(hint):
+            raise ValueError(f"unknown setting {path!r}")
+    return hint
+
+
+def _values(path: str, value: Any) -> list[Any]:
+    """The values an axis takes: a list is an axis, a scalar one value (sequence fields: see above)."""
+    holds_sequence = typing.get_origin(_field_hint(path)) is tuple
+    if isinstance(value, list) and (not holds_sequence or all(isinstance(v, list) for v in value)):
+        if holds_sequence and not value:
+            return [value]
+        return value
+    return [value]
+
+
+def _config(settings: Mapping[str, Any]) -> TrainConfig:
+    data = to_dict(TrainConfig())
+    for path, value in settings.items():
+        _check_type(path, _field_hint(path), value)
+        *parents, last = path.split(".")
+        target = data
+        for part in parents:
+            target = target[part]
+        target[last] = value
+    config = from_dict(TrainConfig, data)
+    validate(config)
+    return config
+
+
+def _check_type(path: str, hint: Any, value: Any) -> None:
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is typing.Literal:
+        if value not in args:
+            raise ValueError(f"{path} must be one of {', '.join(map(str, args))}, got {value!r}")
+        return
+    if type(None) in args:
+        if value is None or (isinstance(value, str) and value.lower() == "none"):
+            raise ValueError(f"{path}: TOML has no null; leave the setting out for its default")
+        hint = next(a for a in args if a is not type(None))
+    if origin is tuple:
+        if not isinstance(value, list):
+            raise ValueError(f"{path} takes a list of values, got {value!r}")
+        for item in value:
+            _check_type(path, args[0], item)
+        return
+    ok = {
+        bool: isinstance(value, bool),
+        int: isinstance(value, int) and not isinstance(value, bool),
+        float: isinstance(value, int | float) and not isinstance(value, bool),
+        str: isinstance(value, str),
+    }.get(hint, True)
+    if not ok:
+        raise ValueError(f"{path} takes a {getattr(hint, '__name__', hint)}, got {value!r}")
+
+
+# -- one run ---------------------------------------------------------------------------------------
+
+
+def run_one(config: Mapping[str, Any] | TrainConfig, runs_dir: str | Path) -> dict[str, Any]:
+    """Train one run of a sweep in this process; the outcome as a plain dict (it crosses processes).
+
+    `status` is "trained", "skipped" (finished before), "elsewhere" (another process holds the run's
+    lock), "failed" or "killed".
+    """
+    import torch
+
+    from prefmorl_cli.runner import RunFailed, train_and_store
+    from prefmorl_cli.store import RunLocked, StoreError, run_id_for
+
+    torch.set_num_threads(1)  # the networks are tiny: more threads per run only contend for cores
+    if not isinstance(config, TrainConfig):
+        config = from_dict(TrainConfig, dict(config))
+    run_id = run_id_for(config)
+    start = time.monotonic()
+    try:
+        outcome = train_and_store(config, Path(runs_dir))
+    except RunLocked as exc:
+        return _outcome(run_id, "elsewhere", str(exc))
+    except (RunFailed, StoreError) as exc:
+        return _outcome(run_id, "failed", str(exc))
+    except KeyboardInterrupt:
+        return _outcome(run_id, "killed", "interrupted")
+    deliveries = outcome.summary.get("deliveries")
+    return _outcome(run_id, outcome.action, "", deliveries, time.monotonic() - start)
+
+
+def _outcome(
+    run_id: str, status: str, message: str, deliveries: float | None = None, seconds: float = 0.0
+) -> dict[str, Any]:
+    return {"run_id": run_id, "status": status, "message": message, "deliveries": deliveries, "seconds": seconds}
+
+
+# -- running a sweep -------------------------------------------------------------------------------
+
+
+@dataclass
+class SweepState:
+    """What the progress display shows, updated as runs end."""
+
+    total: int
+    outcomes: list[dict[str, Any]] = field(default_factory=list)
+    running: int = 0
+
+    def count(self, status: str) -> int:
+        return sum(1 for o in self.outcomes if o["status"] == status)
+
+    @property
+    def done(self) -> int:
+        return len(self.outcomes)
+
+
+Report = Callable[[SweepState], None]
+
+
+def run_sweep(
+    configs: Sequence[TrainConfig],
+    runs_dir: Path,
+    engine: str = "local",
+    workers: int | None = None,
+    address: str | None = None,
+    report: Report | None = None,
+) -> SweepState:
+    """Run every config not finished yet in `runs_dir`; one outcome per config, in completion order.
+
+    Runs that already finished are skipped here without starting a worker, so a second run of a
+    finished sweep takes seconds.
+    """
+    from prefmorl_cli.runner import finished_run
+    from prefmorl_cli.store import run_id_for
+
+    if engine not in ENGINES:
+        raise SweepError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
+    workers = workers or os.cpu_count() or 1
+    if workers < 1:
+        raise SweepError(f"--workers must be at least 1, got {workers}")
+    runs_dir = Path(runs_dir).resolve()
+    state = SweepState(total=len(configs))
+    todo = []
+    for config in configs:
+        if finished_run(config, runs_dir) is not None:
+            state.outcomes.append(_outcome(run_id_for(config), "skipped", ""))
+        else:
+            todo.append(config)
+    report = report or (lambda s: None)
+    report(state)
+    if todo:
+        runner = _run_local if engine == "local" else _run_ray
+        runner(todo, runs_dir, workers, address, state, report)
+    return state
+
+
+def _run_local(
+    todo: list[TrainConfig],
+    runs_dir: Path,
+    workers: int,
+    address: str | None,
+    state: SweepState,
+    report: Report,
+) -> None:
+    if address:
+        raise SweepError("--address is for the ray engine")
+    logs = runs_dir / LOGS
+    logs.mkdir(parents=True, exist_ok=True)
+    pending = deque(todo)
+    running: dict[subprocess.Popen, Path] = {}
+    try:
+        with _sigterm_raises():
+            while pending or running:
+                while pending and len(running) < workers:
+                    process, outcome_file = _start_worker(pending.popleft(), runs_dir, logs)
+                    running[process] = outcome_file
+                for process in [p for p in running if p.poll() is not None]:
+                    state.outcomes.append(_read_outcome(process, running.pop(process)))
+                state.running = len(running)
+                report(state)
+                time.sleep(0.1)
+    except KeyboardInterrupt:
+        _stop_workers(running)
+        for process, outcome_file in running.items():
+            state.outcomes.append(_read_outcome(process, outcome_file))
+        state.running = 0
+        report(state)
+        raise
+
+
+def _start_worker(config: TrainConfig, runs_dir: Path, logs: Path) -> tuple[subprocess.Popen, Path]:
+    from prefmorl_cli.store import run_id_for
+
+    run_id = run_id_for(config)
+    outcome_file = logs / f"{run_id}.{uuid.uuid4().hex[:8]}.json"
+    log = open(logs / f"{run_id}.log", "ab")  # noqa: SIM115 - the child holds it; closed below
+    try:
+        process = subprocess.Popen(
+            [sys.executable, "-m", "prefmorl_cli.sweep", str(runs_dir), str(outcome_file)],
+            stdin=subprocess.PIPE,
+            stdout=log,
+            stderr=subprocess.STDOUT,
+            # Its own session: a Ctrl-C in the terminal reaches only the sweep, which stops its
+            # workers with SIGTERM so that each marks its run killed exactly once.
+            start_new_session=True,
+        )
+        assert process.stdin is not None
+        process.stdin.write(json.dumps(to_dict(config)).encode())
+        process.stdin.close()
+    finally:
+        log.close()
+    process.run_id = run_id  # type: ignore[attr-defined]
+    return process, outcome_file
+
+
+def _read_outcome(process: subprocess.Popen, outcome_file: Path) -> dict[str, Any]:
+    run_id = process.run_id  # type: ignore[attr-defined]
+    try:
+        outcome = json.loads(outcome_file.read_text())
+        outcome_file.unlink()
+        return outcome
+    except (OSError, ValueError):
+        log = outcome_file.parent / f"{run_id}.log"
+        return _outcome(run_id, "failed", f"worker exited with code {process.returncode} (log: {log})")
+
+
+def _stop_workers(running: Mapping[subprocess.Popen, Path]) -> None:
+    for process in running:
+        if process.poll() is None:
+            process.send_signal(signal.SIGTERM)
+    deadline = time.monotonic() + STOP_GRACE_S
+    for process in running:
+        try:
+            process.wait(timeout=max(deadline - time.monotonic(), 0.1))
+        except subprocess.TimeoutExpired:
+            process.kill()
+            process.wait()
+
+
+class _Terminated(KeyboardInterrupt):
+    pass
+
+
+class _sigterm_raises:
+    """SIGTERM to the sweep stops it as Ctrl-C does (main thread only)."""
+
+    def __enter__(self) -> None:
+        import threading
+
+        self.previous = None
+        if threading.current_thread() is threading.main_thread():
+            self.previous = signal.signal(signal.SIGTERM, self._raise)
+
+    def __exit__(self, *exc: object) -> None:
+        if self.previous is not None:
+            signal.signal(signal.SIGTERM, self.previous)
+
+    @staticmethod
+    def _raise(signum: int, frame: Any) -> None:
+        signal.signal(signal.SIGTERM, signal.SIG_IGN)
+        raise _Terminated()
+
+
+# -- Ray -------------------------------------------------------------------------------------------
+
+
+def _run_ray(
+    todo: list[TrainConfig],
+    runs_dir: Path,
+    workers: int,
+    address: str | None,
+    state: SweepState,
+    report: Report,
+) -> None:
+    try:
+        import ray
+    except ImportError:
+        raise SweepError("the ray engine needs Ray: pip install 'prefmorl[ray]'") from None
+    started_here = not ray.is_initialized()
+    if started_here:
+        _init_ray(ray, address, workers)
+    try:
+        check_shared_storage(ray, runs_dir)
+        task = ray.remote(num_cpus=1, max_retries=1)(run_one)
+        refs = {task.remote(to_dict(config), str(runs_dir)): config for config in todo}
+        state.running = min(len(refs), workers)
+        report(state)
+        while refs:
+            ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
+            for ref in ready:
+                config = refs.pop(ref)
+                state.outcomes.append(_ray_outcome(ray, ref, config))
+            state.running = min(len(refs), workers)
+            report(state)
+    except KeyboardInterrupt:
+        for ref in refs:
+            ray.cancel(ref)  # SIGINT in each worker: its run is marked killed and resumes later
+        raise
+    finally:
+        if started_here:
+            ray.shutdown()
+
+
+def _init_ray(ray: Any, address: str | None, workers: int) -> None:
+    options: dict[str, Any] = {"include_dashboard": False, "log_to_driver": False}
+    try:
+        if address:
+            ray.init(address=address, **options)
+        else:
+            ray.init(num_cpus=workers, **options)
+    except ConnectionError as exc:
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        raise SweepError(f"cannot connect to a Ray cluster at {address!r}: {first}") from None
+
+
+def _ray_outcome(ray: Any, ref: Any, config: TrainConfig) -> dict[str, Any]:
+    from prefmorl_cli.store import run_id_for
+
+    try:
+        return ray.get(ref)
+    except Exception as exc:  # a task that raised or whose worker died: this run only
+        first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
+        return _outcome(run_id_for(config), "failed", f"Ray task failed: {first}")
+
+
+def check_shared_storage(ray: Any, runs_dir: Path) -> None:
+    """Refuse to start unless every Ray node can read and write `runs_dir` (shared storage).
+
+    A probe file written here must be visible to one task pinned to each alive node, and the file
+    each task writes must be visible here.
+    """
+    from ray.util.scheduling_strategies import NodeAffinitySchedulingStrategy
+
+    runs_dir.mkdir(parents=True, exist_ok=True)
+    token = uuid.uuid4().hex
+    probe = runs_dir / f".probe-{token}"
+    probe.write_text(token)
+    try:
+        nodes = [n["NodeID"] for n in ray.nodes() if n.get("Alive")]
+        check = ray.remote(num_cpus=0)(_probe)
+        refs = [
+            check.options(scheduling_strategy=NodeAffinitySchedulingStrategy(node, soft=False)).remote(
+                str(probe), token
+            )
+            for node in nodes
+        ]
+        for node, (seen, written) in zip(nodes, ray.get(refs), strict=True):
+            reply = Path(written) if written else None
+            if not seen or reply is None or not reply.exists():
+                raise SweepError(
+                    f"Ray node {node[:12]} cannot share the runs folder {runs_dir}: it must be on storage "
+                    "every node mounts at the same path (e.g. NFS); pass --runs-dir on such storage"
+                )
+            reply.unlink()
+    finally:
+        probe.unlink(missing_ok=True)
+
+
+def _probe(probe: str, token: str) -> tuple[bool, str | None]:
+    path = Path(probe)
+    try:
+        seen = path.read_text() == token
+        reply = path.with_name(f"{path.name}-{os.getpid()}-{uuid.uuid4().hex[:6]}")
+        reply.write_text("ok")
+        return seen, str(reply)
+    except OSError:
+        return False, None
+
+
+# -- the local engine's worker process -------------------------------------------------------------
+
+
+def _worker_main(argv: Iterable[str]) -> int:
+    """`python -m prefmorl_cli.sweep RUNS_DIR OUTCOME_FILE` with the config as JSON on stdin."""
+    runs_dir, outcome_file = list(argv)
+    config = json.loads(sys.stdin.read())
+    outcome = run_one(config, runs_dir)
+    payload = json.dumps(outcome).encode()
+    from prefmorl_cli.store import atomic_write
+
+    atomic_write(Path(outcome_file), lambda handle: handle.write(payload))
+    return 0 if outcome["status"] in ("trained", "skipped", "elsewhere") else 1
+
+
+if __name__ == "__main__":
+    sys.exit(_worker_main(sys.argv[1:]))
