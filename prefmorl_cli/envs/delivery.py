@@ -8,6 +8,7 @@ constructor argument whose default is the benchmark. `EfficientDelivery` is the 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
@@ -396,6 +397,9 @@ class DeliveryVectorEnv(VectorEnv):
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         # Whole-array operations only (no boolean-mask assignments, which cost several array
         # calls each): at N = 1024 the per-call overhead of NumPy, not the arithmetic, sets the pace.
+        # For the same reason the constants are 0-d arrays (`_const`): NumPy converts a Python
+        # scalar operand anew on every call, which costs about as much as the operation.
+        c = self._const
         actions = np.asarray(actions, dtype=np.int64).reshape(self.num_envs)
         if actions.view(np.uint64).max() > 3:  # negatives wrap to huge values: one pass catches both
             raise ValueError("actions must be 0, 1, 2 or 3")
@@ -405,55 +409,56 @@ class DeliveryVectorEnv(VectorEnv):
             # as starting there, they end the step full on the station at t = 0 without a reward;
             # their spawns are drawn with the deliveries'.
             np.copyto(self._state, self._parked, where=resetting)
-            np.copyto(self.crashed, False, where=resetting)
+            np.copyto(self.crashed, c.false, where=resetting)
 
-        boosted = self.boost_left > 0
-        self.boost_left -= boosted
-        key = np.multiply(self.cell, 8)  # the tables' index: cell * 8 + boosted * 4 + action
+        cell, target, accel, boost_left = self.cell, self.target, self.accel, self.boost_left
+        key = np.multiply(cell, c.eight)  # the tables' index: cell * 8 + boosted * 4 + action
         key += actions
-        np.add(key, 4, out=key, where=boosted)
+        key += self._boost_key.take(boost_left)
+        boost_left -= self._boosting.take(boost_left)
         started_on_station = self._starts_on_station.take(key)
-        cell, target, accel = self.cell, self.target, self.accel
         # The cells a move enters, from the first to the last; a border repeats the cell before it.
         # A move ends on its last cell unless it delivers on an earlier one: the earliest wins.
         entered = [path.take(key) for path in self._paths[:-1]]
         self._paths[-1].take(key, out=cell)
-        hits = [c == target for c in entered]
-        for c, hit in zip(reversed(entered), reversed(hits), strict=True):
-            np.copyto(cell, c, where=hit)
-        delivered = cell == target
-        picked = cell == accel
+        hits = [np.equal(entry, target) for entry in entered]
+        for entry, hit in zip(reversed(entered), reversed(hits), strict=True):
+            np.copyto(cell, entry, where=hit)
+        # The step's events go straight into the columns of one (N, 3) buffer: the reward is then
+        # a single cast of it.
+        delivered, arrived, picked = self._event_columns
+        np.equal(cell, target, out=delivered)
+        np.equal(cell, accel, out=picked)
         reached = None  # where the cells entered so far have not delivered (None: everywhere)
-        for j, c in enumerate(entered):
-            here = c == accel
+        for j, entry in enumerate(entered):
+            here = np.equal(entry, accel)
             if reached is not None:
                 here &= reached
             picked |= here
             if j + 1 < len(entered):
                 reached = ~hits[j] if reached is None else np.greater(reached, hits[j])
-        np.copyto(accel, -1, where=picked)
-        np.copyto(self.boost_left, self.boost_steps, where=picked)
+        np.copyto(accel, c.absent, where=picked)
+        np.copyto(boost_left, c.boost_steps, where=picked)
 
-        self.t += 1
-        self.battery -= 1
-        on_station = cell == self.station_cell
-        np.copyto(self.battery, self.battery_capacity, where=on_station)
+        self.t += c.one
+        self.battery -= c.one
+        on_station = np.equal(cell, c.station)
+        np.copyto(self.battery, c.capacity, where=on_station)
         # For booleans, a > b is a & ~b in one call.
-        arrived = np.greater(on_station, started_on_station)
-        terminated = self.battery <= 0  # never on the station, which has just refilled it
+        np.greater(on_station, started_on_station, out=arrived)
+        terminated = np.less_equal(self.battery, c.zero)  # never on the station, just refilled
         self.crashed |= terminated
-        truncated = np.greater(self.t >= self.episode_length, terminated)
-        reward = np.empty((self.num_envs, NUM_OBJECTIVES), dtype=np.float32)
-        reward[:, DELIVERY], reward[:, CHARGING], reward[:, ACCELERATION] = delivered, arrived, picked
+        truncated = np.greater(np.greater_equal(self.t, c.length), terminated)
+        reward = self._events.astype(np.float32)
         self.objectives = reward.copy()
 
-        spawning = delivered | resetting
-        if np.count_nonzero(spawning):
-            self._spawn(np.flatnonzero(spawning))  # one call for every env that needs new spawns
+        spawning = np.logical_or(delivered, resetting).nonzero()[0]  # nonzero: faster than flatnonzero
+        if spawning.size:
+            self._spawn(spawning)  # one call for every env that needs new spawns
         done = terminated | truncated
         if self.autoreset_mode == AutoresetMode.SAME_STEP and np.count_nonzero(done):
             final_obs, final_info = self._observations(), self._info()
-            self._reset_envs(np.flatnonzero(done))
+            self._reset_envs(done.nonzero()[0])
             info = self._info()
             info.update(final_obs=final_obs, _final_obs=done, final_info=final_info, _final_info=done)
         else:
@@ -566,6 +571,27 @@ class DeliveryVectorEnv(VectorEnv):
         self._paths = list(paths.reshape(self.boost_speed, -1))
         starts = np.append(np.arange(cells) == self.station_cell, True)  # the virtual cell: as if there
         self._starts_on_station = np.repeat(starts, 8)
+        boost_values = np.arange(self.boost_steps + 1)
+        self._boosting = (boost_values > 0).astype(np.int64)  # by boost_left: 1 if this step is boosted
+        self._boost_key = 4 * self._boosting
+        self._events = np.zeros((self.num_envs, NUM_OBJECTIVES), dtype=bool)
+        self._event_columns = tuple(self._events[:, k] for k in (DELIVERY, CHARGING, ACCELERATION))
+        self._const = SimpleNamespace(
+            **{
+                name: np.array(value)
+                for name, value in dict(
+                    false=False,
+                    zero=0,
+                    one=1,
+                    eight=8,
+                    absent=-1,
+                    boost_steps=self.boost_steps,
+                    station=self.station_cell,
+                    capacity=self.battery_capacity,
+                    length=self.episode_length,
+                ).items()
+            }
+        )
         # Row u lists, in order, the cells that are neither the station nor u (padded at the end).
         free = np.full((cells, cells), -1, dtype=np.int64)
         num_free = np.empty(cells, dtype=np.int64)
