@@ -97,6 +97,12 @@ class LearnerConfig:
     """Share of each update's pairs held out to report accuracy."""
     incomparable_label: float | None = None
     """Label of pairs that neither dominates: None skips them, 0.5 keeps them as a tie."""
+    weight_inputs: Literal["state-action", "state", "constant"] = "state-action"
+    """What W sees: state-action = W(s, a) (the paper), state = W(s), constant = one learned vector."""
+    retention: Literal["topk", "fifo"] = "topk"
+    """Trajectory buffer eviction: topk protects the top_k best (the paper), fifo drops the oldest."""
+    comparison: Literal["tpd", "primary"] = "tpd"
+    """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is unlabelled."""
 
 
 @dataclass(frozen=True)
@@ -170,6 +176,12 @@ def validate(config: TrainConfig) -> None:
         raise ValueError("top_k must be in (0, buffer_capacity]")
     if config.learner.incomparable_label not in (None, 0.5):
         raise ValueError("incomparable_label must be None (skip) or 0.5")
+    learner_hints = typing.get_type_hints(LearnerConfig)
+    for name in ("weight_inputs", "retention", "comparison"):
+        # The field's Literal annotation is the one list of choices, for the CLI and this check alike.
+        choices, value = typing.get_args(learner_hints[name]), getattr(config.learner, name)
+        if value not in choices:
+            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
 
 
 def to_dict(config: Any) -> dict[str, Any]:

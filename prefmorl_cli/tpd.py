@@ -4,11 +4,20 @@ A trajectory is judged by its vector of undiscounted per-objective returns. One 
 another when it earns more of the primary objective, or, failing that, when it Pareto-dominates it
 (no objective worse, at least one better); a pair that neither dominates carries no preference.
 The same order, refined by Pareto fronts and recency, ranks the trajectory buffer.
+
+`label_pairs(..., comparison="primary")` is the ablation without the Pareto tie-break: only the
+primary return decides, and equal primary returns carry no preference.
 """
 
 from __future__ import annotations
 
+import typing
+from typing import Literal
+
 import numpy as np
+
+Comparison = Literal["tpd", "primary"]
+COMPARISONS: tuple[str, ...] = typing.get_args(Comparison)
 
 
 def dominates(e1: np.ndarray, e2: np.ndarray, primary: int = 0) -> bool:
@@ -22,16 +31,25 @@ def dominates(e1: np.ndarray, e2: np.ndarray, primary: int = 0) -> bool:
     return bool(np.all(e1 >= e2) and np.any(e1 > e2))
 
 
-def label_pairs(ea: np.ndarray, eb: np.ndarray, primary: int = 0) -> np.ndarray:
-    """TPD labels of P pairs of return vectors, each of shape (P, n).
+def label_pairs(
+    ea: np.ndarray, eb: np.ndarray, primary: int = 0, comparison: Comparison = "tpd"
+) -> np.ndarray:
+    """Preference labels of P pairs of return vectors, each of shape (P, n).
 
-    1.0 where a dominates b, 0.0 where b dominates a, NaN where neither does.
+    1.0 where a dominates b, 0.0 where b dominates a, NaN where neither does. `comparison="tpd"`
+    is TPD; `"primary"` compares the primary returns alone, so a primary tie is always NaN.
     """
     ea = np.asarray(ea)
     eb = np.asarray(eb)
     if ea.shape != eb.shape or ea.ndim != 2:
         raise ValueError(f"expected two (P, n) arrays of the same shape, got {ea.shape} and {eb.shape}")
+    if comparison not in COMPARISONS:
+        raise ValueError(f"comparison must be one of {', '.join(COMPARISONS)}, got {comparison!r}")
     labels = np.full(ea.shape[0], np.nan, dtype=np.float64)
+    if comparison == "primary":
+        labels[eb[:, primary] > ea[:, primary]] = 0.0
+        labels[ea[:, primary] > eb[:, primary]] = 1.0
+        return labels
     # The two cases cannot both hold: a higher primary for one side rules out Pareto for the other.
     labels[_dominates_rows(eb, ea, primary)] = 0.0
     labels[_dominates_rows(ea, eb, primary)] = 1.0

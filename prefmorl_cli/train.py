@@ -130,7 +130,9 @@ class Session:
         self.trajectories: TrajectoryBuffer | None = None
         if config.method == "pmorl":
             self.learner = WeightLearner(OBS_DIM, N_ACTIONS, len(self.objectives), config.learner)
-            self.trajectories = TrajectoryBuffer(config.learner.buffer_capacity, config.learner.top_k)
+            self.trajectories = TrajectoryBuffer(
+                config.learner.buffer_capacity, config.learner.top_k, retention=config.learner.retention
+            )
         self.reward_fn = self.learner.reward if self.learner is not None else fixed_reward(_fixed_weights(config))
         self.result = TrainResult(config, self.agent, self.learner)
         self.episodes = EpisodeRecorder(n, config.env.episode_length, len(self.objectives))

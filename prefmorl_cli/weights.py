@@ -9,13 +9,17 @@ trajectories with the Bradley-Terry model (paper section 5):
   Only steps where some objective fired contribute, which is why trajectories store just those steps.
 * Equation 7. The loss is the binary cross-entropy between that probability and the TPD label of the
   pair (1 if tau_1 dominates, 0 if tau_2 does, optionally 0.5 for incomparable pairs).
+
+`LearnerConfig` holds the ablations of these choices: what W sees (`weight_inputs`), and how pairs
+are labelled (`comparison`: TPD or the primary return alone; `incomparable_label`).
 """
 
 from __future__ import annotations
 
 import math
+import typing
 from collections.abc import Sequence
-from typing import Any
+from typing import Any, Literal
 
 import numpy as np
 import torch
@@ -26,32 +30,65 @@ from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig
 from prefmorl_cli.trajectories import Trajectory
 
-__all__ = ["WeightLearner", "WeightNetwork"]
+__all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork"]
+
+
+WeightInputs = Literal["state-action", "state", "constant"]
+WEIGHT_INPUTS: tuple[str, ...] = typing.get_args(WeightInputs)
 
 
 class WeightNetwork(nn.Module):
-    """MLP from the observation to one sigmoid weight per (objective, action)."""
+    """One sigmoid weight per (objective, action), from the observation, as `inputs` says.
 
-    def __init__(self, obs_dim: int, n_actions: int, n_objectives: int, hidden: Sequence[int]) -> None:
+    * "state-action" (the paper): an MLP with one head per (objective, action), W(s, a).
+    * "state": the same MLP with one head per objective, W(s); every action shares it.
+    * "constant": one free logit per objective and no input at all, a learned fixed weighting.
+
+    Every variant answers with the same shapes, so the learner and the DQN never know which it is.
+    """
+
+    def __init__(
+        self,
+        obs_dim: int,
+        n_actions: int,
+        n_objectives: int,
+        hidden: Sequence[int],
+        inputs: WeightInputs = "state-action",
+    ) -> None:
         super().__init__()
+        if inputs not in WEIGHT_INPUTS:
+            raise ValueError(f"inputs must be one of {', '.join(WEIGHT_INPUTS)}, got {inputs!r}")
         self.obs_dim = obs_dim
         self.n_actions = n_actions
         self.n_objectives = n_objectives
+        self.inputs: WeightInputs = inputs
+        if inputs == "constant":
+            # Zero logits: every weight starts at 0.5, as the networks' zeroed heads do.
+            self.constant = nn.Parameter(torch.zeros(n_objectives))
+            return
         layers: list[nn.Module] = []
         width = obs_dim
         for size in hidden:
             layers += [nn.Linear(width, size), nn.ReLU()]
             width = size
         self.body = nn.Sequential(*layers)
-        self.head = nn.Linear(width, n_objectives * n_actions)
+        self.head = nn.Linear(width, n_objectives * (n_actions if inputs == "state-action" else 1))
         # Zero logits make every weight 0.5: no objective is favoured before any preference is seen,
         # and the hidden layers keep their random init so the gradient can still shape them.
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
+    def _objective_logits(self, obs: torch.Tensor) -> torch.Tensor:
+        """Pre-sigmoid weights of the action-blind variants, (B, n_objectives)."""
+        if self.inputs == "constant":
+            return self.constant.expand(obs.shape[0], -1)
+        return self.head(self.body(obs))
+
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid weights, (B, n_objectives, n_actions)."""
-        return self.head(self.body(obs)).view(-1, self.n_objectives, self.n_actions)
+        if self.inputs == "state-action":
+            return self.head(self.body(obs)).view(-1, self.n_objectives, self.n_actions)
+        return self._objective_logits(obs).unsqueeze(2).expand(-1, -1, self.n_actions)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """All weights, (B, n_objectives, n_actions), in [0, 1]."""
@@ -59,6 +96,8 @@ class WeightNetwork(nn.Module):
 
     def select(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Weights of the taken actions, (B, n_objectives)."""
+        if self.inputs != "state-action":
+            return torch.sigmoid(self._objective_logits(obs))
         index = actions.long().view(-1, 1, 1).expand(-1, self.n_objectives, 1)
         # Gathering before the sigmoid skips the heads of actions that were not taken.
         return torch.sigmoid(self.logits(obs).gather(2, index).squeeze(2))
@@ -110,7 +149,7 @@ class WeightLearner:
         self.n_objectives = n_objectives
         self.config = config
         self.primary = primary
-        self.network = WeightNetwork(obs_dim, n_actions, n_objectives, config.hidden)
+        self.network = WeightNetwork(obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs)
         self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.learning_rate)
 
     # -- inference -------------------------------------------------------------------------------
@@ -169,12 +208,15 @@ class WeightLearner:
         if n < 2:
             return []
         cfg = self.config
+        # `cfg.comparison` changes only these labels, never the buffer's TPD ranking: the ablation asks
+        # what the Pareto tie-break in the labels is worth to W, and keeping the same trajectories
+        # (retention has its own switch) keeps that the one difference between the two runs.
         steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives)
         n_pairs = min(cfg.pairs_per_update, n * (n - 1) // 2)
         records: list[dict[str, Any]] = []
         for _ in range(cfg.updates_per_round):
             a, b = _draw_pairs(n, n_pairs, rng)
-            labels = np.asarray(tpd.label_pairs(steps.evaluations[a], steps.evaluations[b], self.primary))
+            labels = tpd.label_pairs(steps.evaluations[a], steps.evaluations[b], self.primary, cfg.comparison)
             incomparable = np.isnan(labels)
             if cfg.incomparable_label is None:
                 keep = ~incomparable

@@ -174,3 +174,38 @@ def test_rank_with_one_objective_is_primary_then_recency() -> None:
 
 def test_rank_of_an_empty_buffer_is_empty() -> None:
     assert tpd.rank(np.zeros((0, 3))).shape == (0,)
+
+
+# -- the "primary" comparison (the ablation without the Pareto tie-break) ------------------------------
+
+
+def test_a_primary_tie_with_pareto_dominance_is_labelled_by_tpd_but_not_by_primary_comparison() -> None:
+    better = np.array([[2.0, 1.0, 3.0]])
+    worse = np.array([[2.0, 1.0, 2.0]])
+    assert tpd.label_pairs(better, worse, comparison="tpd").tolist() == [1.0]
+    assert tpd.label_pairs(worse, better, comparison="tpd").tolist() == [0.0]
+    assert np.isnan(tpd.label_pairs(better, worse, comparison="primary")).all()
+    assert np.isnan(tpd.label_pairs(worse, better, comparison="primary")).all()
+
+
+def test_primary_comparison_agrees_with_tpd_whenever_the_primary_returns_differ() -> None:
+    ea = np.array([[3.0, 0.0, 0.0], [1.0, 9.0, 9.0], [2.0, 5.0, 0.0], [0.0, 1.0, 1.0]])
+    eb = np.array([[2.0, 9.0, 9.0], [4.0, 0.0, 0.0], [2.0, 1.0, 0.0], [0.0, 1.0, 1.0]])
+    np.testing.assert_array_equal(tpd.label_pairs(ea, eb, comparison="tpd"), [1.0, 0.0, 1.0, np.nan])
+    np.testing.assert_array_equal(tpd.label_pairs(ea, eb, comparison="primary"), [1.0, 0.0, np.nan, np.nan])
+
+
+@settings(max_examples=200, deadline=None)
+@given(_evaluation_sets(max_rows=16))
+def test_primary_comparison_is_the_sign_of_the_primary_difference(case: tuple[np.ndarray, int]) -> None:
+    evaluations, primary = case
+    half = len(evaluations) // 2
+    ea, eb = evaluations[:half], evaluations[half : 2 * half]
+    difference = ea[:, primary] - eb[:, primary]
+    expected = np.where(difference > 0, 1.0, np.where(difference < 0, 0.0, np.nan))
+    np.testing.assert_array_equal(tpd.label_pairs(ea, eb, primary, comparison="primary"), expected)
+
+
+def test_label_pairs_rejects_an_unknown_comparison() -> None:
+    with pytest.raises(ValueError, match="comparison"):
+        tpd.label_pairs(np.zeros((1, 2)), np.zeros((1, 2)), comparison="pareto")  # type: ignore[arg-type]

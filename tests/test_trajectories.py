@@ -5,6 +5,8 @@ import pytest
 import torch
 
 from prefmorl_cli import tpd
+from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
+from prefmorl_cli.train import Session
 from prefmorl_cli.trajectories import Trajectory, TrajectoryBuffer
 
 
@@ -171,9 +173,10 @@ def test_buffer_rejects_invalid_settings() -> None:
         TrajectoryBuffer(retention="lifo")  # type: ignore[arg-type]
 
 
-def test_state_dict_round_trip() -> None:
+@pytest.mark.parametrize("retention", ["topk", "fifo"])
+def test_state_dict_round_trip(retention: str) -> None:
     rng = np.random.default_rng(3)
-    buffer = TrajectoryBuffer(capacity=8, top_k=3)
+    buffer = TrajectoryBuffer(capacity=8, top_k=3, retention=retention)  # type: ignore[arg-type]
     for step in range(20):
         events = int(rng.integers(0, 4))
         evaluation = rng.integers(0, 3, size=3).astype(float)
@@ -184,7 +187,7 @@ def test_state_dict_round_trip() -> None:
     torch.save({"buffer": buffer.state_dict()}, file)
     file.seek(0)
     state = torch.load(file, weights_only=True)["buffer"]
-    restored = TrajectoryBuffer(capacity=8, top_k=3)
+    restored = TrajectoryBuffer(capacity=8, top_k=3, retention=retention)  # type: ignore[arg-type]
     restored.load_state_dict(state)
 
     assert len(restored) == len(buffer)
@@ -226,6 +229,29 @@ def test_load_state_dict_rejects_other_settings() -> None:
     state = TrajectoryBuffer(capacity=4, top_k=2).state_dict()
     with pytest.raises(ValueError, match="top_k"):
         TrajectoryBuffer(capacity=4, top_k=1).load_state_dict(state)
+    with pytest.raises(ValueError, match="retention"):
+        TrajectoryBuffer(capacity=4, top_k=2, retention="fifo").load_state_dict(state)
+
+
+def session_buffer(**learner: object) -> TrajectoryBuffer:
+    config = TrainConfig(num_envs=2, learner=LearnerConfig(**learner))  # type: ignore[arg-type]
+    buffer = Session(config).trajectories
+    assert buffer is not None
+    return buffer
+
+
+def test_the_run_config_decides_the_retention_of_the_sessions_trajectory_buffer() -> None:
+    assert session_buffer().retention == "topk"
+    fifo = session_buffer(retention="fifo", buffer_capacity=3, top_k=1)
+    assert (fifo.retention, fifo.capacity, fifo.top_k) == ("fifo", 3, 1)
+    # The setting is live, not just stored: the best trajectory is evicted first in, first out.
+    fifo.extend([make(100.0, tag=0), make(0.0, tag=1), make(0.0, tag=2), make(0.0, tag=3)])
+    assert tags(fifo) == {1.0, 2.0, 3.0}
+
+
+def test_an_unknown_retention_is_refused_with_a_one_line_message() -> None:
+    with pytest.raises(ValueError, match=r"^retention must be one of topk, fifo, got 'lifo'$"):
+        validate(TrainConfig(learner=LearnerConfig(retention="lifo")))  # type: ignore[arg-type]
 
 
 def test_sample_pairs_are_distinct_and_seeded() -> None:

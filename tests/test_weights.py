@@ -14,7 +14,8 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from prefmorl_cli import tpd
-from prefmorl_cli.config import LearnerConfig
+from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
+from prefmorl_cli.options import build_config, flags
 from prefmorl_cli.trajectories import Trajectory
 from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs
 
@@ -439,3 +440,168 @@ def test_learned_helper_weight_rises_at_low_battery_and_stays_lower_at_high_batt
 def test_learned_distractor_weight_falls_below_one_half(synthetic: dict) -> None:
     weights = grid_weights(synthetic["learner"], 0.0, 1.0)
     assert weights[2] < 0.5
+
+
+# -- ablations: what W sees and how pairs are labelled ---------------------------------------------------
+
+
+def randomise(learner: WeightLearner, seed: int = 1) -> None:
+    """Move every parameter off its init so that any dependence on state or action would show."""
+    generator = torch.Generator().manual_seed(seed)
+    with torch.no_grad():
+        for parameter in learner.network.parameters():
+            # Unit scale keeps the sigmoids off their flat tails, where distinct inputs look alike.
+            parameter.copy_(torch.randn(parameter.shape, generator=generator) * 0.5)
+
+
+def test_state_inputs_give_every_action_of_a_state_the_same_weights_but_vary_with_the_state() -> None:
+    learner = make_learner(weight_inputs="state")
+    randomise(learner)
+    obs = np.random.default_rng(20).normal(size=(40, OBS_DIM)).astype(np.float32)
+    full = learner.network(torch.as_tensor(obs)).detach().numpy()
+    assert full.shape == (40, N_OBJECTIVES, N_ACTIONS)
+    first = learner.weights(obs, np.zeros(40))
+    for action in range(N_ACTIONS):
+        np.testing.assert_array_equal(full[:, :, action], full[:, :, 0])
+        np.testing.assert_array_equal(learner.weights(obs, np.full(40, action)), first)
+    # The sigmoid of an expanded view may take another kernel: equal up to float32 rounding.
+    np.testing.assert_allclose(first, full[:, :, 0], rtol=1e-6)
+    assert np.ptp(full[:, :, 0], axis=0).min() > 1e-3
+    assert learner.network.head.out_features == N_OBJECTIVES
+
+
+def test_constant_inputs_give_every_state_and_action_the_same_weights() -> None:
+    learner = make_learner(weight_inputs="constant")
+    randomise(learner)
+    rng = np.random.default_rng(21)
+    obs = rng.normal(size=(40, OBS_DIM)).astype(np.float32) * 10.0
+    expected = torch.sigmoid(learner.network.constant).detach().numpy()
+    assert np.ptp(expected) > 1e-3
+    full = learner.network(torch.as_tensor(obs)).detach().numpy()
+    np.testing.assert_allclose(full, np.broadcast_to(expected[None, :, None], full.shape), rtol=1e-6)
+    assert np.all(full == full[:1, :, :1])
+    w = learner.weights(obs, rng.integers(0, N_ACTIONS, 40))
+    assert np.all(w == w[:1])
+    np.testing.assert_allclose(w[0], expected, rtol=1e-6)
+    assert [name for name, _ in learner.network.named_parameters()] == ["constant"]
+
+
+@pytest.mark.parametrize("inputs", ["state", "constant"])
+def test_action_blind_variants_also_start_at_one_half(inputs: str) -> None:
+    learner = make_learner(weight_inputs=inputs)
+    obs = np.random.default_rng(22).normal(size=(10, OBS_DIM)).astype(np.float32)
+    assert np.array_equal(learner.weights(obs, np.arange(10) % N_ACTIONS), np.full((10, 3), 0.5, np.float32))
+
+
+def separable_trajectories(rng: np.random.Generator, count: int) -> list[Trajectory]:
+    """Primary events decide the order; distractor events (objective 2) are noise that W must mute."""
+    out = []
+    for _ in range(count):
+        primary, distractor = int(rng.integers(0, 6)), int(rng.integers(0, 8))
+        objectives = np.zeros((primary + distractor, N_OBJECTIVES))
+        objectives[:primary, 0] = 1.0
+        objectives[primary:, 2] = 1.0
+        evaluation = [primary, 0.0, 0.0]  # the distractor never counts in the evaluation
+        obs = rng.random((primary + distractor, OBS_DIM))
+        out.append(trajectory(evaluation, obs, rng.integers(0, N_ACTIONS, len(objectives)), objectives))
+    return out
+
+
+def pair_loss(learner: WeightLearner, trajs: list) -> float:
+    a, b, labels = strict_pairs(trajs)
+    returns = torch.as_tensor(learner.predicted_returns(trajs))
+    target = torch.as_tensor(labels)
+    return float(torch.nn.functional.binary_cross_entropy_with_logits(returns[a] - returns[b], target))
+
+
+@pytest.mark.parametrize("inputs", ["state-action", "state", "constant"])
+def test_every_weight_input_variant_fits_a_separable_set_of_pairs(inputs: str) -> None:
+    rng = np.random.default_rng(23)
+    train, test = separable_trajectories(rng, 80), separable_trajectories(rng, 60)
+    # A step size 10x the default: one free logit per objective moves by about the step size per update.
+    learner = make_learner(weight_inputs=inputs, updates_per_round=150, learning_rate=1e-2)
+    before = pair_loss(learner, test)
+    records = learner.fit(train, np.random.default_rng(0))
+    after = pair_loss(learner, test)
+    assert len(records) == 150
+    assert after < 0.5 * before
+    mean = learner.weights(np.concatenate([t.obs for t in test]), np.concatenate([t.actions for t in test]))
+    assert mean.mean(axis=0)[0] > 0.7 and mean.mean(axis=0)[2] < 0.3
+    assert np.mean([r["loss"] for r in records[-20:]]) < np.mean([r["loss"] for r in records[:5]])
+
+
+@pytest.mark.parametrize("inputs", ["state-action", "state", "constant"])
+def test_every_weight_input_variant_round_trips_through_torch_load_with_weights_only(inputs: str) -> None:
+    trajs = separable_trajectories(np.random.default_rng(24), 30)
+    source = make_learner(weight_inputs=inputs, updates_per_round=5, pairs_per_update=32)
+    source.fit(trajs, np.random.default_rng(0))
+    file = io.BytesIO()
+    torch.save(source.state_dict(), file)
+    file.seek(0)
+    target = make_learner(seed=7, weight_inputs=inputs, updates_per_round=5, pairs_per_update=32)
+    target.load_state_dict(torch.load(file, weights_only=True))
+    obs = np.random.default_rng(1).random((20, OBS_DIM)).astype(np.float32)
+    actions = np.arange(20) % N_ACTIONS
+    assert np.array_equal(source.weights(obs, actions), target.weights(obs, actions))
+    assert source.fit(trajs, np.random.default_rng(5)) == target.fit(trajs, np.random.default_rng(5))
+
+
+def test_a_checkpoint_of_one_weight_input_variant_does_not_load_into_another() -> None:
+    state = make_learner(weight_inputs="state-action").state_dict()
+    for inputs in ("state", "constant"):
+        with pytest.raises(RuntimeError):
+            make_learner(weight_inputs=inputs).load_state_dict(state)
+
+
+def test_an_unknown_weight_input_is_refused_by_the_network_and_the_config() -> None:
+    with pytest.raises(ValueError, match="inputs"):
+        WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, (8,), inputs="action")  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^weight_inputs must be one of state-action, state, constant"):
+        validate(TrainConfig(learner=LearnerConfig(weight_inputs="action")))  # type: ignore[arg-type]
+    with pytest.raises(ValueError, match=r"^comparison must be one of tpd, primary, got 'pareto'$"):
+        validate(TrainConfig(learner=LearnerConfig(comparison="pareto")))  # type: ignore[arg-type]
+
+
+def tied_pareto_trajectories(count: int) -> list[Trajectory]:
+    """Equal primary returns, helpers strictly increasing: TPD orders every pair, the primary none."""
+    rng = np.random.default_rng(25)
+    evaluations = np.array([[2.0, float(i), float(i)] for i in range(count)])
+    return random_trajectories(rng, count, evaluations)
+
+
+def test_primary_comparison_fits_on_no_pair_that_only_pareto_dominance_decides() -> None:
+    trajs = tied_pareto_trajectories(8)
+    tpd_records = make_learner(updates_per_round=3).fit(trajs, np.random.default_rng(0))
+    assert [r["train_pairs"] + r["holdout_pairs"] for r in tpd_records] == [28, 28, 28]
+    learner = make_learner(updates_per_round=3, comparison="primary")
+    before = parameters(learner)
+    assert learner.fit(trajs, np.random.default_rng(0)) == []
+    assert all(torch.equal(a, b) for a, b in zip(before, parameters(learner), strict=True))
+    # With ties kept at 0.5, the primary comparison uses the same pairs but labels all of them a tie.
+    kept = make_learner(
+        updates_per_round=1, comparison="primary", incomparable_label=0.5, holdout_fraction=0.0
+    )
+    records = kept.fit(trajs, np.random.default_rng(0))
+    assert records[0]["train_pairs"] == 28 and np.isnan(records[0]["holdout_accuracy"])
+
+
+def test_primary_comparison_labels_pairs_with_different_primary_returns_as_tpd_does() -> None:
+    evaluations = np.array([[float(i), float(-i), 0.0] for i in range(10)])
+    trajs = random_trajectories(np.random.default_rng(26), 10, evaluations)
+    runs = [
+        make_learner(updates_per_round=4, pairs_per_update=20, comparison=comparison).fit(
+            trajs, np.random.default_rng(3)
+        )
+        for comparison in ("tpd", "primary")
+    ]
+    assert runs[0] == runs[1]
+
+
+def test_ablation_flags_reach_the_learner_config_from_the_command_line() -> None:
+    all_flags = flags()
+    values = {flag.param: flag.default for flag in all_flags}
+    values.update(w_weight_inputs="state", w_retention="fifo", w_comparison="primary")
+    learner = build_config(all_flags, values).learner
+    assert (learner.weight_inputs, learner.retention, learner.comparison) == ("state", "fifo", "primary")
+    defaults = build_config(all_flags, {flag.param: flag.default for flag in all_flags}).learner
+    assert defaults == LearnerConfig()
