@@ -213,7 +213,9 @@ def runs_command(runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=
     table = Table(title=f"runs in {runs_dir}")
     columns = ("run", "status", "health", "method", "objectives", "gamma", "seed", "steps", "deliveries")
     for column in columns:
-        table.add_column(column, justify="left" if column in ("run", "status", "health", "method") else "right")
+        table.add_column(
+            column, justify="left" if column in ("run", "status", "health", "method") else "right"
+        )
     for row in rows:
         deliveries = "-" if row.final_deliveries is None else f"{row.final_deliveries:.2f}"
         status = row.status if row.error is None else f"{row.status}: {row.error}"
@@ -244,7 +246,9 @@ def sweep_command(
     workers: int = typer.Option(None, help="Runs at once (default: the number of cores)."),
     address: str = typer.Option(None, help="Ray cluster address ('auto' for the one this machine is in)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
-    dry_run: bool = typer.Option(False, "--dry-run", help="List the runs and whether each is done; train none."),
+    dry_run: bool = typer.Option(
+        False, "--dry-run", help="List the runs and whether each is done; train none."
+    ),
 ) -> None:
     """Run every config of a sweep file that has not finished: skip finished runs, resume interrupted ones."""
     from prefmorl_cli.sweep import SweepError, load_sweep, run_sweep
@@ -291,7 +295,9 @@ def sweep_summary(state: Any) -> Table:
             table.add_row(label, str(state.count(status)))
     for outcome in state.outcomes:
         if outcome["status"] in ("failed", "killed"):
-            err_console.print(f"{outcome['status']}: {outcome['run_id']}: {outcome['message']}", highlight=False)
+            err_console.print(
+                f"{outcome['status']}: {outcome['run_id']}: {outcome['message']}", highlight=False
+            )
     return table
 
 

@@ -211,7 +211,11 @@ def finished_run(config: TrainConfig, runs_dir: Path, run_id: str | None = None)
         return None
     try:
         run = open_run(path)
-        if run.status == "finished" and identity(run.config) == identity(config) and not finished_problem(run):
+        if (
+            run.status == "finished"
+            and identity(run.config) == identity(config)
+            and not finished_problem(run)
+        ):
             return run
     except StoreError:
         pass  # a corrupt run is redone

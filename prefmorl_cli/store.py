@@ -39,10 +39,10 @@ import fcntl
 import json
 import math
 import os
-import socket
 import platform
 import re
 import shutil
+import socket
 import subprocess
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass

@@ -219,7 +219,13 @@ def run_one(config: Mapping[str, Any] | TrainConfig, runs_dir: str | Path) -> di
 def _outcome(
     run_id: str, status: str, message: str, deliveries: float | None = None, seconds: float = 0.0
 ) -> dict[str, Any]:
-    return {"run_id": run_id, "status": status, "message": message, "deliveries": deliveries, "seconds": seconds}
+    return {
+        "run_id": run_id,
+        "status": status,
+        "message": message,
+        "deliveries": deliveries,
+        "seconds": seconds,
+    }
 
 
 # -- running a sweep -------------------------------------------------------------------------------

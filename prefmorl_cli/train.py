@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import Any
@@ -133,7 +134,9 @@ class Session:
             self.trajectories = TrajectoryBuffer(
                 config.learner.buffer_capacity, config.learner.top_k, retention=config.learner.retention
             )
-        self.reward_fn = self.learner.reward if self.learner is not None else fixed_reward(_fixed_weights(config))
+        self.reward_fn = (
+            self.learner.reward if self.learner is not None else fixed_reward(_fixed_weights(config))
+        )
         self.result = TrainResult(config, self.agent, self.learner)
         self.episodes = EpisodeRecorder(n, config.env.episode_length, len(self.objectives))
         self.obs, _ = self.envs.reset(seed=env_rng.integers(2**31, size=n).tolist())
@@ -162,9 +165,10 @@ class Session:
             "generators": generators,
             "torch_rng": torch.get_rng_state(),
             "envs": self.envs.state_dict(),
-            "dqn": self.agent.state_dict(),
+            # Deep copies: a module's state dict shares storage with parameters that keep training.
+            "dqn": copy.deepcopy(self.agent.state_dict()),
             "replay": self.replay.state_dict(),
-            "weights": self.learner.state_dict() if self.learner is not None else None,
+            "weights": copy.deepcopy(self.learner.state_dict()) if self.learner is not None else None,
             "trajectories": self.trajectories.state_dict() if self.trajectories is not None else None,
             "recorder": self.episodes.state_dict(),
             "records": {

@@ -99,7 +99,10 @@ def test_a_finished_run_is_skipped_and_leaves_its_files_untouched(tmp_path):
     assert (tmp_path / "same" / "manifest.json").read_text() == before
     redone = train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--overwrite")
     assert redone.exit_code == 0 and "already finished" not in redone.output
-    assert json.loads((tmp_path / "same" / "manifest.json").read_text())["created"] != json.loads(before)["created"]
+    assert (
+        json.loads((tmp_path / "same" / "manifest.json").read_text())["created"]
+        != json.loads(before)["created"]
+    )
 
 
 def test_a_name_holding_another_config_is_refused_unless_overwrite(tmp_path):
@@ -109,7 +112,10 @@ def test_a_name_holding_another_config_is_refused_unless_overwrite(tmp_path):
     assert refused.exit_code == 1 and "another config" in refused.output
     assert "Traceback" not in refused.output
     assert (tmp_path / "same" / "manifest.json").read_text() == before
-    assert train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--gamma", "0.8", "--overwrite").exit_code == 0
+    assert (
+        train_tiny(tmp_path, "--method", "dqn", "--name", "same", "--gamma", "0.8", "--overwrite").exit_code
+        == 0
+    )
 
 
 @pytest.mark.parametrize(

@@ -1,0 +1,179 @@
+"""A run survives whatever stops its process: resume is bit-exact, kills are marked, locks hold."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+import torch
+
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig, to_dict
+from prefmorl_cli.runner import load_agent, train_and_store
+from prefmorl_cli.store import RunLock, RunLocked, list_runs, open_run, run_id_for
+from prefmorl_cli.train import train
+
+TABLES = ("episodes", "weights", "evals")
+
+
+def tiny(**overrides) -> TrainConfig:
+    settings = dict(
+        method="pmorl",
+        total_steps=6_000,
+        num_envs=4,
+        eval_every=2_000,
+        eval_episodes=6,
+        checkpoint_every=1_000,
+        dqn=DQNConfig(hidden=(32, 32), learning_starts=500, buffer_size=4_000, batch_size=32),
+        learner=LearnerConfig(
+            hidden=(16, 16), episodes_per_round=4, updates_per_round=3, buffer_capacity=30, top_k=10
+        ),
+    )
+    settings.update(overrides)
+    return TrainConfig(**settings)
+
+
+def assert_same_run(a: Path, b: Path) -> None:
+    """Same metrics in every table and the same agent parameters, bit for bit."""
+    ra, rb = open_run(a), open_run(b)
+    for name in TABLES:
+        pd.testing.assert_frame_equal(ra.read_table(name), rb.read_table(name), check_exact=True)
+    (qa, wa), (qb, wb) = load_agent(ra), load_agent(rb)
+    for x, y in zip(qa.online.parameters(), qb.online.parameters(), strict=True):
+        assert torch.equal(x, y)
+    assert (wa is None) == (wb is None)
+    if wa is not None:
+        for x, y in zip(wa.network.parameters(), wb.network.parameters(), strict=True):
+            assert torch.equal(x, y)
+
+
+def worker(config: TrainConfig, runs_dir: Path) -> subprocess.Popen:
+    """The sweep's worker process on one run, as the local engine starts it."""
+    process = subprocess.Popen(
+        [sys.executable, "-m", "prefmorl_cli.sweep", str(runs_dir), str(runs_dir / "outcome.json")],
+        stdin=subprocess.PIPE,
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.PIPE,
+    )
+    process.stdin.write(json.dumps(to_dict(config)).encode())
+    process.stdin.close()
+    return process
+
+
+def wait_for_checkpoint(run_dir: Path, step: int, process: subprocess.Popen, timeout: float = 120.0) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        steps = [int(p.stem.split("-")[1]) for p in (run_dir / "checkpoints").glob("step-*.pt")]
+        if steps and max(steps) >= step:
+            return
+        assert process.poll() is None, process.stderr.read().decode()
+        time.sleep(0.05)
+    raise AssertionError(f"no checkpoint at {step} within {timeout} s")
+
+
+def test_resuming_in_process_from_a_checkpoint_ends_as_the_uninterrupted_run(tmp_path):
+    config = tiny()
+    states = {}
+    full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
+    assert sorted(states) == [1_000, 2_000, 3_000, 4_000, 5_000]
+    resumed = train(config, resume=states[3_000])
+    for name, frame in full.frames().items():
+        pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
+    for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
+        assert torch.equal(x, y)
+
+
+@pytest.mark.parametrize("method", ["pmorl", "dqn"])
+def test_a_run_killed_with_sigkill_resumes_to_exactly_the_uninterrupted_result(tmp_path, method):
+    config = tiny(method=method)
+    train_and_store(config, tmp_path / "straight")
+    runs = tmp_path / "killed"
+    process = worker(config, runs)
+    run_dir = runs / run_id_for(config)
+    wait_for_checkpoint(run_dir, 3_000, process)
+    process.kill()  # SIGKILL: no handler runs, the manifest still says "running"
+    process.wait()
+    assert json.loads((run_dir / "manifest.json").read_text())["status"] == "running"
+    assert [row.status for row in list_runs(runs)] == ["crashed"]
+    assert worker(config, runs).wait() == 0
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["status"] == "finished" and manifest["attempts"] == 2
+    assert not (run_dir / "checkpoints").exists()
+    assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
+
+
+def test_sigterm_marks_the_run_killed_and_its_checkpoint_resumes(tmp_path):
+    config = tiny()
+    train_and_store(config, tmp_path / "straight")
+    runs = tmp_path / "terminated"
+    process = worker(config, runs)
+    run_dir = runs / run_id_for(config)
+    wait_for_checkpoint(run_dir, 2_000, process)
+    process.send_signal(signal.SIGTERM)
+    assert process.wait(timeout=60) == 1
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["status"] == "killed" and "SIGTERM" in manifest["error"]
+    assert list_runs(runs)[0].health == "incomplete"
+    assert json.loads((runs / "outcome.json").read_text())["status"] == "killed"
+    outcome = train_and_store(config, runs)
+    assert outcome.action == "trained" and outcome.resumed_from >= 2_000
+    assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
+
+
+def test_a_corrupt_newest_checkpoint_is_reported_and_the_older_one_used(tmp_path):
+    config = tiny(method="dqn")
+    run_dir = tmp_path / run_id_for(config)
+    process = worker(config, tmp_path)
+    wait_for_checkpoint(run_dir, 4_000, process)
+    process.kill()
+    process.wait()
+    points = sorted((run_dir / "checkpoints").glob("step-*.pt"))
+    assert len(points) == 2  # only the two newest are kept
+    points[-1].write_bytes(b"not a checkpoint")
+    said: list[str] = []
+    outcome = train_and_store(config, tmp_path, say=said.append)
+    older = int(points[0].stem.split("-")[1])
+    assert outcome.resumed_from == older
+    assert any("corrupt" in line and points[-1].name in line for line in said)
+    straight = train_and_store(config, tmp_path / "straight")
+    assert_same_run(straight.run.path, run_dir)
+
+
+def test_a_locked_run_is_refused_without_touching_it(tmp_path):
+    config = tiny(method="dqn", total_steps=2_000)
+    with RunLock(tmp_path, run_id_for(config)):
+        with pytest.raises(RunLocked, match="another process"):
+            train_and_store(config, tmp_path)
+        # another process too: flock is per open file, so this checks the real cross-process case
+        process = worker(config, tmp_path)
+        assert process.wait(timeout=60) == 0
+        assert json.loads((tmp_path / "outcome.json").read_text())["status"] == "elsewhere"
+    assert not (tmp_path / run_id_for(config)).exists()
+    assert train_and_store(config, tmp_path).action == "trained"
+
+
+def test_a_finished_run_is_skipped_and_an_unfinished_one_counts_its_attempts(tmp_path):
+    config = tiny(method="dqn", total_steps=2_000)
+    first = train_and_store(config, tmp_path)
+    assert first.action == "trained" and first.resumed_from == 0
+    again = train_and_store(config, tmp_path)
+    assert again.action == "skipped" and again.summary["deliveries"] == first.summary["deliveries"]
+    assert first.run.manifest["attempts"] == 1
+
+
+def test_a_run_whose_process_died_is_listed_as_crashed(tmp_path):
+    config = tiny(method="dqn", total_steps=2_000)
+    train_and_store(config, tmp_path)
+    run = open_run(tmp_path / run_id_for(config))
+    dead = subprocess.Popen([sys.executable, "-c", "pass"])
+    dead.wait()
+    run._update_manifest(status="running", pid=dead.pid)
+    assert [row.status for row in list_runs(tmp_path)] == ["crashed"]
+    run._update_manifest(pid=os.getpid(), heartbeat=run.manifest["heartbeat"])
+    assert [row.status for row in list_runs(tmp_path)] == ["running"]
