@@ -522,11 +522,11 @@ class DeliveryVectorEnv(VectorEnv):
 
     def _spawn(self, idx: np.ndarray) -> None:
         pos = self._next_uniform[idx]
-        exhausted = pos > SPAWN_BLOCK - 2
-        if exhausted.any():
+        exhausted = np.greater(pos, self._const.last_pair)
+        if np.count_nonzero(exhausted):
             self._refill_uniforms(idx[exhausted])
             pos = self._next_uniform[idx]
-        self._next_uniform[idx] = pos + 2
+        self._next_uniform[idx] = pos + self._const.two
         if idx.size <= _SCALAR_SPAWNS:  # a few deliveries: plain Python beats a dozen array calls
             for i, p in zip(idx.tolist(), pos.tolist(), strict=True):
                 u_target, u_accel = self._uniforms[i, p : p + 2].tolist()
@@ -534,18 +534,22 @@ class DeliveryVectorEnv(VectorEnv):
                     u_target, u_accel, self.size, self.station_cell, int(self.cell[i])
                 )
             return
-        # draw_spawn for many envs at once, through the table of k-th free cells (see _build_tables).
+        # draw_spawn for many envs at once, through the table of k-th free cells (see _build_tables):
+        # flat 1-D gathers and 0-d constants, which beat (m, 2) arrays of both draws at these sizes.
+        c = self._const
         uav = self.cell[idx]
-        free = self._num_free[uav]
-        row = uav * (self.size * self.size)  # start of row `uav` of the flat table
-        first = idx * SPAWN_BLOCK + pos  # flat index of each env's next uniform
-        uniforms = self._uniforms.reshape(-1)
-        target = self._free_cells[row + (uniforms[first] * free).astype(np.int64)]
-        k = row + (uniforms[first + 1] * (free - 1)).astype(np.int64)
-        # Skipping the delivery cell too: the k-th free cell at or past it is the (k + 1)-th.
-        k += self._free_cells[k] >= target
-        accel = self._free_cells[k]
-        self.target[idx], self.accel[idx] = target, accel
+        first = np.multiply(idx, c.block)  # flat index of each env's next uniform
+        first += pos
+        k_target = (self._uniforms_flat.take(first) * self._target_choices.take(uav)).astype(np.int64)
+        k_accel = (self._uniforms_next.take(first) * self._accel_choices.take(uav)).astype(np.int64)
+        # Skipping the delivery cell too: as a row is sorted, the accelerator's k-th free cell is the
+        # (k + 1)-th when it is at or past the delivery's.
+        k_accel += np.greater_equal(k_accel, k_target)
+        row = self._row_start.take(uav)
+        k_target += row
+        k_accel += row
+        self.target[idx] = self._free_cells.take(k_target)
+        self.accel[idx] = self._free_cells.take(k_accel)
 
     def _build_tables(self) -> None:
         """Lookup tables that turn each step into a few whole-array gathers.
@@ -583,6 +587,9 @@ class DeliveryVectorEnv(VectorEnv):
                     false=False,
                     zero=0,
                     one=1,
+                    two=2,
+                    block=SPAWN_BLOCK,
+                    last_pair=SPAWN_BLOCK - 2,
                     eight=8,
                     absent=-1,
                     boost_steps=self.boost_steps,
@@ -599,7 +606,12 @@ class DeliveryVectorEnv(VectorEnv):
             allowed = [c for c in range(cells) if c != self.station_cell and c != uav]
             free[uav, : len(allowed)] = allowed
             num_free[uav] = len(allowed)
-        self._free_cells, self._num_free = free.reshape(-1), num_free
+        self._free_cells, self._row_start = free.reshape(-1), np.arange(cells) * cells
+        # By UAV cell, how many cells the delivery location, then the accelerator, can take.
+        self._target_choices, self._accel_choices = num_free.astype(float), (num_free - 1).astype(float)
+        # The uniform at a flat index, and the one after it, without an array call to add one.
+        self._uniforms_flat = self._uniforms.reshape(-1)
+        self._uniforms_next = self._uniforms_flat[1:]
         scale = float(max(size - 1, 1))
         # Observation features as lookups: one float64 column per feature, each indexed by its
         # state row plus an offset (+1 for the accelerator, whose -1 means absent and reads 0),
