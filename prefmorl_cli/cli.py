@@ -63,6 +63,10 @@ def clear_errors() -> Iterator[None]:
         raise typer.Exit(130) from None
 
 
+def _warn(message: str) -> None:
+    err_console.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
+
+
 def _set_threads() -> None:
     import torch
 
@@ -338,6 +342,9 @@ def compare_command(
     fmt: str = typer.Option("table", "--format", help="table, csv or markdown."),
     seed: int = typer.Option(0, help="Seed of the bootstrap resampling."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Add the mean as % of the planner's."),
+    skip_bad: bool = typer.Option(
+        False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
+    ),
 ) -> None:
     """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, the
     difference to the dqn baseline with its interval, and the mean as % of the scripted planner's."""
@@ -347,7 +354,7 @@ def compare_command(
         if fmt not in ("table", "csv", "markdown"):
             raise ValueError(f"--format must be table, csv or markdown, got {fmt!r}")
         keys = [k.strip() for k in group_by.split(",") if k.strip()]
-        frame = compare_runs(runs_dir, runs or [], keys, seed, planner)
+        frame = compare_runs(runs_dir, runs or [], keys, seed, planner, skip_bad, _warn)
     if fmt == "table":
         console.print(render_table(frame))
     elif fmt == "csv":
@@ -359,16 +366,20 @@ def compare_command(
 @app.command("plot")
 def plot_command(
     figure: str = typer.Argument(..., help="fig3a, fig3b or weights."),
+    runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
     out: Path = typer.Option(None, help="Output file; the suffix picks the format (.png, .pdf, .svg)."),
     run: str = typer.Option("", help="For `weights`: the run to draw (default: the first pmorl run)."),
+    skip_bad: bool = typer.Option(
+        False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
+    ),
 ) -> None:
     """Draw a figure from the stored runs."""
     from prefmorl_cli.report import make_figure
 
     _set_threads()
     with clear_errors():
-        path = make_figure(figure, runs_dir, out, run or None)
+        path = make_figure(figure, runs_dir, out, run or None, runs or [], skip_bad, _warn)
     console.print(f"wrote {path}")
 
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from functools import lru_cache
 from pathlib import Path
 
@@ -13,7 +13,7 @@ import pandas as pd
 from rich.table import Table
 
 from prefmorl_cli.config import OBJECTIVE_NAMES, EnvConfig, TrainConfig
-from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs
+from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 
 FIGURES = ("fig3a", "fig3b", "weights")
 PAPER_GAMMA = 0.9
@@ -46,24 +46,55 @@ def _config_fields(config: TrainConfig) -> dict:
     return fields
 
 
-def select_runs(runs_dir: Path, names: Sequence[str]) -> list[Run]:
-    """The named runs, all of which must have finished; or every finished run under `runs_dir`."""
-    if names:
-        runs = resolve_runs(runs_dir, names)
-        for run in runs:
-            if run.status != "finished":
-                raise StoreError(f"{run.path}: run is {run.status}, not finished")
-        return runs
-    return [open_run(row.path) for row in list_runs(runs_dir) if row.status == "finished"]
+Say = Callable[[str], None]
+
+
+def select_runs(
+    runs_dir: Path, names: Sequence[str], skip_bad: bool = False, say: Say | None = None
+) -> list[Run]:
+    """The named runs, each of which must be finished and readable; or every such run under `runs_dir`.
+
+    A named run that is unfinished or corrupt is an error, unless `skip_bad`, which leaves it out
+    with a line through `say`. Without names, runs that are not OK are left out and counted.
+    """
+    say = say or (lambda message: None)
+    if not names:
+        rows = list_runs(runs_dir)
+        bad = [row for row in rows if row.health != "ok"]
+        if bad:
+            corrupt = sum(row.health == "corrupt" for row in bad)
+            say(f"left out {len(bad) - corrupt} unfinished and {corrupt} corrupt run(s) of {runs_dir}")
+        return [open_run(row.path) for row in rows if row.health == "ok"]
+    runs = []
+    for name in dict.fromkeys(str(n) for n in names):
+        try:
+            (run,) = resolve_runs(runs_dir, [name])
+            row = run_row(run.path)
+            if row.health != "ok":
+                detail = f"{row.status}, not finished" if row.health == "incomplete" else row.error
+                raise StoreError(f"run {run.run_id} is {detail}" if row.health == "incomplete" else detail)
+        except StoreError as exc:
+            if not skip_bad:
+                raise StoreError(f"{exc}; pass --skip-bad to leave it out") from None
+            say(f"left out: {exc}")
+            continue
+        runs.append(run)
+    return runs
 
 
 def compare_runs(
-    runs_dir: Path, names: Sequence[str], group_by: Sequence[str], seed: int = 0, planner: bool = True
+    runs_dir: Path,
+    names: Sequence[str],
+    group_by: Sequence[str],
+    seed: int = 0,
+    planner: bool = True,
+    skip_bad: bool = False,
+    say: Say | None = None,
 ) -> pd.DataFrame:
     """The compare table of the runs; with `planner`, the mean as % of the scripted planner's."""
     from prefmorl_cli.stats import compare_table
 
-    runs = select_runs(runs_dir, names)
+    runs = select_runs(runs_dir, names, skip_bad, say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
     facts = pd.DataFrame([run_facts(run) for run in runs])
@@ -175,16 +206,25 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
     return pd.concat(frames, ignore_index=True)
 
 
-def make_figure(name: str, runs_dir: Path, out: Path | None, run_name: str | None = None) -> Path:
+def make_figure(
+    name: str,
+    runs_dir: Path,
+    out: Path | None,
+    run_name: str | None = None,
+    names: Sequence[str] = (),
+    skip_bad: bool = False,
+    say: Say | None = None,
+) -> Path:
+    """Draw figure `name` from the named runs (default: every finished one) into `out`."""
     from prefmorl_cli import plots
 
     if name not in FIGURES:
         raise ValueError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}")
     path = out if out is not None else runs_dir / "figures" / f"{name}.png"
     if name == "weights":
-        figure = _weights_figure(runs_dir, run_name)
+        figure = _weights_figure(runs_dir, run_name, names, skip_bad, say)
     else:
-        runs = select_runs(runs_dir, [])
+        runs = select_runs(runs_dir, names, skip_bad, say)
         if not runs:
             raise StoreError(f"no finished runs in {runs_dir}")
         data = curves(runs)
@@ -204,14 +244,16 @@ def make_figure(name: str, runs_dir: Path, out: Path | None, run_name: str | Non
     return path
 
 
-def _weights_figure(runs_dir: Path, run_name: str | None):
+def _weights_figure(
+    runs_dir: Path, run_name: str | None, names: Sequence[str], skip_bad: bool, say: Say | None
+):
     from prefmorl_cli import plots
     from prefmorl_cli.runner import load_agent
 
     if run_name:
-        (run,) = resolve_runs(runs_dir, [run_name])
+        (run,) = select_runs(runs_dir, [run_name])  # the one run asked for: never skipped
     else:
-        learned = [r for r in select_runs(runs_dir, []) if r.config.method == "pmorl"]
+        learned = [r for r in select_runs(runs_dir, names, skip_bad, say) if r.config.method == "pmorl"]
         if not learned:
             raise StoreError(f"no finished pmorl run in {runs_dir} to draw weights from")
         # The paper's main setting first: all objectives, gamma 0.9, the lowest seed.

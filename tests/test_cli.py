@@ -226,13 +226,27 @@ def test_a_run_that_fails_is_marked_failed_with_its_error(tmp_path, monkeypatch)
     assert "failed" in listing.output
 
 
-def test_compare_refuses_a_named_run_that_did_not_finish(tmp_path, monkeypatch):
+def test_compare_and_plot_refuse_a_named_bad_run_unless_skip_bad(tmp_path, monkeypatch):
     import prefmorl_cli.runner as runner_module
 
-    monkeypatch.setattr(runner_module, "train", lambda config, progress=None: 1 / 0)
-    train_tiny(tmp_path, "--method", "dqn", "--name", "broken")
-    result = runner.invoke(app, ["compare", "broken", "--runs-dir", str(tmp_path)])
-    assert result.exit_code == 1 and "not finished" in result.output
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "good").exit_code == 0
+    assert train_tiny(tmp_path, "--method", "pmorl", "--name", "torn").exit_code == 0
+    (tmp_path / "torn" / "evals.parquet").write_bytes(b"torn by a crash")
+    monkeypatch.setattr(runner_module, "train", lambda config, **kwargs: 1 / 0)
+    train_tiny(tmp_path, "--method", "dqn", "--gamma", "0.8", "--name", "broken")
+    for command in (["compare"], ["plot", "fig3b", "--out", str(tmp_path / "f.png")]):
+        for bad, message in (("broken", "failed, not finished"), ("torn", "evals.parquet is corrupt")):
+            refused = runner.invoke(app, [*command, "good", bad, "--runs-dir", str(tmp_path)])
+            assert refused.exit_code == 1 and message in refused.output and "--skip-bad" in refused.output
+            assert "Traceback" not in refused.output
+            kept = runner.invoke(app, [*command, "good", bad, "--runs-dir", str(tmp_path), "--skip-bad"])
+            assert kept.exit_code == 0, kept.output
+            assert "left out" in kept.output
+    # Without names, the bad runs are left out and counted; the good one is compared.
+    every = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--no-planner"])
+    assert every.exit_code == 0 and "1 unfinished and 1 corrupt" in every.output
+    listing = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path)], env={"COLUMNS": "250"})
+    assert listing.exit_code == 0 and "corrupt" in listing.output and "failed" in listing.output
 
 
 def test_eval_planner_needs_no_run_and_plays_the_same_seeded_episodes(tmp_path):
