@@ -3,6 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
+EXTRAS := dev,ray
 
 .PHONY: install test test-all demo reproduce bench lint
 
@@ -14,7 +15,8 @@ $(STAMP): pyproject.toml
 	$(BIN)/python -m pip install --quiet --upgrade pip
 	# torch is pinned to the CPU wheel first, so that no resolver ever pulls a multi-GB CUDA build.
 	$(BIN)/python -m pip install --quiet torch==2.13.0
-	$(BIN)/python -m pip install --quiet -e '.[dev]'
+	# The optional engines and interop libraries too: their tests run in CI.
+	$(BIN)/python -m pip install --quiet -e '.[$(EXTRAS)]'
 	touch $(STAMP)
 
 test: install
@@ -25,7 +27,7 @@ test-all: install
 
 JOBS ?= $(shell nproc)
 DEMO := runs/demo
-DEMO_FLAGS := --steps 20000 --eval-every 10000 --eval-episodes 50 --runs-dir $(DEMO) --skip-finished
+DEMO_FLAGS := --steps 20000 --eval-every 10000 --eval-episodes 50 --runs-dir $(DEMO)
 
 # A short pmorl and dqn run, their comparison and Figure 3(a), in a couple of minutes.
 demo: install
@@ -34,12 +36,13 @@ demo: install
 	$(BIN)/prefmorl compare --runs-dir $(DEMO)
 	$(BIN)/prefmorl plot fig3a --runs-dir $(DEMO) --out $(DEMO)/figures/fig3a.png
 
-# The paper's Figure 3 at the default budget: every line of sweeps/fig3.txt, $(JOBS) at a time,
-# skipping runs that already finished; then the comparison table and the figures in runs/figures/.
+# The paper's Figure 3 at the default budget: every run of sweeps/fig3.toml, $(JOBS) at a time
+# (finished runs are skipped, interrupted ones resume); then the comparison and the figures.
 reproduce: install
-	grep -v '^#' sweeps/fig3.txt | xargs -P $(JOBS) -L 1 $(BIN)/prefmorl train --skip-finished --runs-dir runs
+	$(BIN)/prefmorl sweep sweeps/fig3.toml --runs-dir runs --workers $(JOBS)
 	mkdir -p runs/figures
-	$(BIN)/prefmorl compare --runs-dir runs --format markdown > runs/figures/compare.md
+	$(BIN)/prefmorl compare --runs-dir runs --format markdown > runs/figures/.compare.md
+	mv runs/figures/.compare.md runs/figures/compare.md
 	cat runs/figures/compare.md
 	$(BIN)/prefmorl plot fig3a --runs-dir runs
 	$(BIN)/prefmorl plot fig3b --runs-dir runs
