@@ -404,12 +404,13 @@ class DeliveryVectorEnv(VectorEnv):
         if actions.view(np.uint64).max() > 3:  # negatives wrap to huge values: one pass catches both
             raise ValueError("actions must be 0, 1, 2 or 3")
         resetting = self._needs_reset  # NEXT_STEP: these start their new episode instead of moving
-        if np.count_nonzero(resetting):  # count_nonzero: a third of the cost of any()
+        restarting = resetting.nonzero()[0]  # a few envs: indexing beats two masked copies
+        if restarting.size:
             # Parked on the virtual cell, whose every move lands on the station and which counts
             # as starting there, they end the step full on the station at t = 0 without a reward;
             # their spawns are drawn with the deliveries'.
-            np.copyto(self._state, self._parked, where=resetting)
-            np.copyto(self.crashed, c.false, where=resetting)
+            self._state[:, restarting] = self._parked
+            self.crashed[restarting] = False
 
         cell, target, accel, boost_left = self.cell, self.target, self.accel, self.boost_left
         key = np.multiply(cell, c.eight)  # the tables' index: cell * 8 + boosted * 4 + action
