@@ -208,3 +208,52 @@ def test_ray_address_auto_without_a_cluster_is_a_clear_error(tmp_path):
     )
     assert result.exit_code == 1 and "cannot connect to a Ray cluster" in result.output
     assert "Traceback" not in result.output
+
+
+def test_sigterm_to_a_sweep_marks_its_running_runs_killed_and_the_next_sweep_resumes_them(tmp_path):
+    text = TINY.replace("total_steps = 1_500", "total_steps = 8_000").replace("seed = [0, 1]", "seed = [0]")
+    spec, runs = write(tmp_path, text), tmp_path / "runs"
+    sweep = subprocess.Popen(
+        [sys.executable, "-m", "prefmorl_cli", "sweep", str(spec), "--runs-dir", str(runs), "--workers", "2"],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+    deadline = time.monotonic() + 120
+    while not list(runs.glob("*/checkpoints/step-*.pt")):
+        assert sweep.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    sweep.terminate()
+    assert sweep.wait(timeout=60) != 0
+    killed = {r.run_id for r in list_runs(runs) if r.status == "killed"}
+    assert killed and {r.status for r in list_runs(runs)} <= {"killed", "finished"}
+    state = run_sweep(load_sweep(spec).configs, runs, workers=2)
+    assert {o["run_id"] for o in state.outcomes if o["status"] == "trained"} == killed
+    for row in list_runs(runs):
+        manifest = json.loads((row.path / "manifest.json").read_text())
+        assert row.status == "finished" and manifest["attempts"] == (2 if row.run_id in killed else 1)
+
+
+def test_the_ray_engine_refuses_a_runs_folder_a_node_cannot_see(tmp_path):
+    pytest.importorskip("ray")
+    from prefmorl_cli.sweep import check_shared_storage
+
+    class Remote:
+        def options(self, **kwargs):
+            return self
+
+        def remote(self, probe, token):
+            return (False, None)  # what a node without the shared folder answers
+
+    class FakeRay:
+        def nodes(self):
+            return [{"NodeID": "f00dfeed" * 7, "Alive": True}]
+
+        def remote(self, **kwargs):
+            return lambda fn: Remote()
+
+        def get(self, refs):
+            return refs
+
+    with pytest.raises(SweepError, match="cannot share the runs folder"):
+        check_shared_storage(FakeRay(), tmp_path / "runs")
+    assert not list((tmp_path / "runs").glob(".probe-*"))  # the probe is cleaned up
