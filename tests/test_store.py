@@ -485,3 +485,85 @@ def test_git_commit_never_fails(monkeypatch, failure):
 
     monkeypatch.setattr(subprocess, "run", run)
     assert store.git_commit() is None
+
+
+# -- durability ------------------------------------------------------------------------------------
+
+
+def test_resume_points_keep_the_two_newest_and_load_with_weights_only(tmp_path):
+    run = create_run(tmp_path, CONFIG)
+    generator = np.random.default_rng(1)
+    for step in (100, 200, 300):
+        state = {"step": step, "array": np.arange(step, dtype=np.int64), "rng": generator.bit_generator.state}
+        run.save_resume_point(step, state)
+    assert [step for step, _ in run.resume_points()] == [300, 200]
+    step, state, problems = run.load_resume_point()
+    assert step == 300 and problems == []
+    assert isinstance(state["array"], torch.Tensor) and state["array"].dtype == torch.int64
+    assert state["array"].numpy().tolist() == list(range(300))
+    restored = np.random.default_rng(0)
+    restored.bit_generator.state = state["rng"]
+    assert restored.random() == generator.random()  # generator states round-trip exactly
+    torch.load(run.resume_points()[0][1], weights_only=True)  # what a resume does: no pickled objects
+    run.clear_resume_points()
+    assert run.resume_points() == [] and run.load_resume_point() is None
+
+
+def test_a_corrupt_newest_resume_point_is_reported_and_the_older_one_loaded(tmp_path):
+    run = create_run(tmp_path, CONFIG)
+    run.save_resume_point(10, {"step": 10})
+    run.save_resume_point(20, {"step": 20})
+    run.resume_points()[0][1].write_bytes(b"\x00" * 10)
+    step, state, problems = run.load_resume_point()
+    assert step == 10 and state == {"step": 10}
+    assert len(problems) == 1 and "step-000000000020.pt is corrupt" in problems[0]
+
+
+def test_statuses_go_running_to_finished_failed_or_killed_and_count_attempts(tmp_path):
+    run = create_run(tmp_path, CONFIG)
+    run.mark_started()
+    assert run.status == "running" and run.manifest["attempts"] == 1 and run.manifest["pid"] == os.getpid()
+    run.mark_killed("terminated (SIGTERM)")
+    assert run.status == "killed" and run.manifest["error"] == "terminated (SIGTERM)"
+    run.mark_started()
+    assert run.status == "running" and run.manifest["attempts"] == 2 and run.manifest["error"] is None
+    run.beat(1_000)
+    assert run.manifest["env_step"] == 1_000
+    assert [row.env_step for row in list_runs(tmp_path)] == [1_000]
+
+
+def test_a_running_run_is_stale_once_its_heartbeat_is_old_or_its_process_gone():
+    now = datetime.fromisoformat("2026-01-01T00:10:00+00:00")
+    beat = {"heartbeat": "2026-01-01T00:09:30+00:00", "host": "elsewhere", "pid": 1}
+    assert not store.is_stale(beat, now)
+    assert store.is_stale({**beat, "heartbeat": "2026-01-01T00:08:00+00:00"}, now)
+    dead = subprocess.Popen(["true"])
+    dead.wait()
+    here = {**beat, "host": store.socket.gethostname(), "pid": dead.pid}
+    assert store.is_stale(here, now)
+
+
+def test_a_manifest_written_before_durability_fields_existed_still_reads(tmp_path):
+    run = create_run(tmp_path, CONFIG)
+    manifest = run.manifest
+    for key in ("heartbeat", "env_step", "attempts", "pid", "host"):
+        manifest.pop(key)
+    manifest["status"] = "finished"
+    (run.path / "manifest.json").write_text(json.dumps(manifest))
+    assert open_run(run.path).config == CONFIG
+    assert list_runs(tmp_path)[0].status == "finished"
+
+
+def test_a_finished_run_with_a_torn_table_is_listed_corrupt(tmp_path):
+    run = create_run(tmp_path, CONFIG)
+    for name, frame in tables_from_frames(
+        {"episodes": episodes_frame(), "weight_updates": pd.DataFrame(), "evals": pd.DataFrame()}
+    ).items():
+        run.write_table(name, frame)
+    run.save_checkpoint({"dqn": {}})
+    run.mark_finished({"deliveries": 1.0})
+    assert list_runs(tmp_path)[0].health == "ok"
+    path = run.table_path("episodes")
+    path.write_bytes(path.read_bytes()[:-20])
+    row = list_runs(tmp_path)[0]
+    assert row.health == "corrupt" and "episodes.parquet is corrupt" in row.error
