@@ -30,7 +30,7 @@ from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig
 from prefmorl_cli.trajectories import Trajectory
 
-__all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork"]
+__all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "pearson"]
 
 
 WeightInputs = Literal["state-action", "state", "constant"]
@@ -200,9 +200,12 @@ class WeightLearner:
         """Run `updates_per_round` Bradley-Terry steps on TPD pairs; one record per update with labels.
 
         Each record: "loss" (train BCE of the step), "holdout_accuracy" (share of the held-out pairs
-        with a strict label whose predicted order matches it, NaN if there are none), "holdout_pairs"
-        and "train_pairs" (pair counts). Held-out pairs are scored with the network as it was before
-        the step, from the same forward pass, so they never influence the weights they are scored on.
+        with a strict label whose predicted order matches it, NaN if there are none),
+        "holdout_return_correlation" (Pearson correlation of R_hat, the scalarised return the DQN
+        would see, with the true primary return over the distinct trajectories of the held-out
+        pairs; see `pearson` for when it is NaN), "holdout_pairs" and "train_pairs" (pair counts).
+        Held-out pairs are scored with the network as it was before the step, from the same forward
+        pass, so they never influence the weights they are scored on.
         """
         n = len(trajectories)
         if n < 2:
@@ -260,9 +263,14 @@ class WeightLearner:
             accuracy = float(np.mean(predicted == wanted))
         else:
             accuracy = float("nan")
+        held = np.unique(np.concatenate([pos_a[:n_hold], pos_b[:n_hold]]))
+        correlation = pearson(
+            returns.detach().numpy()[held].astype(np.float64), steps.evaluations[members[held], self.primary]
+        )
         return {
             "loss": float(loss.item()),
             "holdout_accuracy": accuracy,
+            "holdout_return_correlation": correlation,
             "holdout_pairs": int(n_hold),
             "train_pairs": int(len(labels) - n_hold),
         }
@@ -276,6 +284,21 @@ class WeightLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.network.load_state_dict(state["network"])
         self.optimizer.load_state_dict(state["optimizer"])
+
+
+def pearson(x: np.ndarray, y: np.ndarray) -> float:
+    """Pearson correlation of two equal-length samples; NaN below 3 points or when either is constant.
+
+    Two points always correlate perfectly, so they say nothing about how well W ranks returns.
+    """
+    if len(x) < 3:
+        return float("nan")
+    dx, dy = x - x.mean(), y - y.mean()
+    scale = math.sqrt(float(dx @ dx) * float(dy @ dy))
+    if scale == 0.0:
+        return float("nan")
+    # Rounding can carry a perfect correlation a hair past 1, which no reader of the metric expects.
+    return float(np.clip(float(dx @ dy) / scale, -1.0, 1.0))
 
 
 def _draw_pairs(n: int, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

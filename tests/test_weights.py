@@ -17,7 +17,7 @@ from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
 from prefmorl_cli.options import build_config, flags
 from prefmorl_cli.trajectories import Trajectory
-from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs
+from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs, pearson
 
 OBS_DIM = 4
 N_ACTIONS = 3
@@ -241,13 +241,20 @@ def test_fit_reports_one_record_per_update_with_loss_accuracy_and_pair_counts() 
     records = learner.fit(trajs, np.random.default_rng(0))
     assert len(records) == 7
     for record in records:
-        assert set(record) == {"loss", "holdout_accuracy", "holdout_pairs", "train_pairs"}
+        assert set(record) == {
+            "loss",
+            "holdout_accuracy",
+            "holdout_return_correlation",
+            "holdout_pairs",
+            "train_pairs",
+        }
         assert isinstance(record["holdout_pairs"], int) and isinstance(record["train_pairs"], int)
         labelled = record["holdout_pairs"] + record["train_pairs"]
         assert 0 < labelled <= 40
         assert record["holdout_pairs"] == int(0.25 * labelled)
         assert np.isfinite(record["loss"]) and record["loss"] > 0.0
         assert 0.0 <= record["holdout_accuracy"] <= 1.0
+        assert -1.0 <= record["holdout_return_correlation"] <= 1.0
 
 
 def test_fit_caps_pairs_at_the_number_of_distinct_pairs() -> None:
@@ -418,6 +425,14 @@ def test_learner_orders_held_out_trajectories_like_tpd_on_the_synthetic_problem(
     early = [r["holdout_accuracy"] for r in synthetic["records"][:10]]
     assert np.mean(late) > np.mean(early)
     assert np.mean(late) >= 0.9
+
+
+def test_held_out_return_correlation_rises_as_the_learner_fits_the_synthetic_problem(synthetic: dict) -> None:
+    # The toy's "primary" return (evaluation[0]) is the hidden weighted return that TPD orders by.
+    correlation = np.array([r["holdout_return_correlation"] for r in synthetic["records"]])
+    assert not np.isnan(correlation).any()
+    assert np.mean(correlation[-50:]) > 0.9
+    assert np.mean(correlation[-50:]) > np.mean(correlation[:10]) + 0.2
 
 
 def grid_weights(
@@ -605,3 +620,77 @@ def test_ablation_flags_reach_the_learner_config_from_the_command_line() -> None
     assert (learner.weight_inputs, learner.retention, learner.comparison) == ("state", "fifo", "primary")
     defaults = build_config(all_flags, {flag.param: flag.default for flag in all_flags}).learner
     assert defaults == LearnerConfig()
+
+
+# -- the held-out return correlation -------------------------------------------------------------------
+
+
+def test_pearson_is_one_for_equal_samples_minus_one_for_reversed_and_nan_when_undefined() -> None:
+    x = np.array([0.0, 3.0, 1.0, 7.0, 2.0])
+    assert pearson(x, x.copy()) == 1.0
+    assert pearson(x, 2.5 * x + 4.0) == pytest.approx(1.0, abs=1e-12)
+    assert pearson(x, -x) == pytest.approx(-1.0, abs=1e-12)
+    assert pearson(x, np.array([1.0, 0.0, 0.0, 0.0, 1.0])) == pytest.approx(
+        np.corrcoef(x, [1, 0, 0, 0, 1])[0, 1]
+    )
+    assert np.isnan(pearson(x[:2], x[:2]))
+    assert np.isnan(pearson(x, np.full(5, 3.0)))
+    assert np.isnan(pearson(np.full(5, 3.0), x))
+
+
+def primary_only_learner(primary_weight_logit: float, **overrides: object) -> WeightLearner:
+    """A constant W with every helper weight exactly 0 (sigmoid(-200) underflows to 0 in float32)."""
+    learner = make_learner(weight_inputs="constant", **overrides)
+    with torch.no_grad():
+        learner.network.constant.copy_(torch.tensor([primary_weight_logit, -200.0, -200.0]))
+    return learner
+
+
+def varied_trajectories(count: int, helper_events: bool) -> list[Trajectory]:
+    """Primary returns 0..5 with, if asked, helper events that the evaluation also counts."""
+    rng = np.random.default_rng(30)
+    out = []
+    for _ in range(count):
+        primary = int(rng.integers(0, 6))
+        helpers = int(rng.integers(0, 5)) if helper_events else 0
+        objectives = np.zeros((primary + helpers, N_OBJECTIVES))
+        objectives[:primary, 0] = 1.0
+        objectives[primary:, 1 + rng.integers(0, 2, helpers)] = 1.0
+        evaluation = objectives.sum(axis=0)
+        out.append(
+            trajectory(
+                evaluation, rng.random((len(objectives), OBS_DIM)), np.zeros(len(objectives)), objectives
+            )
+        )
+    return out
+
+
+def test_correlation_is_exactly_one_when_w_weights_only_the_primary_objective() -> None:
+    learner = primary_only_learner(200.0, updates_per_round=5, holdout_fraction=0.5)
+    assert learner.weights(np.zeros((1, OBS_DIM)), np.zeros(1)).tolist() == [[1.0, 0.0, 0.0]]
+    records = learner.fit(varied_trajectories(40, helper_events=True), np.random.default_rng(0))
+    assert len(records) == 5
+    assert all(r["holdout_return_correlation"] == 1.0 for r in records)
+
+
+def test_correlation_is_one_when_the_scalarised_return_is_a_positive_multiple_of_the_primary() -> None:
+    # Logit 0 weights the primary by 0.5: R_hat = primary / 2 on trajectories without helper events.
+    learner = primary_only_learner(0.0, updates_per_round=1, holdout_fraction=0.5)
+    trajs = varied_trajectories(40, helper_events=False)
+    np.testing.assert_array_equal(learner.predicted_returns(trajs), [0.5 * t.evaluation[0] for t in trajs])
+    records = learner.fit(trajs, np.random.default_rng(0))
+    assert records[0]["holdout_return_correlation"] == pytest.approx(1.0, abs=1e-12)
+
+
+def test_correlation_falls_when_w_weights_a_helper_that_is_unrelated_to_the_primary() -> None:
+    learner = primary_only_learner(-200.0, updates_per_round=1, holdout_fraction=0.5)
+    with torch.no_grad():
+        learner.network.constant.copy_(torch.tensor([-200.0, 200.0, 200.0]))  # helpers only
+    records = learner.fit(varied_trajectories(60, helper_events=True), np.random.default_rng(0))
+    assert abs(records[0]["holdout_return_correlation"]) < 0.5
+
+
+def test_correlation_is_nan_without_three_held_out_trajectories() -> None:
+    learner = make_learner(updates_per_round=2, holdout_fraction=0.0)
+    records = learner.fit(varied_trajectories(20, helper_events=True), np.random.default_rng(0))
+    assert len(records) == 2 and all(np.isnan(r["holdout_return_correlation"]) for r in records)
