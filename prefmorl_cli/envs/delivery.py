@@ -656,7 +656,7 @@ class DeliveryVectorEnv(VectorEnv):
             "uav": cells[0],
             "target": cells[1],
             "accel": cells[2],
-            "_accel": state[2] >= 0,
+            "_accel": np.greater_equal(state[2], self._const.zero),
             "battery": state[3],
             "boost_left": state[4],
             "t": state[5],
