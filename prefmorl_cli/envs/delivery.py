@@ -581,25 +581,20 @@ class DeliveryVectorEnv(VectorEnv):
         self._boost_key = 4 * self._boosting
         self._events = np.zeros((self.num_envs, NUM_OBJECTIVES), dtype=bool)
         self._event_columns = tuple(self._events[:, k] for k in (DELIVERY, CHARGING, ACCELERATION))
-        self._const = SimpleNamespace(
-            **{
-                name: np.array(value)
-                for name, value in dict(
-                    false=False,
-                    zero=0,
-                    one=1,
-                    two=2,
-                    block=SPAWN_BLOCK,
-                    last_pair=SPAWN_BLOCK - 2,
-                    eight=8,
-                    absent=-1,
-                    boost_steps=self.boost_steps,
-                    station=self.station_cell,
-                    capacity=self.battery_capacity,
-                    length=self.episode_length,
-                ).items()
-            }
-        )
+        constants = {
+            "zero": 0,
+            "one": 1,
+            "two": 2,
+            "eight": 8,
+            "absent": -1,
+            "block": SPAWN_BLOCK,
+            "last_pair": SPAWN_BLOCK - 2,
+            "boost_steps": self.boost_steps,
+            "station": self.station_cell,
+            "capacity": self.battery_capacity,
+            "length": self.episode_length,
+        }
+        self._const = SimpleNamespace(**{name: np.array(value) for name, value in constants.items()})
         # Row u lists, in order, the cells that are neither the station nor u (padded at the end).
         free = np.full((cells, cells), -1, dtype=np.int64)
         num_free = np.empty(cells, dtype=np.int64)
