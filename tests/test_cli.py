@@ -255,3 +255,14 @@ def test_eval_planner_needs_no_run_and_plays_the_same_seeded_episodes(tmp_path):
     assert "planner" in result.output and "10 episodes from seed 5" in result.output
     nothing = runner.invoke(app, ["eval", "--runs-dir", str(tmp_path)])
     assert nothing.exit_code == 1 and "--planner" in nothing.output
+
+
+def test_plot_all_draws_every_figure_into_the_figures_folder(tmp_path):
+    assert train_tiny(tmp_path, "--method", "pmorl", "--name", "learned").exit_code == 0
+    assert train_tiny(tmp_path, "--method", "dqn", "--name", "baseline").exit_code == 0
+    result = runner.invoke(app, ["plot", "all", "--runs-dir", str(tmp_path)])
+    assert result.exit_code == 0, result.output
+    for name in ("fig3a", "fig3b", "weights"):
+        assert (tmp_path / "figures" / f"{name}.png").stat().st_size > 1000, name
+    refused = runner.invoke(app, ["plot", "all", "--runs-dir", str(tmp_path), "--out", "x.png"])
+    assert refused.exit_code == 1 and "--out names one file" in refused.output

@@ -190,3 +190,59 @@ def test_state_dict_of_another_size_is_refused() -> None:
     snapshot = DeliveryVectorEnv(4).state_dict()
     with pytest.raises(ValueError, match="4 envs"):
         DeliveryVectorEnv(5).load_state_dict(snapshot)
+
+
+def _towards(info: dict, rng: np.random.Generator) -> int:
+    """Mostly straight at the accelerator or the delivery, so that boosts and deliveries happen."""
+    if rng.random() < 0.3:
+        return int(rng.integers(4))
+    (r, c) = info["uav"]
+    tr, tc = info["accel"] if info["accel"] is not None and rng.random() < 0.5 else info["target"]
+    return 2 if tr > r else 0 if tr < r else 1 if tc > c else 3
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+@pytest.mark.parametrize(
+    "constants",
+    [
+        {"boost_speed": 3},
+        {"boost_speed": 1},
+        {"boost_speed": 4, "boost_steps": 0},
+        {"size": 6, "station": (5, 5), "episode_length": 20, "battery_capacity": 7, "boost_steps": 3},
+        {"size": 3, "station": (1, 1), "battery_capacity": 5},
+        {"size": 7, "station": (3, 0), "boost_steps": 1, "boost_speed": 5},
+    ],
+)
+def test_other_constants_match_single_envs_step_for_step(constants: dict, mode: AutoresetMode) -> None:
+    n, seed = 12, 7
+    venv = DeliveryVectorEnv(n, autoreset_mode=mode, **constants)
+    envs = [EfficientDelivery(**constants) for _ in range(n)]
+    vobs, vinfo = venv.reset(seed=seed)
+    infos = []
+    for i, env in enumerate(envs):
+        obs, info = env.reset(seed=seed + i)
+        assert np.array_equal(obs, vobs[i]) and as_plain(info) == single_info(vinfo, i)
+        infos.append(info)
+    rng = np.random.default_rng(1)
+    pending = [False] * n
+    for _ in range(400):
+        actions = np.array([_towards(info, rng) for info in infos])
+        vobs, vreward, vterm, vtrunc, vinfo = venv.step(actions)
+        for i, env in enumerate(envs):
+            if pending[i]:  # NEXT_STEP: this step restarted the env and ignored its action
+                obs, info = env.reset()
+                reward, term, trunc, pending[i] = np.zeros(3, np.float32), False, False, False
+            else:
+                obs, reward, term, trunc, info = env.step(int(actions[i]))
+                if term or trunc:
+                    if mode == AutoresetMode.SAME_STEP:
+                        assert np.array_equal(vinfo["final_obs"][i], obs)
+                        assert single_info(vinfo["final_info"], i) == as_plain(info)
+                        obs, info = env.reset()
+                        info["objectives"] = np.zeros(3, dtype=np.float32)
+                    else:
+                        pending[i] = True
+            assert np.array_equal(obs, vobs[i]) and np.array_equal(reward, vreward[i])
+            assert (term, trunc) == (bool(vterm[i]), bool(vtrunc[i]))
+            assert as_plain(info) == single_info(vinfo, i)
+            infos[i] = info
