@@ -44,9 +44,7 @@ reproduce: install
 	$(BIN)/prefmorl compare --runs-dir runs --format markdown > runs/figures/.compare.md
 	mv runs/figures/.compare.md runs/figures/compare.md
 	cat runs/figures/compare.md
-	$(BIN)/prefmorl plot fig3a --runs-dir runs
-	$(BIN)/prefmorl plot fig3b --runs-dir runs
-	$(BIN)/prefmorl plot weights --runs-dir runs
+	$(BIN)/prefmorl plot all --runs-dir runs
 
 bench: install
 	$(BIN)/prefmorl bench env
