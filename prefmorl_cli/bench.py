@@ -3,12 +3,17 @@
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import asdict, dataclass
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
+import torch
 
-from prefmorl_cli.envs import ENV_ID, DeliveryVectorEnv, EfficientDelivery
+from prefmorl_cli.config import DQNConfig, EnvConfig, TrainConfig
+from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID, DeliveryVectorEnv, EfficientDelivery
+from prefmorl_cli.evaluate import EvalSummary, Policy, evaluate
+from prefmorl_cli.train import train
 
 
 @dataclass(frozen=True)
@@ -78,3 +83,122 @@ def bench_env(steps: int = 200_000, seed: int = 0, repeats: int = 3) -> list[Env
             EnvBenchResult("DeliveryVectorEnv", n, total, best(lambda n=n, t=total: _time_vector(n, t, seed)))
         )
     return results
+
+
+@dataclass(frozen=True)
+class LibraryBenchResult:
+    """One trainer's run on a budget of env steps and its greedy score on the shared evaluation seeds."""
+
+    name: str
+    steps: int
+    """Env steps trained on."""
+    seconds: float
+    """Wall time of training alone (the shared evaluation is not counted)."""
+    evaluation: EvalSummary
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.steps / self.seconds
+
+    @property
+    def deliveries(self) -> float:
+        """Mean greedy deliveries per evaluation episode."""
+        return self.evaluation.deliveries
+
+    def to_dict(self) -> dict[str, float | int | str]:
+        return {
+            "name": self.name,
+            "steps": self.steps,
+            "seconds": self.seconds,
+            "steps_per_second": self.steps_per_second,
+            **self.evaluation.to_dict(),
+        }
+
+
+def sb3_dqn_kwargs(config: DQNConfig) -> dict[str, Any]:
+    """Stable-Baselines3 `DQN` arguments as close as SB3 allows to prefmorl's `DQNConfig`.
+
+    Matched: gamma, learning rate (Adam, eps 1e-8), batch size, buffer size, learning_starts, one
+    gradient step per `train_freq` env steps, the epsilon schedule (start, end, fraction of the
+    run), the gradient-norm clip, tau, the hidden layers (ReLU MLP) and the Huber loss (SB3's own).
+    SB3 counts its target update interval in env steps where prefmorl counts gradient steps, so it
+    is `target_update_interval * train_freq`. Timeouts are not bootstrapped, as prefmorl's default.
+    Different by design of SB3: no Double DQN, one env instead of a batch, and purely random
+    actions before `learning_starts` (prefmorl already follows its epsilon schedule there).
+    """
+    return {
+        "gamma": config.gamma,
+        "learning_rate": config.learning_rate,
+        "batch_size": config.batch_size,
+        "buffer_size": config.buffer_size,
+        "learning_starts": config.learning_starts,
+        "train_freq": config.train_freq,
+        "gradient_steps": 1,
+        "target_update_interval": config.target_update_interval * config.train_freq,
+        "tau": config.tau,
+        "exploration_initial_eps": config.epsilon_start,
+        "exploration_final_eps": config.epsilon_end,
+        "exploration_fraction": config.exploration_fraction,
+        "max_grad_norm": config.max_grad_norm,
+        "replay_buffer_kwargs": {"handle_timeout_termination": config.bootstrap_on_truncation},
+        "policy_kwargs": {
+            "net_arch": list(config.hidden),
+            "activation_fn": torch.nn.ReLU,
+            "optimizer_kwargs": {"eps": 1e-8},
+        },
+    }
+
+
+def train_sb3_dqn(
+    steps: int, seed: int, config: DQNConfig | None = None, env_config: EnvConfig | None = None
+) -> tuple[Policy, float]:
+    """Train SB3's DQN on the delivery-only reward; its greedy policy over (N, 10) obs and the seconds."""
+    from stable_baselines3 import DQN as SB3DQN  # an optional extra: imported only when asked for
+
+    config = DQNConfig() if config is None else config
+    constants = asdict(EnvConfig() if env_config is None else env_config)
+    # Delivery only, the reward prefmorl's dqn method trains on.
+    env = gym.make(SCALAR_ENV_ID, weights=(1.0,), objectives=(0,), **constants)
+    model = SB3DQN("MlpPolicy", env, seed=seed, device="cpu", verbose=0, **sb3_dqn_kwargs(config))
+    start = time.perf_counter()
+    model.learn(total_timesteps=steps)
+    seconds = time.perf_counter() - start
+
+    def greedy(obs: np.ndarray) -> np.ndarray:
+        actions, _ = model.predict(np.asarray(obs, dtype=np.float32), deterministic=True)
+        return np.asarray(actions, dtype=np.int64).reshape(-1)
+
+    return greedy, seconds
+
+
+def bench_sb3(
+    steps: int, seed: int, eval_episodes: int = 100, eval_seed: int = 1_000_000, threads: int | None = 1
+) -> list[LibraryBenchResult]:
+    """Stable-Baselines3's DQN and prefmorl's dqn method on the same env-step budget and seed.
+
+    Both train on the delivery reward alone with the hyper-parameters of `DQNConfig()` (see
+    `sb3_dqn_kwargs` for how SB3's are matched) and are scored by prefmorl's greedy `evaluate` on the
+    same `eval_episodes` seeded episodes. prefmorl's own periodic evaluation is reduced to one
+    single-episode pass so that its wall time, like SB3's, is training. `threads` torch threads
+    (None leaves torch's setting) for both: on networks this small more threads mostly contend.
+    """
+    previous = torch.get_num_threads()
+    if threads is not None:
+        torch.set_num_threads(threads)
+    try:
+        sb3_policy, sb3_seconds = train_sb3_dqn(steps, seed)
+        config = TrainConfig(method="dqn", total_steps=steps, seed=seed, eval_every=steps, eval_episodes=1)
+        start = time.perf_counter()
+        ours = train(config)
+        ours_seconds = time.perf_counter() - start
+    finally:
+        torch.set_num_threads(previous)
+    env = EnvConfig()
+    return [
+        LibraryBenchResult(
+            "stable-baselines3 DQN", steps, sb3_seconds, evaluate(sb3_policy, env, eval_episodes, eval_seed)
+        ),
+        LibraryBenchResult(
+            "prefmorl dqn", steps, ours_seconds, evaluate(ours.agent.greedy, env, eval_episodes, eval_seed)
+        ),
+    ]
