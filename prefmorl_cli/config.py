@@ -15,6 +15,8 @@ from typing import Any, Literal, TypeVar
 
 Method = Literal["pmorl", "dqn", "expert"]
 METHODS: tuple[str, ...] = typing.get_args(Method)
+Backend = Literal["numpy", "torch"]
+BACKENDS: tuple[str, ...] = typing.get_args(Backend)
 
 #: The objectives the learner is given for `objectives=1|2|3` (indices into the env's reward vector).
 OBJECTIVE_SETS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 1), 3: (0, 1, 2)}
@@ -73,6 +75,8 @@ class DQNConfig:
     """Share of the run over which epsilon decays linearly."""
     bootstrap_on_truncation: bool = False
     """Bootstrap at the time limit; only right when the clock is not part of the observation."""
+    backend: Backend = "torch"
+    """Q-learning arithmetic: numpy (fast; seeds of a sweep train as one ensemble) or torch (reference)."""
 
 
 @dataclass(frozen=True)
@@ -166,6 +170,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"gamma must be in (0, 1], got {config.dqn.gamma}")
     if config.total_steps <= 0:
         raise ValueError(f"steps must be positive, got {config.total_steps}")
+    if config.dqn.backend not in BACKENDS:
+        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {config.dqn.backend!r}")
     if config.checkpoint_every <= 0:
         raise ValueError(f"checkpoint_every must be positive, got {config.checkpoint_every}")
     if config.num_envs <= 0:

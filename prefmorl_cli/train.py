@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import copy
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -12,12 +12,12 @@ import pandas as pd
 import torch
 
 from prefmorl_cli.buffer import ReplayBuffer
-from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, validate
+from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, identity, validate
 from prefmorl_cli.dqn import DQN, linear_epsilon
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.evaluate import evaluate, make_env
 from prefmorl_cli.trajectories import Trajectory, TrajectoryBuffer
-from prefmorl_cli.weights import WeightLearner
+from prefmorl_cli.weights import WeightLearner, WeightNetwork
 
 N_ACTIONS = 4
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -64,47 +64,163 @@ def train(
 
     With `resume` (a `Session.state_dict()` taken by `checkpoint`), training continues from that
     point and ends exactly as the uninterrupted run would have: same metrics, same parameters.
+    `config.dqn.backend` picks the Q-learning arithmetic: "numpy" (fast, `train_together` with one
+    member) or "torch" (the straightforward reference loop below).
     """
+    if config.dqn.backend == "numpy":
+        hooks = Hooks(progress, checkpoint)
+        return train_together([config], [hooks], [resume])[0]
     s = Session(config)
     if resume is not None:
         s.load_state_dict(resume)
-    n, objectives, result = config.num_envs, list(s.objectives), s.result
     while s.env_steps < config.total_steps:
         epsilon = linear_epsilon(s.env_steps, config.total_steps, config.dqn)
-        actions = s.agent.act(s.obs, epsilon, s.explore_rng)
-        next_obs, reward, terminated, truncated, info = s.envs.step(actions)
-        s.env_steps += n
-        done = terminated | truncated
-        # SAME_STEP autoreset: a finished env already shows its next episode; store the true last state.
-        final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
-        s.replay.add(s.obs, actions, reward[:, objectives], final_obs, terminated, truncated)
-
-        for episode in s.episodes.record(s.obs, actions, reward, objectives, done, terminated):
-            result.episodes.append({"env_step": s.env_steps, "epsilon": epsilon, **episode.metrics})
-            if s.trajectories is not None:
-                s.trajectories.add(episode.trajectory)
-                s.episodes_since_fit += 1
-        if s.learner is not None and s.episodes_since_fit >= config.learner.episodes_per_round:
-            s.episodes_since_fit = 0
-            result.weight_updates.extend(fit_weights(s.learner, s.trajectories, s.learner_rng, s.env_steps))
-
+        s.collect(s.agent.act(s.obs, epsilon, s.explore_rng), epsilon)
         if s.env_steps >= config.dqn.learning_starts:
-            s.due_updates += n / config.dqn.train_freq
+            s.due_updates += config.num_envs / config.dqn.train_freq
             while s.due_updates >= 1.0:
                 batch = s.replay.sample(config.dqn.batch_size, s.replay_rng)
                 s.agent.update(batch, s.reward_fn(batch.obs, batch.actions, batch.objectives))
                 s.due_updates -= 1.0
-
-        if s.env_steps >= s.next_eval or s.env_steps >= config.total_steps:
-            s.next_eval += config.eval_every
-            summary = evaluate(s.agent.greedy, config.env, config.eval_episodes, config.eval_seed)
-            result.evals.append({"env_step": s.env_steps, **summary.to_dict()})
-        s.obs = next_obs
-        if checkpoint is not None and s.checkpoint_due() and s.env_steps < config.total_steps:
+        if s.eval_due():
+            s.evaluate()
+        if checkpoint is not None and s.checkpoint_due():
             checkpoint(s.env_steps, s)
         if progress is not None:
-            progress(s.env_steps, result.evals[-1] if result.evals else {})
-    return result
+            progress(s.env_steps, s.latest_eval)
+    return s.result
+
+
+@dataclass(frozen=True)
+class Hooks:
+    """A member's callbacks in `train_together`: progress and checkpoint, as `train` takes them."""
+
+    progress: ProgressFn | None = None
+    checkpoint: CheckpointFn | None = None
+
+
+def train_together(
+    configs: Sequence[TrainConfig],
+    hooks: Sequence[Hooks] | None = None,
+    resume: Sequence[dict[str, Any] | None] | None = None,
+) -> list[TrainResult]:
+    """Train several seeds of one setting in lock-step, their Q-networks as one NumPy ensemble.
+
+    Every member keeps its own envs, generators, replay and trajectory buffers and W, and runs the
+    same loop as `train`; only the Q-learning arithmetic of all members is done in one batched call.
+    Batching never changes a member's numbers: each result is bit for bit what the member gives
+    when trained alone. The configs may differ only in their seed (and checkpoint spacing), and
+    resumed members must all resume from the same env step.
+    """
+    from prefmorl_cli.ensemble import QEnsemble
+
+    check_lockstep(configs)
+    hooks = list(hooks) if hooks is not None else [Hooks() for _ in configs]
+    sessions = [Session(c) for c in configs]
+    for session, state in zip(sessions, resume or [None] * len(configs), strict=True):
+        if state is not None:
+            session.load_state_dict(state)
+    if len({s.env_steps for s in sessions}) != 1:
+        raise ValueError("members trained together must resume from the same env step")
+    q = QEnsemble.from_agents([s.agent for s in sessions])
+    rewards = [numpy_reward(s) for s in sessions]
+    config, lead = configs[0], sessions[0]
+    while lead.env_steps < config.total_steps:
+        epsilon = linear_epsilon(lead.env_steps, config.total_steps, config.dqn)
+        actions = q.act(np.stack([s.obs for s in sessions]), epsilon, [s.explore_rng for s in sessions])
+        for session, member_actions in zip(sessions, actions, strict=True):
+            session.collect(member_actions, epsilon)
+        if lead.env_steps >= config.dqn.learning_starts:
+            due = lead.due_updates + config.num_envs / config.dqn.train_freq
+            while due >= 1.0:
+                q.update(*sample_together(sessions, rewards, config.dqn.batch_size))
+                due -= 1.0
+            for session in sessions:
+                session.due_updates = due
+        if lead.eval_due():
+            for k, session in enumerate(sessions):
+                session.agent.load_state_dict(q.member_state_dict(k))
+                session.evaluate()
+        for k, (session, hook) in enumerate(zip(sessions, hooks, strict=True)):
+            if hook.checkpoint is not None and session.checkpoint_due():
+                session.agent.load_state_dict(q.member_state_dict(k))
+                hook.checkpoint(session.env_steps, session)
+            if hook.progress is not None:
+                hook.progress(session.env_steps, session.latest_eval)
+    for k, session in enumerate(sessions):
+        session.agent.load_state_dict(q.member_state_dict(k))
+    return [s.result for s in sessions]
+
+
+def check_lockstep(configs: Sequence[TrainConfig]) -> None:
+    """Refuse members that would not step in lock-step: everything but the seed must be equal."""
+    if not configs:
+        raise ValueError("train_together needs at least one config")
+    first = _schedule(configs[0])
+    for config in configs[1:]:
+        if _schedule(config) != first:
+            raise ValueError("configs trained together may differ only in their seed")
+
+
+def _schedule(config: TrainConfig) -> dict[str, Any]:
+    data = identity(config)
+    data.pop("seed")
+    return data
+
+
+def sample_together(
+    sessions: Sequence[Session], rewards: Sequence[RewardFn], batch_size: int
+) -> tuple[np.ndarray, ...]:
+    """One replay batch per member, each from its own buffer and generator, stacked (K, B, ...)."""
+    batches = [s.replay.sample(batch_size, s.replay_rng) for s in sessions]
+    scalar = [fn(b.obs, b.actions, b.objectives) for fn, b in zip(rewards, batches, strict=True)]
+    return (
+        np.stack([b.obs for b in batches]),
+        np.stack([b.actions for b in batches]),
+        np.stack(scalar),
+        np.stack([b.next_obs for b in batches]),
+        np.stack([b.terminated for b in batches]),
+        np.stack([b.truncated for b in batches]),
+    )
+
+
+def numpy_reward(session: Session) -> RewardFn:
+    """The session's reward in NumPy: W's forward pass on views of its parameters, or fixed weights.
+
+    W is evaluated only on the sampled transitions where some objective fired, since every weight
+    multiplies a zero elsewhere: with sparse events that is a small share of each batch.
+    """
+    if session.learner is None:
+        return session.reward_fn
+    network = session.learner.network
+
+    def reward(obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray) -> np.ndarray:
+        out = np.zeros(len(obs), dtype=np.float32)
+        rows = np.flatnonzero(objectives.any(axis=1))
+        if rows.size:
+            w = numpy_weights(network, obs[rows], actions[rows])
+            out[rows] = (w * objectives[rows]).sum(axis=1, dtype=np.float32)
+        return out
+
+    return reward
+
+
+def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """W of the taken actions (B, n_objectives), as `network.select` computes it, in NumPy."""
+    if network.inputs == "constant":
+        logits = np.broadcast_to(network.constant.detach().numpy(), (len(obs), network.n_objectives))
+    else:
+        h = np.asarray(obs, dtype=np.float32)
+        for layer in network.body:
+            if isinstance(layer, torch.nn.Linear):
+                h = h @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
+            else:
+                h = np.maximum(h, 0.0)
+        logits = h @ network.head.weight.detach().numpy().T + network.head.bias.detach().numpy()
+        if network.inputs == "state-action":
+            logits = logits.reshape(len(obs), network.n_objectives, network.n_actions)
+            logits = logits[np.arange(len(obs)), :, actions]
+    return (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
 
 
 class Session:
@@ -145,9 +261,45 @@ class Session:
         self.episodes_since_fit = 0
         self.next_eval = config.eval_every
 
+    def collect(self, actions: np.ndarray, epsilon: float) -> None:
+        """Step the envs once; store transitions, finished episodes and trajectories; fit W when due."""
+        config, result, objectives = self.config, self.result, list(self.objectives)
+        next_obs, reward, terminated, truncated, info = self.envs.step(actions)
+        self.env_steps += config.num_envs
+        done = terminated | truncated
+        # SAME_STEP autoreset: a finished env already shows its next episode; store the true last state.
+        final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
+        self.replay.add(self.obs, actions, reward[:, objectives], final_obs, terminated, truncated)
+        for episode in self.episodes.record(self.obs, actions, reward, objectives, done, terminated):
+            result.episodes.append({"env_step": self.env_steps, "epsilon": epsilon, **episode.metrics})
+            if self.trajectories is not None:
+                self.trajectories.add(episode.trajectory)
+                self.episodes_since_fit += 1
+        if self.learner is not None and self.episodes_since_fit >= config.learner.episodes_per_round:
+            self.episodes_since_fit = 0
+            records = fit_weights(self.learner, self.trajectories, self.learner_rng, self.env_steps)
+            result.weight_updates.extend(records)
+        self.obs = next_obs
+
+    def eval_due(self) -> bool:
+        return self.env_steps >= self.next_eval or self.env_steps >= self.config.total_steps
+
+    def evaluate(self) -> None:
+        """Greedy evaluation of the current agent on the fixed evaluation episodes, recorded."""
+        config = self.config
+        self.next_eval += config.eval_every
+        summary = evaluate(self.agent.greedy, config.env, config.eval_episodes, config.eval_seed)
+        self.result.evals.append({"env_step": self.env_steps, **summary.to_dict()})
+
+    @property
+    def latest_eval(self) -> dict[str, Any]:
+        return self.result.evals[-1] if self.result.evals else {}
+
     def checkpoint_due(self) -> bool:
-        """Whether the last batch of env steps crossed a multiple of `checkpoint_every`."""
+        """Whether the last batch of env steps crossed a multiple of `checkpoint_every` (not the last)."""
         every = self.config.checkpoint_every
+        if self.env_steps >= self.config.total_steps:
+            return False  # the finished run is stored whole instead
         return self.env_steps // every > (self.env_steps - self.config.num_envs) // every
 
     def state_dict(self) -> dict[str, Any]:
