@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-EXTRAS := dev,ray
+EXTRAS := dev,ray,sb3,mo
 
 .PHONY: install test test-all demo reproduce bench lint
 

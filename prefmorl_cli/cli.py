@@ -409,3 +409,31 @@ def bench_env_command(
             f"{r.steps_per_second / baseline:.1f}",
         )
     console.print(table)
+
+
+@bench_app.command("sb3")
+def bench_sb3_command(
+    steps: int = typer.Option(50_000, min=1_000, help="Env steps each trainer gets."),
+    seed: int = typer.Option(0, help="Seed of both trainers."),
+    episodes: int = typer.Option(100, min=1, help="Greedy evaluation episodes (the same seeds for both)."),
+) -> None:
+    """Stable-Baselines3's DQN against prefmorl's dqn method on the same budget and evaluation episodes."""
+    from prefmorl_cli.bench import bench_sb3
+
+    with clear_errors():
+        try:
+            results = bench_sb3(steps=steps, seed=seed, eval_episodes=episodes)
+        except ImportError:
+            raise ValueError("bench sb3 needs Stable-Baselines3: pip install 'prefmorl[sb3]'") from None
+    table = Table(title=f"DQN on the delivery reward, {steps:,} env steps, seed {seed}")
+    for column in ("trainer", "seconds", "env steps/s", "deliveries", "crash rate"):
+        table.add_column(column, justify="left" if column == "trainer" else "right")
+    for r in results:
+        table.add_row(
+            r.name,
+            f"{r.seconds:.1f}",
+            f"{r.steps_per_second:,.0f}",
+            f"{r.evaluation.deliveries:.2f}",
+            f"{r.evaluation.crash_rate:.2f}",
+        )
+    console.print(table)

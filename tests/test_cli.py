@@ -266,3 +266,10 @@ def test_plot_all_draws_every_figure_into_the_figures_folder(tmp_path):
         assert (tmp_path / "figures" / f"{name}.png").stat().st_size > 1000, name
     refused = runner.invoke(app, ["plot", "all", "--runs-dir", str(tmp_path), "--out", "x.png"])
     assert refused.exit_code == 1 and "--out names one file" in refused.output
+
+
+def test_bench_sb3_prints_both_trainers_on_the_same_budget():
+    pytest.importorskip("stable_baselines3")
+    result = runner.invoke(app, ["bench", "sb3", "--steps", "1000", "--episodes", "4"])
+    assert result.exit_code == 0, result.output
+    assert "stable-baselines3 DQN" in result.output and "prefmorl dqn" in result.output
