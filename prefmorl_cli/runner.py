@@ -7,12 +7,13 @@ the newest valid checkpoint and ends with exactly the metrics and parameters of 
 
 from __future__ import annotations
 
+import json
 import signal
 import threading
 import time
 import traceback
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from collections.abc import Callable, Iterator, Sequence
+from contextlib import ExitStack, contextmanager
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -27,6 +28,7 @@ from prefmorl_cli.store import (
     MANIFEST,
     Run,
     RunLock,
+    RunLocked,
     StoreError,
     atomic_write,
     create_run,
@@ -36,7 +38,16 @@ from prefmorl_cli.store import (
     tables_from_frames,
     to_wide,
 )
-from prefmorl_cli.train import N_ACTIONS, ProgressFn, Session, TrainResult, train
+from prefmorl_cli.train import (
+    N_ACTIONS,
+    Hooks,
+    ProgressFn,
+    Session,
+    TrainResult,
+    schedule,
+    train,
+    train_together,
+)
 from prefmorl_cli.weights import WeightLearner
 
 Say = Callable[[str], None]
@@ -52,18 +63,28 @@ class Terminated(KeyboardInterrupt):
 
 @dataclass(frozen=True)
 class Outcome:
-    """What `train_and_store` did: "trained" (from `resumed_from` env steps, 0 if fresh) or "skipped"."""
+    """What happened to a run: "trained" (from `resumed_from` env steps, 0 if fresh), "skipped"
+    (finished before), and from `train_and_store_many` also "elsewhere" (another process holds
+    it) or "failed" (`message` says why)."""
 
     action: str
-    run: Run
+    run: Run | None
     result: TrainResult | None = None
     resumed_from: int = 0
+    message: str = ""
+    run_id: str = ""
+
+    def __post_init__(self) -> None:
+        if not self.run_id and self.run is not None:
+            object.__setattr__(self, "run_id", self.run.run_id)
 
     @property
     def summary(self) -> dict[str, Any]:
         """The final evaluation, from this process's training or, when skipped, from the manifest."""
         if self.result is not None:
             return self.result.final_eval
+        if self.run is None or self.action == "failed":
+            return {}
         return dict(self.run.manifest["summary"] or {})
 
 
@@ -97,23 +118,115 @@ def train_and_store(
             result = train(
                 config,
                 progress=_beating(run, progress),
-                checkpoint=lambda step, session: commit_checkpoint(run, step, session),
+                checkpoint=_committer(run),
                 resume=resume[1] if resume else None,
             )
-            store_result(run, result)
+            _finish(run, result)
         except KeyboardInterrupt as stop:
-            with signals_ignored():  # a second Ctrl-C or SIGTERM must not cut the marking short
-                run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
+            _mark_killed([run], stop)
             raise
         except Exception as error:
-            message = f"{type(error).__name__}: {error}"
-            run.mark_failed(message)
-            log = run.path / "error.log"
-            atomic_write(log, lambda handle: handle.write(traceback.format_exc().encode()))
-            raise RunFailed(f"run {run.run_id} failed: {message} (traceback in {log})") from error
-        run.mark_finished(result.final_eval)
-        run.clear_resume_points()
+            raise RunFailed(_mark_failed(run, error)) from error
     return Outcome("trained", run, result, resume[0] if resume else 0)
+
+
+def train_and_store_many(
+    configs: Sequence[TrainConfig], runs_dir: Path, say: Say | None = None
+) -> list[Outcome]:
+    """`train_and_store` for several runs at once, the way a sweep worker trains them.
+
+    Runs another process holds are left to it ("elsewhere"), finished ones skipped, and the rest
+    trained; with the NumPy backend, the seeds of one setting that resume from the same step train
+    together as one ensemble (`train.train_together`), which gives each exactly its numbers alone.
+    A failure marks every run trained with it failed; Ctrl-C or SIGTERM marks them killed and
+    re-raises KeyboardInterrupt. One outcome per config, in order.
+    """
+    say = say or (lambda message: None)
+    runs_dir = Path(runs_dir)
+    outcomes: dict[int, Outcome] = {}
+    with ExitStack() as locks, sigterm_as_interrupt():
+        waiting: dict[tuple[str, int], list[tuple[int, Run, tuple[int, dict[str, Any]] | None]]] = {}
+        for i, config in enumerate(configs):
+            validate(config)
+            run_id = run_id_for(config)
+            try:
+                locks.enter_context(RunLock(runs_dir, run_id))
+                run = _prepare(config, runs_dir, run_id, overwrite=False)
+            except RunLocked as exc:
+                outcomes[i] = Outcome("elsewhere", None, message=str(exc), run_id=run_id)
+                continue
+            except StoreError as exc:
+                outcomes[i] = Outcome("failed", None, message=str(exc), run_id=run_id)
+                continue
+            if run.status == "finished":
+                outcomes[i] = Outcome("skipped", run)
+                continue
+            resume = _resume_point(run, say)
+            together = run.config.dqn.backend == "numpy"
+            key = (
+                json.dumps(schedule(run.config), sort_keys=True) if together else run_id,
+                resume[0] if resume else 0,
+            )
+            waiting.setdefault(key, []).append((i, run, resume))
+        for members in waiting.values():
+            outcomes.update(_train_members(members))
+    return [outcomes[i] for i in range(len(configs))]
+
+
+def _train_members(members: list[tuple[int, Run, tuple[int, dict[str, Any]] | None]]) -> dict[int, Outcome]:
+    runs = [run for _, run, _ in members]
+    resumes = [resume[1] if resume else None for _, _, resume in members]
+    for run in runs:
+        run.mark_started()
+    try:
+        if len(runs) == 1:
+            results = [train(runs[0].config, _beating(runs[0], None), _committer(runs[0]), resumes[0])]
+        else:
+            hooks = [Hooks(_beating(run, None), _committer(run)) for run in runs]
+            results = train_together([run.config for run in runs], hooks, resumes)
+        for run, result in zip(runs, results, strict=True):
+            _finish(run, result)
+    except KeyboardInterrupt as stop:
+        _mark_killed(runs, stop)
+        raise
+    except Exception as error:
+        # A run whose results were all stored before the error stays finished.
+        return {
+            i: Outcome("trained", run)
+            if run.status == "finished"
+            else Outcome("failed", run, message=_mark_failed(run, error))
+            for (i, run, _) in members
+        }
+    return {
+        i: Outcome("trained", run, result, resume[0] if resume else 0)
+        for (i, run, resume), result in zip(members, results, strict=True)
+    }
+
+
+def _committer(run: Run) -> Callable[[int, Session], None]:
+    return lambda step, session: commit_checkpoint(run, step, session)
+
+
+def _finish(run: Run, result: TrainResult) -> None:
+    store_result(run, result)
+    run.mark_finished(result.final_eval)
+    run.clear_resume_points()
+
+
+def _mark_killed(runs: Sequence[Run], stop: KeyboardInterrupt) -> None:
+    with signals_ignored():  # a second Ctrl-C or SIGTERM must not cut the marking short
+        for run in runs:
+            if run.status == "running":
+                run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
+
+
+def _mark_failed(run: Run, error: Exception) -> str:
+    """Mark the run failed with the error, keep the traceback in error.log; the one-line message."""
+    message = f"{type(error).__name__}: {error}"
+    run.mark_failed(message)
+    log = run.path / "error.log"
+    atomic_write(log, lambda handle: handle.write(traceback.format_exc().encode()))
+    return f"run {run.run_id} failed: {message} (traceback in {log})"
 
 
 def _prepare(config: TrainConfig, runs_dir: Path, run_id: str, overwrite: bool) -> Run:

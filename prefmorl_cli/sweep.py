@@ -26,6 +26,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import json
+import math
 import os
 import signal
 import subprocess
@@ -188,32 +189,52 @@ def _check_type(path: str, hint: Any, value: Any) -> None:
 # -- one run ---------------------------------------------------------------------------------------
 
 
-def run_one(config: Mapping[str, Any] | TrainConfig, runs_dir: str | Path) -> dict[str, Any]:
-    """Train one run of a sweep in this process; the outcome as a plain dict (it crosses processes).
+def run_group(
+    configs: Sequence[Mapping[str, Any] | TrainConfig], runs_dir: str | Path
+) -> list[dict[str, Any]]:
+    """Train a group of a sweep's runs in this process; one outcome per run as a plain dict.
 
-    `status` is "trained", "skipped" (finished before), "elsewhere" (another process holds the run's
-    lock), "failed" or "killed".
+    `status` is "trained", "skipped" (finished before), "elsewhere" (another process holds the
+    run's lock), "failed" or "killed". Seeds of one setting in a group train as one ensemble.
     """
     import torch
 
-    from prefmorl_cli.runner import RunFailed, train_and_store
-    from prefmorl_cli.store import RunLocked, StoreError, run_id_for
+    from prefmorl_cli.runner import train_and_store_many
+    from prefmorl_cli.store import run_id_for
 
     torch.set_num_threads(1)  # the networks are tiny: more threads per run only contend for cores
-    if not isinstance(config, TrainConfig):
-        config = from_dict(TrainConfig, dict(config))
-    run_id = run_id_for(config)
+    configs = [c if isinstance(c, TrainConfig) else from_dict(TrainConfig, dict(c)) for c in configs]
     start = time.monotonic()
     try:
-        outcome = train_and_store(config, Path(runs_dir))
-    except RunLocked as exc:
-        return _outcome(run_id, "elsewhere", str(exc))
-    except (RunFailed, StoreError) as exc:
-        return _outcome(run_id, "failed", str(exc))
+        outcomes = train_and_store_many(configs, Path(runs_dir))
     except KeyboardInterrupt:
-        return _outcome(run_id, "killed", "interrupted")
-    deliveries = outcome.summary.get("deliveries")
-    return _outcome(run_id, outcome.action, "", deliveries, time.monotonic() - start)
+        return [_outcome(run_id_for(c), "killed", "interrupted") for c in configs]
+    seconds = time.monotonic() - start
+    return [
+        _outcome(o.run_id, o.action, o.message, o.summary.get("deliveries"), seconds if o.result else 0.0)
+        for o in outcomes
+    ]
+
+
+def run_one(config: Mapping[str, Any] | TrainConfig, runs_dir: str | Path) -> dict[str, Any]:
+    """`run_group` of one run."""
+    return run_group([config], runs_dir)[0]
+
+
+def groups(configs: Sequence[TrainConfig], workers: int, largest: int = 5) -> list[list[TrainConfig]]:
+    """The configs in groups a worker trains together: seeds of one setting, at most `largest`.
+
+    Groups are cut small enough that every worker gets one when there are few runs, and only the
+    NumPy backend groups (the torch reference trains one run per process).
+    """
+    from prefmorl_cli.train import schedule
+
+    size = max(1, min(largest, math.ceil(len(configs) / workers)))
+    by_setting: dict[str, list[TrainConfig]] = {}
+    for i, config in enumerate(configs):
+        key = json.dumps(schedule(config), sort_keys=True) if config.dqn.backend == "numpy" else str(i)
+        by_setting.setdefault(key, []).append(config)
+    return [members[i : i + size] for members in by_setting.values() for i in range(0, len(members), size)]
 
 
 def _outcome(
@@ -299,7 +320,7 @@ def _run_local(
         raise SweepError("--address is for the ray engine")
     logs = runs_dir / LOGS
     logs.mkdir(parents=True, exist_ok=True)
-    pending = deque(todo)
+    pending = deque(groups(todo, workers))
     running: dict[subprocess.Popen, Path] = {}
     try:
         with _sigterm_raises():
@@ -308,25 +329,25 @@ def _run_local(
                     process, outcome_file = _start_worker(pending.popleft(), runs_dir, logs)
                     running[process] = outcome_file
                 for process in [p for p in running if p.poll() is not None]:
-                    state.outcomes.append(_read_outcome(process, running.pop(process)))
-                state.running = len(running)
+                    state.outcomes.extend(_read_outcomes(process, running.pop(process)))
+                state.running = sum(len(p.run_ids) for p in running)  # type: ignore[attr-defined]
                 report(state)
                 time.sleep(0.1)
     except KeyboardInterrupt:
         _stop_workers(running)
         for process, outcome_file in running.items():
-            state.outcomes.append(_read_outcome(process, outcome_file))
+            state.outcomes.extend(_read_outcomes(process, outcome_file))
         state.running = 0
         report(state)
         raise
 
 
-def _start_worker(config: TrainConfig, runs_dir: Path, logs: Path) -> tuple[subprocess.Popen, Path]:
+def _start_worker(members: list[TrainConfig], runs_dir: Path, logs: Path) -> tuple[subprocess.Popen, Path]:
     from prefmorl_cli.store import run_id_for
 
-    run_id = run_id_for(config)
-    outcome_file = logs / f"{run_id}.{uuid.uuid4().hex[:8]}.json"
-    log = open(logs / f"{run_id}.log", "ab")  # noqa: SIM115 - the child holds it; closed below
+    run_ids = [run_id_for(c) for c in members]
+    outcome_file = logs / f"{run_ids[0]}.{uuid.uuid4().hex[:8]}.json"
+    log = open(logs / f"{run_ids[0]}.log", "ab")  # noqa: SIM115 - the child holds it; closed below
     try:
         process = subprocess.Popen(
             [sys.executable, "-m", "prefmorl_cli.sweep", str(runs_dir), str(outcome_file)],
@@ -334,27 +355,28 @@ def _start_worker(config: TrainConfig, runs_dir: Path, logs: Path) -> tuple[subp
             stdout=log,
             stderr=subprocess.STDOUT,
             # Its own session: a Ctrl-C in the terminal reaches only the sweep, which stops its
-            # workers with SIGTERM so that each marks its run killed exactly once.
+            # workers with SIGTERM so that each marks its runs killed exactly once.
             start_new_session=True,
         )
         assert process.stdin is not None
-        process.stdin.write(json.dumps(to_dict(config)).encode())
+        process.stdin.write(json.dumps([to_dict(c) for c in members]).encode())
         process.stdin.close()
     finally:
         log.close()
-    process.run_id = run_id  # type: ignore[attr-defined]
+    process.run_ids = run_ids  # type: ignore[attr-defined]
     return process, outcome_file
 
 
-def _read_outcome(process: subprocess.Popen, outcome_file: Path) -> dict[str, Any]:
-    run_id = process.run_id  # type: ignore[attr-defined]
+def _read_outcomes(process: subprocess.Popen, outcome_file: Path) -> list[dict[str, Any]]:
+    run_ids = process.run_ids  # type: ignore[attr-defined]
     try:
-        outcome = json.loads(outcome_file.read_text())
+        outcomes = json.loads(outcome_file.read_text())
         outcome_file.unlink()
-        return outcome
+        return outcomes
     except (OSError, ValueError):
-        log = outcome_file.parent / f"{run_id}.log"
-        return _outcome(run_id, "failed", f"worker exited with code {process.returncode} (log: {log})")
+        log = outcome_file.parent / f"{run_ids[0]}.log"
+        message = f"worker exited with code {process.returncode} (log: {log})"
+        return [_outcome(run_id, "failed", message) for run_id in run_ids]
 
 
 def _stop_workers(running: Mapping[subprocess.Popen, Path]) -> None:
@@ -414,16 +436,18 @@ def _run_ray(
         _init_ray(ray, address, workers)
     try:
         check_shared_storage(ray, runs_dir)
-        task = ray.remote(num_cpus=1, max_retries=1)(run_one)
-        refs = {task.remote(to_dict(config), str(runs_dir)): config for config in todo}
-        state.running = min(len(refs), workers)
+        task = ray.remote(num_cpus=1, max_retries=1)(run_group)
+        refs = {
+            task.remote([to_dict(c) for c in members], str(runs_dir)): members
+            for members in groups(todo, workers)
+        }
         report(state)
         while refs:
             ready, _ = ray.wait(list(refs), num_returns=1, timeout=0.5)
             for ref in ready:
-                config = refs.pop(ref)
-                state.outcomes.append(_ray_outcome(ray, ref, config))
-            state.running = min(len(refs), workers)
+                members = refs.pop(ref)
+                state.outcomes.extend(_ray_outcomes(ray, ref, members))
+            state.running = sum(len(m) for m in list(refs.values())[:workers])
             report(state)
     except KeyboardInterrupt:
         for ref in refs:
@@ -446,14 +470,14 @@ def _init_ray(ray: Any, address: str | None, workers: int) -> None:
         raise SweepError(f"cannot connect to a Ray cluster at {address!r}: {first}") from None
 
 
-def _ray_outcome(ray: Any, ref: Any, config: TrainConfig) -> dict[str, Any]:
+def _ray_outcomes(ray: Any, ref: Any, members: list[TrainConfig]) -> list[dict[str, Any]]:
     from prefmorl_cli.store import run_id_for
 
     try:
         return ray.get(ref)
-    except Exception as exc:  # a task that raised or whose worker died: this run only
+    except Exception as exc:  # a task that raised or whose worker died: these runs only
         first = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-        return _outcome(run_id_for(config), "failed", f"Ray task failed: {first}")
+        return [_outcome(run_id_for(c), "failed", f"Ray task failed: {first}") for c in members]
 
 
 def check_shared_storage(ray: Any, runs_dir: Path) -> None:
@@ -504,15 +528,16 @@ def _probe(probe: str, token: str) -> tuple[bool, str | None]:
 
 
 def _worker_main(argv: Iterable[str]) -> int:
-    """`python -m prefmorl_cli.sweep RUNS_DIR OUTCOME_FILE` with the config as JSON on stdin."""
+    """`python -m prefmorl_cli.sweep RUNS_DIR OUTCOME_FILE` with the configs (a JSON list) on stdin."""
     runs_dir, outcome_file = list(argv)
-    config = json.loads(sys.stdin.read())
-    outcome = run_one(config, runs_dir)
-    payload = json.dumps(outcome).encode()
+    configs = json.loads(sys.stdin.read())
+    one = isinstance(configs, dict)  # a single config, as a test or a user may pass it
+    outcomes = run_group([configs] if one else configs, runs_dir)
+    payload = json.dumps(outcomes[0] if one else outcomes).encode()
     from prefmorl_cli.store import atomic_write
 
     atomic_write(Path(outcome_file), lambda handle: handle.write(payload))
-    return 0 if outcome["status"] in ("trained", "skipped", "elsewhere") else 1
+    return 0 if all(o["status"] in ("trained", "skipped", "elsewhere") for o in outcomes) else 1
 
 
 if __name__ == "__main__":

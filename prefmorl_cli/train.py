@@ -156,13 +156,14 @@ def check_lockstep(configs: Sequence[TrainConfig]) -> None:
     """Refuse members that would not step in lock-step: everything but the seed must be equal."""
     if not configs:
         raise ValueError("train_together needs at least one config")
-    first = _schedule(configs[0])
+    first = schedule(configs[0])
     for config in configs[1:]:
-        if _schedule(config) != first:
+        if schedule(config) != first:
             raise ValueError("configs trained together may differ only in their seed")
 
 
-def _schedule(config: TrainConfig) -> dict[str, Any]:
+def schedule(config: TrainConfig) -> dict[str, Any]:
+    """The config's identity without its seed: what members trained together share."""
     data = identity(config)
     data.pop("seed")
     return data
