@@ -48,6 +48,7 @@ reproduce: install
 
 bench: install
 	$(BIN)/prefmorl bench env
+	$(BIN)/prefmorl bench train
 
 lint: install
 	$(BIN)/ruff check prefmorl_cli tests

@@ -3,14 +3,16 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
-from prefmorl_cli.config import DQNConfig, EnvConfig, TrainConfig
+from prefmorl_cli.config import DQNConfig, EnvConfig, TrainConfig, to_dict
 from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID, DeliveryVectorEnv, EfficientDelivery
 from prefmorl_cli.evaluate import EvalSummary, Policy, evaluate
 from prefmorl_cli.train import train
@@ -202,3 +204,159 @@ def bench_sb3(
             "prefmorl dqn", steps, ours_seconds, evaluate(ours.agent.greedy, env, eval_episodes, eval_seed)
         ),
     ]
+
+
+# -- training ----------------------------------------------------------------------------------------
+
+#: The phases `bench train` splits a run's wall time into, in the order it prints them.
+PHASES: tuple[str, ...] = ("env", "act", "dqn", "w_fit", "eval", "records", "checkpoints", "other")
+
+
+@dataclass(frozen=True)
+class TrainBenchResult:
+    """One timed training job: `members` seeds of one setting, `steps` env steps each."""
+
+    name: str
+    members: int
+    steps: int
+    seconds: float
+    peak_rss_mb: float
+    shares: dict[str, float]
+
+    @property
+    def steps_per_second(self) -> float:
+        """Env steps of all members per second of wall time: the job uses one core."""
+        return self.members * self.steps / self.seconds
+
+
+class _PhaseTimer:
+    """Exclusive wall time per phase: a phase entered inside another pauses the outer one."""
+
+    def __init__(self) -> None:
+        self.totals = dict.fromkeys(PHASES, 0.0)
+        self._stack: list[tuple[str, float]] = []
+
+    def wrap(self, owner: Any, name: str, phase: str) -> None:
+        original = getattr(owner, name)
+        timer = self
+
+        def timed(*args: Any, **kwargs: Any) -> Any:
+            timer._enter(phase)
+            try:
+                return original(*args, **kwargs)
+            finally:
+                timer._leave()
+
+        setattr(owner, name, timed)
+
+    def _enter(self, phase: str) -> None:
+        now = time.perf_counter()
+        if self._stack:
+            outer, since = self._stack[-1]
+            self.totals[outer] += now - since
+        self._stack.append((phase, now))
+
+    def _leave(self) -> None:
+        now = time.perf_counter()
+        phase, since = self._stack.pop()
+        self.totals[phase] += now - since
+        if self._stack:
+            self._stack[-1] = (self._stack[-1][0], now)
+
+
+def _instrument(timer: _PhaseTimer) -> None:
+    from prefmorl_cli import buffer, dqn, ensemble, runner, train, trajectories, weights
+
+    timer.wrap(DeliveryVectorEnv, "step", "env")
+    timer.wrap(dqn.DQN, "act", "act")
+    timer.wrap(ensemble.QEnsemble, "act", "act")
+    for owner, name in (
+        (buffer.ReplayBuffer, "sample"),
+        (weights.WeightLearner, "reward"),
+        (dqn.DQN, "update"),
+        (ensemble.QEnsemble, "update"),
+    ):
+        timer.wrap(owner, name, "dqn")
+    timer.wrap(train, "fit_weights", "w_fit")
+    timer.wrap(train, "evaluate", "eval")
+    timer.wrap(train.EpisodeRecorder, "record", "records")
+    timer.wrap(trajectories.TrajectoryBuffer, "add", "records")
+    timer.wrap(runner, "commit_checkpoint", "checkpoints")
+
+
+def _timing_results(build: Any, timer: _PhaseTimer) -> Any:
+    """`build` (a reward-function factory) whose products are timed as DQN-update work."""
+
+    def timed_build(*args: Any, **kwargs: Any) -> Any:
+        holder = SimpleNamespace(fn=build(*args, **kwargs))
+        timer.wrap(holder, "fn", "dqn")
+        return holder.fn
+
+    return timed_build
+
+
+def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any]:
+    """Train `configs` (seeds of one setting) as a sweep worker does, timing each phase.
+
+    The reward functions are wrapped where they are built, so their calls count as DQN updates.
+    """
+    import resource
+
+    from prefmorl_cli import runner, train
+    from prefmorl_cli.config import from_dict
+
+    runner.one_thread()
+    timer = _PhaseTimer()
+    _instrument(timer)
+    for name in ("fixed_reward", "numpy_reward"):  # what they build is the per-batch call to time
+        setattr(train, name, _timing_results(getattr(train, name), timer))
+    start = time.perf_counter()
+    runner.train_and_store_many([from_dict(TrainConfig, c) for c in configs], Path(runs_dir))
+    seconds = time.perf_counter() - start
+    timer.totals["other"] = seconds - sum(v for k, v in timer.totals.items() if k != "other")
+    peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
+    return {"seconds": seconds, "peak_rss_mb": peak_kb / 1024, "totals": timer.totals}
+
+
+def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[TrainBenchResult]:
+    """A pmorl run and a dqn run of `steps` env steps, and `members` pmorl seeds trained together
+    as `make reproduce` trains them; each in a fresh process so its peak memory is its own."""
+    import json
+    import subprocess
+    import sys
+    import tempfile
+
+    base = TrainConfig(total_steps=steps, seed=seed)
+    cases = [
+        ("pmorl, 1 seed", [base]),
+        ("dqn, 1 seed", [replace(base, method="dqn")]),
+        (f"pmorl, {members} seeds together", [replace(base, seed=seed + i) for i in range(members)]),
+    ]
+    results = []
+    for name, configs in cases:
+        with tempfile.TemporaryDirectory(prefix="prefmorl-bench-") as runs_dir:
+            payload = json.dumps({"configs": [to_dict(c) for c in configs], "runs_dir": runs_dir})
+            done = subprocess.run(
+                [sys.executable, "-m", "prefmorl_cli.bench", "train"],
+                input=payload.encode(),
+                capture_output=True,
+                check=False,
+            )
+        if done.returncode != 0:
+            raise RuntimeError(
+                f"bench train {name!r} failed: {done.stderr.decode().strip().splitlines()[-1:]}"
+            )
+        timing = json.loads(done.stdout.decode().strip().splitlines()[-1])
+        total = timing["seconds"]
+        shares = {phase: timing["totals"][phase] / total for phase in PHASES}
+        results.append(TrainBenchResult(name, len(configs), steps, total, timing["peak_rss_mb"], shares))
+    return results
+
+
+if __name__ == "__main__":
+    import json
+    import sys
+
+    if sys.argv[1:] == ["train"]:
+        job = json.loads(sys.stdin.read())
+        print(json.dumps(time_training(job["configs"], job["runs_dir"])))

@@ -68,10 +68,9 @@ def _warn(message: str) -> None:
 
 
 def _set_threads() -> None:
-    import torch
+    from prefmorl_cli.runner import one_thread
 
-    # The networks are tiny: extra intra-op threads only contend for the cores.
-    torch.set_num_threads(1)
+    one_thread()
 
 
 def _param(name: str, annotation: Any, default: Any) -> inspect.Parameter:
@@ -435,5 +434,32 @@ def bench_sb3_command(
             f"{r.steps_per_second:,.0f}",
             f"{r.evaluation.deliveries:.2f}",
             f"{r.evaluation.crash_rate:.2f}",
+        )
+    console.print(table)
+
+
+@bench_app.command("train")
+def bench_train_command(
+    steps: int = typer.Option(50_000, min=1_000, help="Env steps per run."),
+    seed: int = typer.Option(0, help="Seed of the (first) run."),
+    members: int = typer.Option(
+        5, min=1, help="Seeds trained together in the last case, as make reproduce does."
+    ),
+) -> None:
+    """Training speed: env steps/s per core, wall time, peak memory, and where the time goes."""
+    from prefmorl_cli.bench import PHASES, bench_train
+
+    with clear_errors():
+        try:
+            results = bench_train(steps=steps, seed=seed, members=members)
+        except RuntimeError as error:
+            raise ValueError(str(error)) from None
+    table = Table(title=f"training, {steps:,} env steps per run, one process (one core) per row")
+    for column in ("job", "env steps/s/core", "seconds", "peak RSS MB", *PHASES):
+        table.add_column(column, justify="left" if column == "job" else "right")
+    for r in results:
+        shares = [f"{100 * r.shares[p]:.0f}%" for p in PHASES]
+        table.add_row(
+            r.name, f"{r.steps_per_second:,.0f}", f"{r.seconds:.1f}", f"{r.peak_rss_mb:.0f}", *shares
         )
     console.print(table)

@@ -285,6 +285,19 @@ def _beating(run: Run, progress: ProgressFn | None) -> ProgressFn:
     return hook
 
 
+def one_thread() -> None:
+    """One compute thread for torch and for NumPy's BLAS in this process.
+
+    The networks are tiny, so extra threads only contend: with two busy cores a BLAS call that
+    spins up a second thread ran several times slower. A sweep runs one process per core instead.
+    """
+    import torch
+    from threadpoolctl import threadpool_limits
+
+    torch.set_num_threads(1)
+    threadpool_limits(1)
+
+
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Turn SIGTERM into `Terminated` (Python's default would skip every `finally`)."""

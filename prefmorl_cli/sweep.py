@@ -197,12 +197,10 @@ def run_group(
     `status` is "trained", "skipped" (finished before), "elsewhere" (another process holds the
     run's lock), "failed" or "killed". Seeds of one setting in a group train as one ensemble.
     """
-    import torch
-
-    from prefmorl_cli.runner import train_and_store_many
+    from prefmorl_cli.runner import one_thread, train_and_store_many
     from prefmorl_cli.store import run_id_for
 
-    torch.set_num_threads(1)  # the networks are tiny: more threads per run only contend for cores
+    one_thread()
     configs = [c if isinstance(c, TrainConfig) else from_dict(TrainConfig, dict(c)) for c in configs]
     start = time.monotonic()
     try:
