@@ -2,11 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pandas as pd
 import pytest
+import torch
 
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
-from prefmorl_cli.train import EpisodeRecorder, fixed_reward, train
+from prefmorl_cli.train import EpisodeRecorder, fixed_reward, train, train_together
 
 
 def tiny(method: str, **overrides) -> TrainConfig:
@@ -89,3 +93,37 @@ def test_bad_settings_are_refused_before_training():
         train(tiny("pmorl", objectives=4))
     with pytest.raises(ValueError, match="gamma"):
         train(TrainConfig(dqn=DQNConfig(gamma=1.5)))
+
+
+def numpy_tiny(method: str, **overrides) -> TrainConfig:
+    config = tiny(method, **overrides)
+    return dataclasses.replace(config, dqn=dataclasses.replace(config.dqn, backend="numpy"))
+
+
+@pytest.mark.parametrize("method", ["pmorl", "dqn", "expert"])
+def test_seeds_trained_together_give_exactly_what_each_gives_alone(method):
+    configs = [numpy_tiny(method, seed=seed) for seed in (3, 4, 5)]
+    together = train_together(configs)
+    for config, member in zip(configs, together, strict=True):
+        alone = train(config)
+        for name, frame in alone.frames().items():
+            pd.testing.assert_frame_equal(frame, member.frames()[name], check_exact=True)
+        for x, y in zip(alone.agent.online.parameters(), member.agent.online.parameters(), strict=True):
+            assert torch.equal(x, y)
+    assert not together[0].frames()["episodes"].equals(together[1].frames()["episodes"])
+
+
+def test_members_of_different_settings_are_refused():
+    with pytest.raises(ValueError, match="only in their seed"):
+        train_together([numpy_tiny("pmorl", seed=0), numpy_tiny("pmorl", seed=1, objectives=2)])
+
+
+def test_the_numpy_backend_resumes_bit_exactly_from_a_checkpoint():
+    config = dataclasses.replace(numpy_tiny("pmorl"), checkpoint_every=1_000)
+    states = {}
+    full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
+    resumed = train(config, resume=states[2_000])
+    for name, frame in full.frames().items():
+        pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
+    for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
+        assert torch.equal(x, y)
