@@ -127,3 +127,57 @@ def test_the_numpy_backend_resumes_bit_exactly_from_a_checkpoint():
         pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
     for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
         assert torch.equal(x, y)
+
+
+def backends_curves(seeds: range, steps: int, method: str) -> dict[str, np.ndarray]:
+    """Greedy-evaluation deliveries (seeds x eval points) of both backends on the same seeds."""
+    curves = {}
+    for backend in ("torch", "numpy"):
+        configs = [
+            TrainConfig(
+                method=method,
+                seed=seed,
+                total_steps=steps,
+                eval_every=steps // 3,
+                eval_episodes=50,
+                dqn=DQNConfig(hidden=(64, 64), learning_starts=1_000, backend=backend),
+            )
+            for seed in seeds
+        ]
+        if backend == "torch":
+            results = [train(config) for config in configs]
+        else:
+            results = train_together(configs)
+        curves[backend] = np.array([r.frames()["evals"]["deliveries"].to_numpy() for r in results])
+    return curves
+
+
+def assert_indistinguishable(curves: dict[str, np.ndarray]) -> None:
+    """Each eval point: a permutation test of the across-seed means must not tell the backends apart.
+
+    Float summation order differs between torch's and NumPy's matrix products, so the same seed
+    does not give the same curve bit for bit (the first greedy action that flips sends the two runs
+    down different trajectories); the claim is that the two curves come from one distribution.
+    """
+    from scipy.stats import permutation_test
+
+    reference, fast = curves["torch"], curves["numpy"]
+    assert reference.shape == fast.shape
+    assert reference[:, -1].mean() > 0.2  # the budget must show learning, or the test proves nothing
+    for point in range(reference.shape[1]):
+        test = permutation_test(
+            (reference[:, point], fast[:, point]),
+            lambda x, y: np.mean(x) - np.mean(y),
+            n_resamples=2_000,
+            rng=np.random.default_rng(point),
+        )
+        assert test.pvalue > 0.01, (point, reference[:, point], fast[:, point])
+
+
+def test_the_numpy_backend_learns_as_the_torch_reference_does():
+    assert_indistinguishable(backends_curves(range(6), 15_000, "dqn"))
+
+
+@pytest.mark.slow
+def test_the_numpy_backend_learns_as_the_torch_reference_does_at_a_longer_budget():
+    assert_indistinguishable(backends_curves(range(10), 60_000, "pmorl"))
