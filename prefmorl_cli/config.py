@@ -47,7 +47,7 @@ class DQNConfig:
 
     gamma: float = 0.9
     """Discount factor."""
-    hidden: tuple[int, ...] = (128, 128)
+    hidden: tuple[int, ...] = (64, 64)
     """Hidden layer widths of the Q-network MLP."""
     learning_rate: float = 5e-4
     """Adam step size."""
@@ -75,7 +75,7 @@ class DQNConfig:
     """Share of the run over which epsilon decays linearly."""
     bootstrap_on_truncation: bool = False
     """Bootstrap at the time limit; only right when the clock is not part of the observation."""
-    backend: Backend = "torch"
+    backend: Backend = "numpy"
     """Q-learning arithmetic: numpy (fast; seeds of a sweep train as one ensemble) or torch (reference)."""
 
 

@@ -26,7 +26,7 @@ def test_sb3_is_configured_with_prefmorls_dqn_hyper_parameters() -> None:
     assert model.exploration_schedule(0.8) == pytest.approx(1.0 - 0.5 * 0.95)  # halfway through the decay
     assert model.replay_buffer.handle_timeout_termination is False
     linears = [m for m in model.q_net.q_net if hasattr(m, "out_features")]
-    assert [m.out_features for m in linears] == [128, 128, 4]
+    assert [m.out_features for m in linears] == [*config.hidden, 4]
     optimizer = model.policy.optimizer
     assert optimizer.param_groups[0]["lr"] == 5e-4 and optimizer.param_groups[0]["eps"] == 1e-8
     assert (
