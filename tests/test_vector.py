@@ -46,11 +46,13 @@ def as_plain(info: dict) -> dict:
     return {**info, "objectives": info["objectives"].tolist()}
 
 
-@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
-def test_vector_env_matches_single_envs_step_for_step(mode):
-    n, steps, seed = 48, 1500, 123
-    venv = DeliveryVectorEnv(n, autoreset_mode=mode)
-    envs = [EfficientDelivery() for _ in range(n)]
+def side_by_side(
+    mode: AutoresetMode, n: int, steps: int, seed: int, policy, constants: dict | None = None
+) -> dict[str, int]:
+    """Step a batched env and n single envs alike, asserting equal outputs; counts of what happened."""
+    constants = constants or {}
+    venv = DeliveryVectorEnv(n, autoreset_mode=mode, **constants)
+    envs = [EfficientDelivery(**constants) for _ in range(n)]
     vobs, vinfo = venv.reset(seed=seed)
     infos = []
     for i, env in enumerate(envs):
@@ -61,7 +63,7 @@ def test_vector_env_matches_single_envs_step_for_step(mode):
     pending_reset = [False] * n
     seen = {"crash": 0, "truncation": 0, "delivery": 0, "pickup": 0, "boosted": 0, "charge": 0}
     for _ in range(steps):
-        actions = np.array([mixed_policy(info, rng) for info in infos])
+        actions = np.array([policy(info, rng) for info in infos])
         vobs, vreward, vterm, vtrunc, vinfo = venv.step(actions)
         for i, env in enumerate(envs):
             if pending_reset[i]:  # NEXT_STEP: this step only resets
@@ -89,6 +91,12 @@ def test_vector_env_matches_single_envs_step_for_step(mode):
             assert (term, trunc) == (bool(vterm[i]), bool(vtrunc[i]))
             assert as_plain(info) == single_info(vinfo, i)
             infos[i] = info
+    return seen
+
+
+@pytest.mark.parametrize("mode", [AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP])
+def test_vector_env_matches_single_envs_step_for_step(mode):
+    seen = side_by_side(mode, n=48, steps=1500, seed=123, policy=mixed_policy)
     # The comparison is only as good as what it exercised.
     assert all(count >= 20 for count in seen.values()), seen
 
@@ -214,35 +222,5 @@ def _towards(info: dict, rng: np.random.Generator) -> int:
     ],
 )
 def test_other_constants_match_single_envs_step_for_step(constants: dict, mode: AutoresetMode) -> None:
-    n, seed = 12, 7
-    venv = DeliveryVectorEnv(n, autoreset_mode=mode, **constants)
-    envs = [EfficientDelivery(**constants) for _ in range(n)]
-    vobs, vinfo = venv.reset(seed=seed)
-    infos = []
-    for i, env in enumerate(envs):
-        obs, info = env.reset(seed=seed + i)
-        assert np.array_equal(obs, vobs[i]) and as_plain(info) == single_info(vinfo, i)
-        infos.append(info)
-    rng = np.random.default_rng(1)
-    pending = [False] * n
-    for _ in range(400):
-        actions = np.array([_towards(info, rng) for info in infos])
-        vobs, vreward, vterm, vtrunc, vinfo = venv.step(actions)
-        for i, env in enumerate(envs):
-            if pending[i]:  # NEXT_STEP: this step restarted the env and ignored its action
-                obs, info = env.reset()
-                reward, term, trunc, pending[i] = np.zeros(3, np.float32), False, False, False
-            else:
-                obs, reward, term, trunc, info = env.step(int(actions[i]))
-                if term or trunc:
-                    if mode == AutoresetMode.SAME_STEP:
-                        assert np.array_equal(vinfo["final_obs"][i], obs)
-                        assert single_info(vinfo["final_info"], i) == as_plain(info)
-                        obs, info = env.reset()
-                        info["objectives"] = np.zeros(3, dtype=np.float32)
-                    else:
-                        pending[i] = True
-            assert np.array_equal(obs, vobs[i]) and np.array_equal(reward, vreward[i])
-            assert (term, trunc) == (bool(vterm[i]), bool(vtrunc[i]))
-            assert as_plain(info) == single_info(vinfo, i)
-            infos[i] = info
+    seen = side_by_side(mode, n=12, steps=400, seed=7, policy=_towards, constants=constants)
+    assert seen["delivery"] > 0 and seen["crash"] + seen["truncation"] > 0, seen
