@@ -273,3 +273,24 @@ def test_bench_sb3_prints_both_trainers_on_the_same_budget():
     result = runner.invoke(app, ["bench", "sb3", "--steps", "1000", "--episodes", "4"])
     assert result.exit_code == 0, result.output
     assert "stable-baselines3 DQN" in result.output and "prefmorl dqn" in result.output
+
+
+def test_bench_train_prints_speed_memory_and_where_the_time_goes():
+    result = runner.invoke(
+        app, ["bench", "train", "--steps", "2000", "--members", "2"], env={"COLUMNS": "250"}
+    )
+    assert result.exit_code == 0, result.output
+    for text in ("pmorl, 1 seed", "dqn, 1 seed", "pmorl, 2 seeds together", "env steps/s/core", "w_fit"):
+        assert text in result.output, text
+
+
+def test_bench_train_shares_cover_the_wall_time():
+    from prefmorl_cli.bench import PHASES, bench_train
+
+    results = bench_train(steps=2_000, members=2)
+    assert [r.members for r in results] == [1, 1, 2]
+    for r in results:
+        assert r.seconds > 0 and r.peak_rss_mb > 50
+        assert set(r.shares) == set(PHASES) and all(v >= 0 for v in r.shares.values())
+        assert sum(r.shares.values()) == pytest.approx(1.0)
+    assert results[0].shares["w_fit"] > 0 and results[1].shares["w_fit"] == 0  # dqn fits no W
