@@ -364,7 +364,9 @@ def compare_command(
 
 @app.command("plot")
 def plot_command(
-    figure: str = typer.Argument(..., help="fig3a, fig3b, weights, or all (each into runs/figures/)."),
+    figure: str = typer.Argument(
+        ..., help="fig3a, fig3b, weights, ablations, or all (fig3a, fig3b and weights into runs/figures/)."
+    ),
     runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
     out: Path = typer.Option(None, help="Output file; the suffix picks the format (.png, .pdf, .svg)."),
@@ -374,13 +376,13 @@ def plot_command(
     ),
 ) -> None:
     """Draw a figure from the stored runs."""
-    from prefmorl_cli.report import FIGURES, make_figure
+    from prefmorl_cli.report import FIGURE_3, make_figure
 
     _set_threads()
     with clear_errors():
         if figure == "all" and out is not None:
             raise ValueError("--out names one file: draw one figure, or leave --out out with 'all'")
-        for name in FIGURES if figure == "all" else (figure,):
+        for name in FIGURE_3 if figure == "all" else (figure,):
             path = make_figure(name, runs_dir, out, run or None, runs or [], skip_bad, _warn)
             console.print(f"wrote {path}")
 

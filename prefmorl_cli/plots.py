@@ -109,6 +109,39 @@ def fig3b(curves: pd.DataFrame, *, n_resamples: int = 10_000) -> Figure:
     return fig
 
 
+def ablations(final: pd.DataFrame, planner: float | None = None, *, n_resamples: int = 10_000) -> Figure:
+    """Final deliveries per variant: each seed a dot, the mean with its 95% bootstrap interval.
+
+    `final` has columns variant, seed, deliveries; variants keep their order of first appearance.
+    """
+    from prefmorl_cli.stats import bootstrap_ci
+
+    _require(final, ("variant", "seed", "deliveries"), "ablations")
+    variants = list(pd.unique(final["variant"]))
+    fig = Figure(figsize=(7.0, 0.6 * len(variants) + 1.8), layout="constrained")
+    ax = fig.add_subplot()
+    for row, variant in enumerate(variants):
+        values = final.loc[final["variant"] == variant, "deliveries"].to_numpy(dtype=float)
+        low, high = bootstrap_ci(values, "mean", n_resamples=n_resamples)
+        mean = float(values.mean())
+        ax.errorbar(
+            mean, row, xerr=[[mean - low], [high - mean]], fmt="o", color="C0", capsize=4, markersize=7
+        )
+        ax.plot(values, np.full(len(values), row + 0.18), "|", color="0.45", markersize=8)
+        ax.annotate(f"{mean:.2f} [{low:.2f}, {high:.2f}], {len(values)} seeds", (high, row), xytext=(6, -3),
+                    textcoords="offset points", fontsize="small")  # fmt: skip
+    if planner is not None:
+        ax.axvline(planner, color="0.35", linestyle="--", linewidth=1.2, label=f"planner ({planner:.2f})")
+        ax.legend(loc="lower right", fontsize="small", frameon=False)
+    ax.set_yticks(range(len(variants)), variants)
+    ax.invert_yaxis()
+    ax.set_xlim(left=0)
+    ax.set_xlabel("final greedy deliveries per episode (mean, 95% bootstrap interval; ticks: seeds)")
+    ax.grid(True, axis="x", alpha=0.3)
+    ax.set_title("Ablations of pmorl (3 objectives, \N{GREEK SMALL LETTER GAMMA} = 0.9)")
+    return fig
+
+
 def weight_maps(
     weight_fn: Callable[[np.ndarray, np.ndarray], Any],
     policy_fn: Callable[[np.ndarray], Any],

@@ -12,10 +12,19 @@ import numpy as np
 import pandas as pd
 from rich.table import Table
 
-from prefmorl_cli.config import OBJECTIVE_NAMES, EnvConfig, TrainConfig
+from prefmorl_cli.config import OBJECTIVE_NAMES, EnvConfig, LearnerConfig, TrainConfig
 from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 
-FIGURES = ("fig3a", "fig3b", "weights")
+FIGURES = ("fig3a", "fig3b", "weights", "ablations")
+#: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
+FIGURE_3 = ("fig3a", "fig3b", "weights")
+#: The learner settings an ablation varies, with how a variant that differs there is labelled.
+ABLATION_LABELS: dict[str, dict[object, str]] = {
+    "weight_inputs": {"state": "W(s): no action input", "constant": "W: one learned constant vector"},
+    "retention": {"fifo": "trajectory buffer: plain FIFO"},
+    "incomparable_label": {0.5: "incomparable pairs labelled 1/2"},
+    "comparison": {"primary": "labels from the primary return only"},
+}
 PAPER_GAMMA = 0.9
 
 
@@ -223,6 +232,16 @@ def make_figure(
     path = out if out is not None else runs_dir / "figures" / f"{name}.png"
     if name == "weights":
         figure = _weights_figure(runs_dir, run_name, names, skip_bad, say)
+    elif name == "ablations":
+        runs = select_runs(runs_dir, names, skip_bad, say)
+        final = ablation_table(runs)
+        if final["variant"].nunique() < 2:
+            raise StoreError(
+                f"ablations needs finished pmorl runs (3 objectives, gamma {PAPER_GAMMA}) of at least two "
+                f"learner variants in {runs_dir}: run `prefmorl sweep sweeps/ablations.toml`"
+            )
+        reference = next(r for r in runs if r.run_id in set(final["run_id"]))
+        figure = plots.ablations(final, planner=planner_reference(reference.config))
     else:
         runs = select_runs(runs_dir, names, skip_bad, say)
         if not runs:
@@ -242,6 +261,40 @@ def make_figure(
     path.parent.mkdir(parents=True, exist_ok=True)
     plots.save_figure(figure, path)
     return path
+
+
+def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:
+    """Final deliveries of the paper-setting pmorl runs, labelled by the learner variant each is.
+
+    A run that differs from the paper's learner in one ablated setting gets that setting's label,
+    the paper's own "pmorl (paper)"; runs that differ in anything else (or in two settings) are left
+    out, so every row compares one change against the method as published.
+    """
+    paper = LearnerConfig()
+    rows = []
+    for run in runs:
+        config = run.config
+        if (
+            config.method != "pmorl"
+            or config.objectives != 3
+            or not math.isclose(config.dqn.gamma, PAPER_GAMMA)
+        ):
+            continue
+        changed = [f for f in ABLATION_LABELS if getattr(config.learner, f) != getattr(paper, f)]
+        rest = dataclasses.replace(config.learner, **{f: getattr(paper, f) for f in changed})
+        if rest != paper or len(changed) > 1:
+            continue
+        variant = "pmorl (paper)"
+        if changed:
+            value = getattr(config.learner, changed[0])
+            variant = ABLATION_LABELS[changed[0]].get(value, f"{changed[0]} = {value}")
+        summary = run.manifest.get("summary") or {}
+        rows.append({"variant": variant, "seed": config.seed, "run_id": run.run_id,
+                     "deliveries": summary.get("deliveries", math.nan)})  # fmt: skip
+    frame = pd.DataFrame(rows, columns=["variant", "seed", "run_id", "deliveries"])
+    order = ["pmorl (paper)"] + [label for labels in ABLATION_LABELS.values() for label in labels.values()]
+    rank = {label: i for i, label in enumerate(order)}
+    return frame.sort_values("variant", key=lambda v: v.map(lambda x: rank.get(x, len(order))), kind="stable")
 
 
 def _weights_figure(

@@ -241,3 +241,48 @@ def test_weights_figure_has_one_panel_per_level_and_objective_on_a_fixed_scale()
     # station, delivery location and accelerator are marked in every panel
     assert all(len(ax.get_lines()) == 3 for ax in panels)
     assert len(fig.legends) == 1 and len(fig.legends[0].get_texts()) == 3
+
+
+def test_ablations_draws_one_row_per_variant_with_its_interval_and_seeds():
+    from prefmorl_cli.plots import ablations
+
+    final = pd.DataFrame(
+        {
+            "variant": ["pmorl (paper)"] * 3 + ["trajectory buffer: plain FIFO"] * 3,
+            "seed": [0, 1, 2] * 2,
+            "deliveries": [7.0, 8.0, 9.0, 3.0, 3.5, 4.0],
+        }
+    )
+    fig = ablations(final, planner=13.0, n_resamples=FAST)
+    ax = fig.axes[0]
+    assert [t.get_text() for t in ax.get_yticklabels()] == ["pmorl (paper)", "trajectory buffer: plain FIFO"]
+    notes = [t.get_text() for t in ax.texts]
+    assert notes[0].startswith("8.00 [") and notes[1].startswith("3.50 [") and "3 seeds" in notes[0]
+    assert any(line.get_xdata()[0] == 13.0 for line in ax.get_lines())  # the planner's reference
+
+
+def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_path):
+    import dataclasses
+
+    from prefmorl_cli.config import LearnerConfig, TrainConfig
+    from prefmorl_cli.report import ablation_table
+    from prefmorl_cli.store import create_run
+
+    paper = TrainConfig(total_steps=1_000)
+    variants = {
+        "paper": paper,
+        "fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo")),
+        "two changes": dataclasses.replace(
+            paper, learner=LearnerConfig(retention="fifo", comparison="primary")
+        ),
+        "other gamma": dataclasses.replace(paper, dqn=dataclasses.replace(paper.dqn, gamma=0.8)),
+        "dqn": dataclasses.replace(paper, method="dqn"),
+    }
+    runs = []
+    for i, (name, config) in enumerate(variants.items()):
+        run = create_run(tmp_path, config, run_id=name.replace(" ", "-"))
+        run.mark_finished({"deliveries": float(i)})
+        runs.append(run)
+    table = ablation_table(runs)
+    assert table["variant"].tolist() == ["pmorl (paper)", "trajectory buffer: plain FIFO"]
+    assert table["deliveries"].tolist() == [0.0, 1.0]
