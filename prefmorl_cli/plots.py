@@ -118,7 +118,7 @@ def ablations(final: pd.DataFrame, planner: float | None = None, *, n_resamples:
 
     _require(final, ("variant", "seed", "deliveries"), "ablations")
     variants = list(pd.unique(final["variant"]))
-    fig = Figure(figsize=(7.0, 0.6 * len(variants) + 1.8), layout="constrained")
+    fig = Figure(figsize=(8.5, 0.6 * len(variants) + 1.8), layout="constrained")
     ax = fig.add_subplot()
     for row, variant in enumerate(variants):
         values = final.loc[final["variant"] == variant, "deliveries"].to_numpy(dtype=float)
@@ -136,7 +136,7 @@ def ablations(final: pd.DataFrame, planner: float | None = None, *, n_resamples:
     ax.set_yticks(range(len(variants)), variants)
     ax.invert_yaxis()
     ax.set_xlim(left=0)
-    ax.set_xlabel("final greedy deliveries per episode (mean, 95% bootstrap interval; ticks: seeds)")
+    ax.set_xlabel("final greedy deliveries per episode (mean, 95% interval; ticks: seeds)")
     ax.grid(True, axis="x", alpha=0.3)
     ax.set_title("Ablations of pmorl (3 objectives, \N{GREEK SMALL LETTER GAMMA} = 0.9)")
     return fig
