@@ -15,10 +15,11 @@ Each `[[grid]]` block, merged over `[base]`, is expanded into the product of its
 itself holds a sequence (`expert_weights`, `dqn.hidden`) takes a list as its value; a list of lists
 is an axis of such values.
 
-Every run is `run_one(config, runs_dir)`: `runner.train_and_store` under the run's lock, so a sweep is
-idempotent (finished runs are skipped, interrupted ones resume from their checkpoint) and any number
-of sweeps can share a runs folder. The `local` engine runs each in its own subprocess over a bounded
-pool (one crashed run costs only itself); the `ray` engine submits the same `run_one` as Ray tasks.
+Runs are trained by `run_group(configs, runs_dir)` (`runner.train_and_store_many`: each run under its
+lock, the seeds of one setting as one ensemble), so a sweep is idempotent (finished runs are skipped,
+interrupted ones resume from their checkpoint) and any number of sweeps can share a runs folder. The
+`local` engine runs each group in its own subprocess over a bounded pool (one crashed worker costs
+only its runs); the `ray` engine submits the same `run_group` as Ray tasks.
 """
 
 from __future__ import annotations
@@ -212,11 +213,6 @@ def run_group(
         _outcome(o.run_id, o.action, o.message, o.summary.get("deliveries"), seconds if o.result else 0.0)
         for o in outcomes
     ]
-
-
-def run_one(config: Mapping[str, Any] | TrainConfig, runs_dir: str | Path) -> dict[str, Any]:
-    """`run_group` of one run."""
-    return run_group([config], runs_dir)[0]
 
 
 def groups(configs: Sequence[TrainConfig], workers: int, largest: int = 5) -> list[list[TrainConfig]]:
