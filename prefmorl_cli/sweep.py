@@ -310,6 +310,8 @@ def _run_local(
     state: SweepState,
     report: Report,
 ) -> None:
+    from prefmorl_cli.runner import sigterm_as_interrupt
+
     if address:
         raise SweepError("--address is for the ray engine")
     logs = runs_dir / LOGS
@@ -317,7 +319,7 @@ def _run_local(
     pending = deque(groups(todo, workers))
     running: dict[subprocess.Popen, Path] = {}
     try:
-        with _sigterm_raises():
+        with sigterm_as_interrupt():  # SIGTERM to the sweep stops it as Ctrl-C does
             while pending or running:
                 while pending and len(running) < workers:
                     process, outcome_file = _start_worker(pending.popleft(), runs_dir, logs)
@@ -384,30 +386,6 @@ def _stop_workers(running: Mapping[subprocess.Popen, Path]) -> None:
         except subprocess.TimeoutExpired:
             process.kill()
             process.wait()
-
-
-class _Terminated(KeyboardInterrupt):
-    pass
-
-
-class _sigterm_raises:
-    """SIGTERM to the sweep stops it as Ctrl-C does (main thread only)."""
-
-    def __enter__(self) -> None:
-        import threading
-
-        self.previous = None
-        if threading.current_thread() is threading.main_thread():
-            self.previous = signal.signal(signal.SIGTERM, self._raise)
-
-    def __exit__(self, *exc: object) -> None:
-        if self.previous is not None:
-            signal.signal(signal.SIGTERM, self.previous)
-
-    @staticmethod
-    def _raise(signum: int, frame: Any) -> None:
-        signal.signal(signal.SIGTERM, signal.SIG_IGN)
-        raise _Terminated()
 
 
 # -- Ray -------------------------------------------------------------------------------------------
