@@ -137,13 +137,14 @@ def train_together(
                 due -= 1.0
             for session in sessions:
                 session.due_updates = due
-        if lead.eval_due():
-            for k, session in enumerate(sessions):
-                session.agent.load_state_dict(q.member_state_dict(k))
-                session.evaluate()
+        evaluating = lead.eval_due()
         for k, (session, hook) in enumerate(zip(sessions, hooks, strict=True)):
-            if hook.checkpoint is not None and session.checkpoint_due():
+            saving = hook.checkpoint is not None and session.checkpoint_due()
+            if evaluating or saving:  # the member's torch agent is brought up to date once for both
                 session.agent.load_state_dict(q.member_state_dict(k))
+            if evaluating:
+                session.evaluate()
+            if saving:
                 hook.checkpoint(session.env_steps, session)
             if hook.progress is not None:
                 hook.progress(session.env_steps, session.latest_eval)
