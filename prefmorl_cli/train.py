@@ -17,7 +17,7 @@ from prefmorl_cli.dqn import DQN, linear_epsilon
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.evaluate import evaluate, make_env
 from prefmorl_cli.trajectories import Trajectory, TrajectoryBuffer
-from prefmorl_cli.weights import WeightLearner, WeightNetwork
+from prefmorl_cli.weights import WeightLearner, numpy_weights
 
 N_ACTIONS = 4
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -205,24 +205,6 @@ def numpy_reward(session: Session) -> RewardFn:
         return out
 
     return reward
-
-
-def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
-    """W of the taken actions (B, n_objectives), as `network.select` computes it, in NumPy."""
-    if network.inputs == "constant":
-        logits = np.broadcast_to(network.constant.detach().numpy(), (len(obs), network.n_objectives))
-    else:
-        h = np.asarray(obs, dtype=np.float32)
-        for layer in network.body:
-            if isinstance(layer, torch.nn.Linear):
-                h = h @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
-            else:
-                h = np.maximum(h, 0.0)
-        logits = h @ network.head.weight.detach().numpy().T + network.head.bias.detach().numpy()
-        if network.inputs == "state-action":
-            logits = logits.reshape(len(obs), network.n_objectives, network.n_actions)
-            logits = logits[np.arange(len(obs)), :, actions]
-    return (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
 
 
 class Session:

@@ -30,7 +30,7 @@ from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig
 from prefmorl_cli.trajectories import Trajectory
 
-__all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "pearson"]
+__all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "numpy_weights", "pearson"]
 
 
 WeightInputs = Literal["state-action", "state", "constant"]
@@ -101,6 +101,24 @@ class WeightNetwork(nn.Module):
         index = actions.long().view(-1, 1, 1).expand(-1, self.n_objectives, 1)
         # Gathering before the sigmoid skips the heads of actions that were not taken.
         return torch.sigmoid(self.logits(obs).gather(2, index).squeeze(2))
+
+
+def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """W of the taken actions (B, n_objectives), as `network.select` computes it, in NumPy."""
+    if network.inputs == "constant":
+        logits = np.broadcast_to(network.constant.detach().numpy(), (len(obs), network.n_objectives))
+    else:
+        h = np.asarray(obs, dtype=np.float32)
+        for layer in network.body:
+            if isinstance(layer, nn.Linear):
+                h = h @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
+            else:
+                h = np.maximum(h, 0.0)
+        logits = h @ network.head.weight.detach().numpy().T + network.head.bias.detach().numpy()
+        if network.inputs == "state-action":
+            logits = logits.reshape(len(obs), network.n_objectives, network.n_actions)
+            logits = logits[np.arange(len(obs)), :, actions]
+    return (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
 
 
 class _EventSteps:

@@ -183,23 +183,6 @@ def test_the_numpy_backend_learns_as_the_torch_reference_does_at_a_longer_budget
     assert_indistinguishable(backends_curves(range(10), 60_000, "pmorl"))
 
 
-@pytest.mark.parametrize("inputs", ["state-action", "state", "constant"])
-def test_numpy_weights_are_the_networks_weights_of_the_taken_actions(inputs):
-    from prefmorl_cli.train import numpy_weights
-    from prefmorl_cli.weights import WeightNetwork
-
-    torch.manual_seed(0)
-    network = WeightNetwork(10, 4, 3, (16, 16), inputs=inputs)
-    with torch.no_grad():  # away from the zero-initialised heads, so the actions matter
-        for p in network.parameters():
-            p.add_(torch.randn_like(p))
-    rng = np.random.default_rng(0)
-    obs = rng.random((50, 10), dtype=np.float32)
-    actions = rng.integers(0, 4, 50)
-    expected = network.select(torch.from_numpy(obs), torch.from_numpy(actions)).detach().numpy()
-    np.testing.assert_allclose(numpy_weights(network, obs, actions), expected, rtol=1e-5, atol=1e-6)
-
-
 def test_numpy_reward_counts_only_the_objectives_that_fired():
     from prefmorl_cli.train import Session, numpy_reward
 

@@ -17,7 +17,7 @@ from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
 from prefmorl_cli.options import build_config, flags
 from prefmorl_cli.trajectories import Trajectory
-from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs, pearson
+from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs, numpy_weights, pearson
 
 OBS_DIM = 4
 N_ACTIONS = 3
@@ -694,3 +694,17 @@ def test_correlation_is_nan_without_three_held_out_trajectories() -> None:
     learner = make_learner(updates_per_round=2, holdout_fraction=0.0)
     records = learner.fit(varied_trajectories(20, helper_events=True), np.random.default_rng(0))
     assert len(records) == 2 and all(np.isnan(r["holdout_return_correlation"]) for r in records)
+
+
+@pytest.mark.parametrize("inputs", ["state-action", "state", "constant"])
+def test_numpy_weights_are_the_networks_weights_of_the_taken_actions(inputs):
+    torch.manual_seed(0)
+    network = WeightNetwork(10, 4, 3, (16, 16), inputs=inputs)
+    with torch.no_grad():  # away from the zero-initialised heads, so the actions matter
+        for p in network.parameters():
+            p.add_(torch.randn_like(p))
+    rng = np.random.default_rng(0)
+    obs = rng.random((50, 10), dtype=np.float32)
+    actions = rng.integers(0, 4, 50)
+    expected = network.select(torch.from_numpy(obs), torch.from_numpy(actions)).detach().numpy()
+    np.testing.assert_allclose(numpy_weights(network, obs, actions), expected, rtol=1e-5, atol=1e-6)
