@@ -67,6 +67,10 @@ def _warn(message: str) -> None:
     err_console.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
 
 
+def _note(message: str) -> None:
+    err_console.print(message, highlight=False, soft_wrap=True)
+
+
 def _set_threads() -> None:
     from prefmorl_cli.runner import one_thread
 
@@ -344,6 +348,12 @@ def compare_command(
     skip_bad: bool = typer.Option(
         False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
     ),
+    best_fixed: bool = typer.Option(
+        True,
+        "--best-fixed/--no-best-fixed",
+        help="Fold the expert runs evaluated on validation episodes into one row, the weighting they "
+        "choose, scored on the evaluation episodes; --no-best-fixed lists them with their validation scores.",
+    ),
 ) -> None:
     """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, the
     difference to the dqn baseline with its interval, and the mean as % of the scripted planner's."""
@@ -353,7 +363,7 @@ def compare_command(
         if fmt not in ("table", "csv", "markdown"):
             raise ValueError(f"--format must be table, csv or markdown, got {fmt!r}")
         keys = [k.strip() for k in group_by.split(",") if k.strip()]
-        frame = compare_runs(runs_dir, runs or [], keys, seed, planner, skip_bad, _warn)
+        frame = compare_runs(runs_dir, runs or [], keys, seed, planner, skip_bad, _warn, best_fixed, _note)
     if fmt == "table":
         console.print(render_table(frame))
     elif fmt == "csv":

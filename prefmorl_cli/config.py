@@ -21,6 +21,11 @@ BACKENDS: tuple[str, ...] = typing.get_args(Backend)
 #: The objectives the learner is given for `objectives=1|2|3` (indices into the env's reward vector).
 OBJECTIVE_SETS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 1), 3: (0, 1, 2)}
 OBJECTIVE_NAMES: tuple[str, ...] = ("delivery", "charging", "acceleration")
+#: First env seed of the evaluation episodes every reported result is measured on.
+EVALUATION_SEED = 1_000_000
+#: First env seed of the validation episodes that choices between settings are made on (best-fixed),
+#: so that the reported numbers are never those the choice was made with.
+VALIDATION_SEED = 2_000_000
 
 
 @dataclass(frozen=True)
@@ -129,8 +134,9 @@ class TrainConfig:
     """Env steps between greedy evaluations (and one at the end)."""
     eval_episodes: int = 100
     """Episodes per greedy evaluation."""
-    eval_seed: int = 1_000_000
-    """First env seed of the fixed evaluation episodes (seeds eval_seed, eval_seed + 1, ...)."""
+    eval_seed: int = EVALUATION_SEED
+    """First env seed of the fixed evaluation episodes (seeds eval_seed, eval_seed + 1, ...);
+    2,000,000 (the validation episodes) marks a run to choose among (best-fixed), not to report."""
     checkpoint_every: int = 25_000
     """Env steps between the checkpoints an interrupted run resumes from (results do not depend on it)."""
     env: EnvConfig = field(default_factory=EnvConfig)

@@ -12,7 +12,15 @@ import numpy as np
 import pandas as pd
 from rich.table import Table
 
-from prefmorl_cli.config import OBJECTIVE_NAMES, EnvConfig, LearnerConfig, TrainConfig
+from prefmorl_cli.config import (
+    EVALUATION_SEED,
+    OBJECTIVE_NAMES,
+    VALIDATION_SEED,
+    EnvConfig,
+    LearnerConfig,
+    TrainConfig,
+    identity,
+)
 from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 
 FIGURES = ("fig3a", "fig3b", "weights", "ablations")
@@ -99,14 +107,40 @@ def compare_runs(
     planner: bool = True,
     skip_bad: bool = False,
     say: Say | None = None,
+    best_fixed: bool = True,
+    tell: Say | None = None,
 ) -> pd.DataFrame:
-    """The compare table of the runs; with `planner`, the mean as % of the scripted planner's."""
+    """The compare table of the runs; with `planner`, the mean as % of the scripted planner's.
+
+    With `best_fixed`, the expert runs evaluated on the validation episodes are one row,
+    `best-fixed`: the weighting they choose (`choose_best_fixed`), scored on the evaluation
+    episodes. Without it they are rows of their own, scored on the validation episodes. `say`
+    gets the runs left out, `tell` the weighting chosen.
+    """
     from prefmorl_cli.stats import compare_table
 
+    tell = tell or (lambda message: None)
     runs = select_runs(runs_dir, names, skip_bad, say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
-    facts = pd.DataFrame([run_facts(run) for run in runs])
+    rows = [run_facts(run) for run in runs if not (best_fixed and is_validation(run.config))]
+    reference = {run.run_id: planner_reference(run.config) for run in runs} if planner else {}
+    if best_fixed:
+        pool = [run for run in runs if is_validation(run.config)]
+        for choice in choose_best_fixed(pool):
+            weights = ", ".join(f"{w:g}" for w in choice.weights)
+            tell(
+                f"best-fixed: ({weights}) chosen among {choice.candidates} weightings by mean validation "
+                f"deliveries {choice.validation:.2f} over {len(choice.runs)} seeds (gamma {choice.gamma:g})"
+            )
+            for run, deliveries in zip(choice.runs, choice.deliveries, strict=True):
+                rows.append({**run_facts(run), "method": "best-fixed", "deliveries": deliveries,
+                             "eval_seed": EVALUATION_SEED})  # fmt: skip
+                if planner:
+                    reference[run.run_id] = planner_reference(reported(run.config))
+    if not rows:
+        raise StoreError(f"no finished runs to compare in {runs_dir}")
+    facts = pd.DataFrame(rows)
     unknown = [key for key in group_by if key not in facts.columns]
     if unknown:
         raise ValueError(
@@ -114,12 +148,102 @@ def compare_runs(
         )
     table = compare_table(facts, group_by=list(group_by), baseline="dqn", seed=seed)
     if planner:
-        reference = {run.run_id: planner_reference(run.config) for run in runs}
         facts["planner"] = facts["run_id"].map(reference)
         means = facts.groupby(list(group_by))["planner"].mean().rename("planner_mean").reset_index()
         table = table.merge(means, on=list(group_by), how="left")
         table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
     return table
+
+
+def is_validation(config: TrainConfig) -> bool:
+    """Whether the run was evaluated on the validation episodes: a candidate to choose among."""
+    return config.eval_seed == VALIDATION_SEED
+
+
+def reported(config: TrainConfig) -> TrainConfig:
+    """The config with the evaluation episodes every reported number is measured on."""
+    return dataclasses.replace(config, eval_seed=EVALUATION_SEED)
+
+
+@dataclasses.dataclass(frozen=True)
+class BestFixed:
+    """The fixed weighting chosen on validation episodes, and its runs scored on evaluation episodes."""
+
+    gamma: float
+    weights: tuple[float, ...]
+    validation: float
+    """Mean over its seeds of the final validation deliveries: what it was chosen by."""
+    candidates: int
+    runs: tuple[Run, ...]
+    deliveries: tuple[float, ...]
+    """Each run's final agent, greedy on the evaluation episodes."""
+
+
+def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
+    """Mean final validation deliveries per fixed weighting of the expert runs in `pool`, best first.
+
+    Runs are grouped by their whole config but the seed: a setting (gamma, budget, ...) holds
+    the weightings to choose among. A weighting with fewer finished seeds than the most any
+    weighting of its setting has is not eligible, so that a lucky lone seed cannot win.
+    """
+    rows = []
+    for run in pool:
+        if run.config.method != "expert":
+            continue
+        key = identity(dataclasses.replace(run.config, seed=0, expert_weights=()))
+        summary = run.manifest.get("summary") or {}
+        rows.append({"setting": repr(sorted(key.items())), "gamma": run.config.dqn.gamma,
+                     "weights": tuple(run.config.expert_weights), "seed": run.config.seed,
+                     "validation": summary.get("deliveries", math.nan), "run": run})  # fmt: skip
+    columns = ["setting", "gamma", "weights", "seeds", "validation", "eligible", "runs"]
+    if not rows:
+        return pd.DataFrame(columns=columns)
+    frame = pd.DataFrame(rows).sort_values(["setting", "weights", "seed"], kind="stable")
+    table = (
+        frame.groupby(["setting", "weights"], sort=False)
+        .agg(
+            gamma=("gamma", "first"),
+            seeds=("seed", "size"),
+            validation=("validation", "mean"),
+            runs=("run", tuple),
+        )  # fmt: skip
+        .reset_index()
+    )
+    table["eligible"] = table["seeds"] == table.groupby("setting")["seeds"].transform("max")
+    table = table.sort_values(
+        ["setting", "eligible", "validation"], ascending=[True, False, False], kind="stable"
+    )
+    return table[columns].reset_index(drop=True)
+
+
+def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
+    """Per setting, the eligible weighting with the best mean validation deliveries (ties: the first
+    in sorted order), its runs re-evaluated greedily on the evaluation episodes."""
+    from prefmorl_cli.evaluate import evaluate
+    from prefmorl_cli.runner import load_agent
+
+    table = best_fixed_candidates(pool)
+    choices = []
+    for _, candidates in table.groupby("setting", sort=True):
+        best = candidates.iloc[0]  # sorted eligible first, then by validation deliveries
+        deliveries = []
+        for run in best["runs"]:
+            agent, _ = load_agent(run)
+            config = reported(run.config)
+            deliveries.append(
+                evaluate(agent.greedy, config.env, config.eval_episodes, config.eval_seed).deliveries
+            )
+        choices.append(
+            BestFixed(
+                gamma=float(best["gamma"]),
+                weights=tuple(best["weights"]),
+                validation=float(best["validation"]),
+                candidates=int(candidates["eligible"].sum()),
+                runs=tuple(best["runs"]),
+                deliveries=tuple(deliveries),
+            )
+        )
+    return choices
 
 
 @lru_cache(maxsize=16)
@@ -243,7 +367,8 @@ def make_figure(
         reference = next(r for r in runs if r.run_id in set(final["run_id"]))
         figure = plots.ablations(final, planner=planner_reference(reference.config))
     else:
-        runs = select_runs(runs_dir, names, skip_bad, say)
+        # Validation runs are scored on other episodes than the rest: their curves do not compare.
+        runs = [r for r in select_runs(runs_dir, names, skip_bad, say) if not is_validation(r.config)]
         if not runs:
             raise StoreError(f"no finished runs in {runs_dir}")
         data = curves(runs)

@@ -1,0 +1,142 @@
+"""The best-fixed baseline: chosen on validation episodes, reported on evaluation episodes."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+from typer.testing import CliRunner
+
+from prefmorl_cli.cli import app
+from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED, DQNConfig, TrainConfig
+from prefmorl_cli.dqn import DQN
+from prefmorl_cli.envs.delivery import OBS_DIM
+from prefmorl_cli.evaluate import evaluate
+from prefmorl_cli.report import best_fixed_candidates, choose_best_fixed, compare_runs, is_validation
+from prefmorl_cli.store import create_run
+from prefmorl_cli.train import N_ACTIONS
+
+runner = CliRunner()
+SMALL = DQNConfig(hidden=(8,))
+
+
+def _candidate(runs_dir, weights, seed, validation, gamma=0.9, eval_seed=VALIDATION_SEED):
+    """A finished expert run with a random Q-network and a chosen validation score."""
+    config = TrainConfig(
+        method="expert",
+        expert_weights=weights,
+        seed=seed,
+        eval_seed=eval_seed,
+        eval_episodes=20,
+        dqn=dataclasses.replace(SMALL, gamma=gamma),
+    )
+    run = create_run(runs_dir, config)
+    torch.manual_seed(1_000 * seed + int(100 * sum(weights)))
+    run.save_checkpoint({"dqn": DQN(OBS_DIM, N_ACTIONS, config.dqn).state_dict(), "weights": None})
+    run.mark_finished({"deliveries": validation})
+    return run
+
+
+def test_best_fixed_picks_the_best_mean_validation_score_among_weightings_with_every_seed(tmp_path):
+    pool = [
+        _candidate(tmp_path, (1.0, 0.0, 0.0), 0, 2.0),
+        _candidate(tmp_path, (1.0, 0.0, 0.0), 1, 2.0),
+        _candidate(tmp_path, (1.0, 0.5, 0.0), 0, 5.0),
+        _candidate(tmp_path, (1.0, 0.5, 0.0), 1, 1.0),  # mean 3.0: the best with both seeds
+        _candidate(tmp_path, (1.0, 1.0, 1.0), 0, 9.0),  # one seed only: not eligible
+    ]
+    table = best_fixed_candidates(pool)
+    assert table["weights"].tolist()[:2] == [(1.0, 0.5, 0.0), (1.0, 0.0, 0.0)]
+    assert table["eligible"].tolist() == [True, True, False]
+    (choice,) = choose_best_fixed(pool)
+    assert choice.weights == (1.0, 0.5, 0.0) and choice.validation == 3.0 and choice.candidates == 2
+    assert [run.config.seed for run in choice.runs] == [0, 1]
+
+
+def test_best_fixed_scores_the_chosen_agents_on_the_evaluation_episodes_not_the_validation_ones(
+    tmp_path, monkeypatch
+):
+    from prefmorl_cli import evaluate as evaluation
+    from prefmorl_cli.runner import load_agent
+
+    pool = [_candidate(tmp_path, (1.0, 0.25, 0.1), seed, 4.0) for seed in (0, 1)]
+    seeds = []
+
+    def recording(policy, env, episodes, seed):
+        seeds.append((episodes, seed))
+        return evaluate(policy, env, episodes, seed)
+
+    monkeypatch.setattr(evaluation, "evaluate", recording)
+    (choice,) = choose_best_fixed(pool)
+    assert seeds == [(20, EVALUATION_SEED)] * 2
+    for run, reported in zip(choice.runs, choice.deliveries, strict=True):
+        agent, _ = load_agent(run)
+        assert reported == evaluate(agent.greedy, run.config.env, 20, EVALUATION_SEED).deliveries
+
+
+def test_best_fixed_chooses_once_per_setting(tmp_path):
+    pool = [
+        _candidate(tmp_path, (1.0, 0.0, 0.0), 0, 2.0, gamma=0.9),
+        _candidate(tmp_path, (1.0, 0.5, 0.0), 0, 1.0, gamma=0.9),
+        _candidate(tmp_path, (1.0, 0.0, 0.0), 0, 1.0, gamma=0.8),
+        _candidate(tmp_path, (1.0, 0.5, 0.0), 0, 2.0, gamma=0.8),
+    ]
+    chosen = {choice.gamma: choice.weights for choice in choose_best_fixed(pool)}
+    assert chosen == {0.9: (1.0, 0.0, 0.0), 0.8: (1.0, 0.5, 0.0)}
+
+
+def test_expert_runs_on_evaluation_episodes_are_not_candidates(tmp_path):
+    run = _candidate(tmp_path, (1.0, 0.5, 0.5), 0, 7.0, eval_seed=EVALUATION_SEED)
+    assert not is_validation(run.config)
+    assert choose_best_fixed([]) == []
+
+
+@pytest.fixture
+def trained_pool(tmp_path):
+    """Tiny trained runs: a dqn baseline (two seeds) and two weightings x two seeds on validation."""
+    tiny = ["--steps", "600", "--eval-every", "600", "--eval-episodes", "10", "--hidden", "8",
+            "--learning-starts", "100", "--runs-dir", str(tmp_path)]  # fmt: skip
+    for seed in ("0", "1"):
+        assert runner.invoke(app, ["train", *tiny, "--method", "dqn", "--seed", seed]).exit_code == 0
+        for weights in ("1,0,0", "1,0.5,0.5"):
+            args = ["--method", "expert", "--expert-weights", weights, "--eval-seed", str(VALIDATION_SEED)]
+            result = runner.invoke(app, ["train", *tiny, *args, "--seed", seed])
+            assert result.exit_code == 0, result.output
+    return tmp_path
+
+
+def test_compare_folds_the_validation_runs_into_one_best_fixed_row(trained_pool):
+    table = compare_runs(trained_pool, [], ["method", "objectives", "gamma"], planner=False)
+    assert table["method"].tolist() == ["best-fixed", "dqn"]
+    assert table.set_index("method").loc["best-fixed", "seeds"] == 2
+    told = []
+    compare_runs(trained_pool, [], ["method"], planner=False, tell=told.append)
+    assert len(told) == 1 and "chosen among 2 weightings" in told[0]
+
+
+def test_compare_without_best_fixed_lists_every_weighting_with_its_validation_score(trained_pool):
+    result = runner.invoke(
+        app,
+        ["compare", "--runs-dir", str(trained_pool), "--no-best-fixed", "--no-planner", "--format", "csv",
+         "--group-by", "method,expert_weights"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    rows = result.output.strip().splitlines()[1:]
+    assert sorted(row.split(",")[0] for row in rows) == ["dqn", "expert", "expert"]
+
+
+def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
+    from prefmorl_cli import plots
+    from prefmorl_cli.report import make_figure
+
+    drawn = {}
+
+    def capture(curves, planner=None):
+        drawn["labels"] = set(curves["label"])
+        return plots.Figure()
+
+    monkeypatch.setattr(plots, "fig3a", capture)
+    monkeypatch.setattr(plots, "save_figure", lambda figure, path: None)
+    make_figure("fig3a", trained_pool, trained_pool / "f.png")
+    assert drawn["labels"] == {"dqn (delivery only)"}
