@@ -38,6 +38,30 @@ class ReplayBatch:
         return len(self.actions)
 
 
+@dataclass(frozen=True)
+class NStepBatch:
+    """B sampled transitions, each with the steps that followed it in the same env (n in all).
+
+    `batch` holds the sampled transitions' obs and actions, and the `next_obs`, `terminated` and
+    `truncated` of the last step of each window: what an n-step target bootstraps from.
+    """
+
+    batch: ReplayBatch
+    obs: np.ndarray
+    """(B, n, obs_dim) float32: the window's observations; rows past `valid` are filler."""
+    actions: np.ndarray
+    """(B, n) int64."""
+    objectives: np.ndarray
+    """(B, n, n_objectives) float32."""
+    valid: np.ndarray
+    """(B, n) bool: the step was taken, in the same episode, after the sampled one."""
+
+    @property
+    def steps(self) -> np.ndarray:
+        """(B,) int64: the number of transitions in each window, at least 1."""
+        return self.valid.sum(axis=1)
+
+
 class ReplayBuffer:
     """A preallocated ring buffer that keeps the newest `capacity` transitions."""
 
@@ -114,6 +138,34 @@ class ReplayBuffer:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = rng.integers(0, self._size, size=batch_size)
         return ReplayBatch(**{name: getattr(self, name)[idx] for name in _ARRAY_FIELDS})
+
+    def sample_n_step(self, batch_size: int, rng: np.random.Generator, n: int, stride: int) -> NStepBatch:
+        """Draw `batch_size` transitions as `sample` does (the same draws) with their next n - 1 steps.
+
+        `stride` is the number of transitions every `add` stores (one per env), so an env's next
+        transition is `stride` rows on. A window stops at its episode's end (terminated or truncated)
+        and at the newest stored transition, so a window near either is shorter than n.
+        """
+        if self._size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        idx = rng.integers(0, self._size, size=batch_size)
+        offsets = stride * np.arange(n)
+        # Rows written after each sampled one: only those can hold its successors.
+        newer = (self._pos - 1 - idx) % self.capacity if self._size == self.capacity else self._size - 1 - idx
+        rows = (idx[:, None] + offsets) % self.capacity
+        ended = self.terminated[rows] | self.truncated[rows]
+        ended_before = np.cumsum(ended, axis=1) - ended
+        valid = (offsets <= newer[:, None]) & (ended_before == 0)
+        last = rows[np.arange(batch_size), valid.sum(axis=1) - 1]
+        batch = ReplayBatch(
+            obs=self.obs[idx],
+            actions=self.actions[idx],
+            objectives=self.objectives[idx],
+            next_obs=self.next_obs[last],
+            terminated=self.terminated[last],
+            truncated=self.truncated[last],
+        )
+        return NStepBatch(batch, self.obs[rows], self.actions[rows], self.objectives[rows], valid)
 
     def state_dict(self) -> dict[str, Any]:
         """The stored transitions as CPU tensors plus ints.

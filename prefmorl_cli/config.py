@@ -82,6 +82,8 @@ class DQNConfig:
     """Bootstrap at the time limit; only right when the clock is not part of the observation."""
     backend: Backend = "numpy"
     """Q-learning arithmetic: numpy (fast; seeds of a sweep train as one ensemble) or torch (reference)."""
+    n_step: int = 1
+    """Rewards summed into each TD target (n-step return, cut at the episode's end); 1 = one-step."""
 
 
 @dataclass(frozen=True)
@@ -112,6 +114,10 @@ class LearnerConfig:
     """Trajectory buffer eviction: topk protects the top_k best (the paper), fifo drops the oldest."""
     comparison: Literal["tpd", "primary"] = "tpd"
     """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is unlabelled."""
+    weight_decay: float = 0.0
+    """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
+    label_smoothing: float = 0.0
+    """Pulls each pair label toward 1/2 by this much (y -> y (1 - 2 e) + e), so no weight saturates."""
 
 
 @dataclass(frozen=True)
@@ -157,12 +163,23 @@ class TrainConfig:
 #: so that changing them neither renames a run nor makes a finished one look different.
 NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every",)
 
+#: Switches added after runs were first stored, with the value that does what the code did before
+#: them: left out of the identity at that value, so that adding a switch renames no stored run.
+LATER_FIELDS: dict[tuple[str, str], Any] = {
+    ("dqn", "n_step"): 1,
+    ("learner", "weight_decay"): 0.0,
+    ("learner", "label_smoothing"): 0.0,
+}
+
 
 def identity(config: TrainConfig) -> dict[str, Any]:
     """The config as a dict without the fields that cannot change a run's results."""
     data = to_dict(config)
     for name in NON_IDENTITY_FIELDS:
         data.pop(name)
+    for (section, name), before in LATER_FIELDS.items():
+        if data[section][name] == before:
+            data[section].pop(name)
     return data
 
 
@@ -180,6 +197,12 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {config.dqn.backend!r}")
     if config.checkpoint_every <= 0:
         raise ValueError(f"checkpoint_every must be positive, got {config.checkpoint_every}")
+    if config.dqn.n_step < 1:
+        raise ValueError(f"n_step must be at least 1, got {config.dqn.n_step}")
+    if config.learner.weight_decay < 0:
+        raise ValueError(f"weight_decay must be >= 0, got {config.learner.weight_decay}")
+    if not 0.0 <= config.learner.label_smoothing < 0.5:
+        raise ValueError(f"label_smoothing must be in [0, 0.5), got {config.learner.label_smoothing}")
     if config.num_envs <= 0:
         raise ValueError(f"num_envs must be positive, got {config.num_envs}")
     if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:

@@ -122,8 +122,13 @@ class DQN:
         return batch.terminated | batch.truncated
 
     @torch.no_grad()
-    def td_targets(self, batch: ReplayBatch, rewards: np.ndarray) -> torch.Tensor:
-        """y = r + gamma * (1 - done) * Q_target(s', a'), a' from the online net under Double DQN."""
+    def td_targets(
+        self, batch: ReplayBatch, rewards: np.ndarray, discounts: np.ndarray | None = None
+    ) -> torch.Tensor:
+        """y = r + gamma * (1 - done) * Q_target(s', a'), a' from the online net under Double DQN.
+
+        `discounts` (B,) replaces gamma per transition: gamma ** m for an m-step return in `rewards`.
+        """
         next_obs = torch.from_numpy(np.asarray(batch.next_obs, dtype=np.float32))
         next_q_target = self.target(next_obs)
         if self.config.double_dqn:
@@ -133,14 +138,19 @@ class DQN:
             next_q = next_q_target.max(dim=1).values
         r = torch.from_numpy(np.asarray(rewards, dtype=np.float32))
         not_done = torch.from_numpy(~np.asarray(self._dones(batch), dtype=bool)).to(torch.float32)
+        if discounts is not None:
+            return r + torch.from_numpy(np.asarray(discounts, dtype=np.float32)) * not_done * next_q
         return r + self.config.gamma * not_done * next_q
 
-    def update(self, batch: ReplayBatch, rewards: np.ndarray) -> dict[str, float]:
+    def update(
+        self, batch: ReplayBatch, rewards: np.ndarray, discounts: np.ndarray | None = None
+    ) -> dict[str, float]:
         """One gradient step on the Huber TD loss; returns the loss and the mean Q(s, a)."""
-        if np.shape(rewards) != (len(batch),):
-            # A (B, 1) reward would broadcast against (B,) Q-values into a (B, B) loss.
-            raise ValueError(f"rewards must have shape ({len(batch)},), got {np.shape(rewards)}")
-        targets = self.td_targets(batch, rewards)
+        for name, values in (("rewards", rewards), ("discounts", discounts)):
+            if values is not None and np.shape(values) != (len(batch),):
+                # A (B, 1) reward would broadcast against (B,) Q-values into a (B, B) loss.
+                raise ValueError(f"{name} must have shape ({len(batch)},), got {np.shape(values)}")
+        targets = self.td_targets(batch, rewards, discounts)
         obs = torch.from_numpy(np.asarray(batch.obs, dtype=np.float32))
         actions = torch.from_numpy(np.asarray(batch.actions, dtype=np.int64)).unsqueeze(1)
         q = self.online(obs).gather(1, actions).squeeze(1)

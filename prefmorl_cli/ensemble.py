@@ -233,8 +233,11 @@ class QEnsemble:
         next_obs: np.ndarray,
         terminated: np.ndarray,
         truncated: np.ndarray,
+        discounts: np.ndarray | None = None,
     ) -> None:
         """One gradient step of every member on its own batch; every array has leading dims (K, B).
+
+        `discounts` replaces gamma per transition (gamma ** m for m-step returns in `rewards`).
 
         The loss and mean Q(s, a) of this step are available afterwards from `last_losses` and
         `last_q_means`, computed only when asked for.
@@ -252,11 +255,13 @@ class QEnsemble:
         terminated = _checked("terminated", terminated, shape, "b", "bool")
         truncated = _checked("truncated", truncated, shape, "b", "bool")
         dones = terminated if self.config.bootstrap_on_truncation else terminated | truncated
+        if discounts is not None:
+            discounts = _checked("discounts", discounts, shape, "f", "real discounts").astype(np.float32)
 
         # The online net sees s and s' in one pass: half the matmul calls of two passes.
         outputs = self._online.forward(np.concatenate((obs, next_obs), axis=1))
         q_all = outputs[-1]
-        targets = self._td_targets(q_all[:, batch:], next_obs, rewards, dones)
+        targets = self._td_targets(q_all[:, batch:], next_obs, rewards, dones, discounts)
         index = self._action_index(actions, 2 * batch)
         q_taken = q_all.reshape(-1)[index].reshape(shape)
         td = q_taken - targets
@@ -274,7 +279,12 @@ class QEnsemble:
         return (base + actions).reshape(-1)
 
     def _td_targets(
-        self, next_q_online: np.ndarray, next_obs: np.ndarray, rewards: np.ndarray, dones: np.ndarray
+        self,
+        next_q_online: np.ndarray,
+        next_obs: np.ndarray,
+        rewards: np.ndarray,
+        dones: np.ndarray,
+        discounts: np.ndarray | None = None,
     ) -> np.ndarray:
         """y = r + gamma * (1 - done) * Q_target(s', a'), as `DQN.td_targets`; no gradient flows into it."""
         next_q_target = self._target.forward(next_obs)[-1]
@@ -285,6 +295,8 @@ class QEnsemble:
         else:
             next_q = next_q_target.max(axis=2)
         not_done = (~dones).astype(np.float32)
+        if discounts is not None:
+            return rewards + discounts * not_done * next_q
         return rewards + np.float32(self.config.gamma) * not_done * next_q
 
     def _huber_grad(self, td: np.ndarray, actions: np.ndarray) -> np.ndarray:

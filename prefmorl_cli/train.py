@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from prefmorl_cli.buffer import ReplayBuffer
+from prefmorl_cli.buffer import NStepBatch, ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, identity, validate
 from prefmorl_cli.dqn import DQN, linear_epsilon
 from prefmorl_cli.envs.delivery import OBS_DIM
@@ -79,8 +79,7 @@ def train(
         if s.env_steps >= config.dqn.learning_starts:
             s.due_updates += config.num_envs / config.dqn.train_freq
             while s.due_updates >= 1.0:
-                batch = s.replay.sample(config.dqn.batch_size, s.replay_rng)
-                s.agent.update(batch, s.reward_fn(batch.obs, batch.actions, batch.objectives))
+                s.agent.update(*s.sample(config.dqn.batch_size, s.reward_fn))
                 s.due_updates -= 1.0
         if s.eval_due():
             s.evaluate()
@@ -174,16 +173,28 @@ def sample_together(
     sessions: Sequence[Session], rewards: Sequence[RewardFn], batch_size: int
 ) -> tuple[np.ndarray, ...]:
     """One replay batch per member, each from its own buffer and generator, stacked (K, B, ...)."""
-    batches = [s.replay.sample(batch_size, s.replay_rng) for s in sessions]
-    scalar = [fn(b.obs, b.actions, b.objectives) for fn, b in zip(rewards, batches, strict=True)]
+    samples = [s.sample(batch_size, fn) for s, fn in zip(sessions, rewards, strict=True)]
+    batches = [batch for batch, _, _ in samples]
+    discounts = [d for _, _, d in samples]
     return (
         np.stack([b.obs for b in batches]),
         np.stack([b.actions for b in batches]),
-        np.stack(scalar),
+        np.stack([r for _, r, _ in samples]),
         np.stack([b.next_obs for b in batches]),
         np.stack([b.terminated for b in batches]),
         np.stack([b.truncated for b in batches]),
+        None if discounts[0] is None else np.stack(discounts),
     )
+
+
+def n_step_returns(window: NStepBatch, reward: RewardFn, gamma: float) -> tuple[np.ndarray, np.ndarray]:
+    """Each window's discounted reward sum under `reward` (W's, as it is now) and gamma ** its length."""
+    valid = window.valid
+    step_rewards = np.zeros(valid.shape, dtype=np.float32)
+    step_rewards[valid] = reward(window.obs[valid], window.actions[valid], window.objectives[valid])
+    powers = np.float32(gamma) ** np.arange(valid.shape[1], dtype=np.float32)
+    returns = (step_rewards * powers).sum(axis=1, dtype=np.float32)
+    return returns, (np.float32(gamma) ** window.steps).astype(np.float32)
 
 
 def numpy_reward(session: Session) -> RewardFn:
@@ -264,6 +275,15 @@ class Session:
             records = fit_weights(self.learner, self.trajectories, self.learner_rng, self.env_steps)
             result.weight_updates.extend(records)
         self.obs = next_obs
+
+    def sample(self, batch_size: int, reward: RewardFn) -> tuple[ReplayBatch, np.ndarray, np.ndarray | None]:
+        """A replay batch, its rewards under `reward`, and per-transition discounts (None: gamma)."""
+        dqn = self.config.dqn
+        if dqn.n_step == 1:
+            batch = self.replay.sample(batch_size, self.replay_rng)
+            return batch, reward(batch.obs, batch.actions, batch.objectives), None
+        window = self.replay.sample_n_step(batch_size, self.replay_rng, dqn.n_step, self.config.num_envs)
+        return window.batch, *n_step_returns(window, reward, dqn.gamma)
 
     def eval_due(self) -> bool:
         return self.env_steps >= self.next_eval or self.env_steps >= self.config.total_steps

@@ -168,7 +168,9 @@ class WeightLearner:
         self.config = config
         self.primary = primary
         self.network = WeightNetwork(obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs)
-        self.optimizer = torch.optim.Adam(self.network.parameters(), lr=config.learning_rate)
+        self.optimizer = torch.optim.Adam(
+            self.network.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
+        )
 
     # -- inference -------------------------------------------------------------------------------
 
@@ -260,7 +262,10 @@ class WeightLearner:
         pos_a, pos_b = inverse[: len(a)], inverse[len(a) :]
         returns = self._segment_returns(steps, members)
         diff = returns[torch.as_tensor(pos_a)] - returns[torch.as_tensor(pos_b)]
-        target = torch.as_tensor(labels, dtype=torch.float32)
+        smoothing = self.config.label_smoothing
+        # Smoothed targets only train; the held-out accuracy below is scored on the labels themselves.
+        train_labels = labels * (1.0 - 2.0 * smoothing) + smoothing if smoothing else labels
+        target = torch.as_tensor(train_labels, dtype=torch.float32)
 
         # BCE on logits is BCE(sigmoid(R_a - R_b), label) without the overflow of exp(R_hat).
         loss = F.binary_cross_entropy_with_logits(diff[n_hold:], target[n_hold:])

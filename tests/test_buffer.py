@@ -181,3 +181,62 @@ def test_state_dict_is_a_snapshot_and_rejects_a_different_shape() -> None:
     assert int(state["obs"][0, 0]) == 0  # later adds do not leak into the snapshot
     with pytest.raises(ValueError, match="n_objectives"):
         ReplayBuffer(capacity=10, obs_dim=OBS_DIM, n_objectives=2).load_state_dict(state)
+
+
+def _two_env_buffer(capacity: int, steps: int, ends: dict[tuple[int, int], str]) -> ReplayBuffer:
+    """Two envs stepped `steps` times; row (t, e) has obs[0] = 10 t + e; `ends` marks episode ends."""
+    buffer = ReplayBuffer(capacity, OBS_DIM, N_OBJ)
+    for t in range(steps):
+        ids = np.array([10 * t, 10 * t + 1], dtype=np.float32)
+        terminated = np.array([ends.get((t, e)) == "terminated" for e in (0, 1)])
+        truncated = np.array([ends.get((t, e)) == "truncated" for e in (0, 1)])
+        buffer.add(
+            np.repeat(ids[:, None], OBS_DIM, axis=1),
+            np.array([t % 4, (t + 1) % 4]),
+            np.repeat(ids[:, None], N_OBJ, axis=1),
+            np.repeat(ids[:, None] + 100, OBS_DIM, axis=1),
+            terminated,
+            truncated,
+        )
+    return buffer
+
+
+def _windows(buffer: ReplayBuffer, n: int, seed: int = 0, batch: int = 200):
+    window = buffer.sample_n_step(batch, np.random.default_rng(seed), n, stride=2)
+    starts = window.batch.obs[:, 0].astype(int)
+    return window, starts
+
+
+def test_n_step_windows_follow_one_env_until_its_episode_ends() -> None:
+    buffer = _two_env_buffer(100, 10, {(3, 0): "terminated", (5, 1): "truncated"})
+    window, starts = _windows(buffer, n=3)
+    for i, start in enumerate(starts):
+        t, env = divmod(int(start), 10)
+        end = 3 if env == 0 and t <= 3 else 5 if env == 1 and t <= 5 else 9
+        length = min(3, end - t + 1)
+        assert window.steps[i] == length
+        expected = [10 * (t + k) + env for k in range(length)]
+        assert window.obs[i, :length, 0].astype(int).tolist() == expected
+        assert not window.valid[i, length:].any()
+        last = 10 * (t + length - 1) + env
+        assert window.batch.next_obs[i, 0] == last + 100  # bootstrap from the window's last step
+        assert window.batch.terminated[i] == (env == 0 and t + length - 1 == 3)
+        assert window.batch.truncated[i] == (env == 1 and t + length - 1 == 5)
+
+
+def test_n_step_sampling_draws_the_same_transitions_as_sample() -> None:
+    buffer = _two_env_buffer(100, 10, {})
+    one = buffer.sample(64, np.random.default_rng(7))
+    window = buffer.sample_n_step(64, np.random.default_rng(7), 4, stride=2)
+    np.testing.assert_array_equal(one.obs, window.batch.obs)
+    np.testing.assert_array_equal(one.actions, window.batch.actions)
+
+
+def test_n_step_windows_cross_the_ring_boundary_but_never_reach_overwritten_rows() -> None:
+    buffer = _two_env_buffer(8, 7, {})  # steps 3..6 survive; the newest (step 6) sits mid-ring
+    window, starts = _windows(buffer, n=3)
+    for i, start in enumerate(starts):
+        t, env = divmod(int(start), 10)
+        length = min(3, 6 - t + 1)
+        assert window.steps[i] == length
+        assert window.obs[i, :length, 0].astype(int).tolist() == [10 * (t + k) + env for k in range(length)]

@@ -332,3 +332,19 @@ def test_acting_and_construction_reject_bad_inputs_with_clear_value_errors() -> 
         QEnsemble.from_agents([_agent(SMALL_CONFIG, 0), _agent(BASE, 0)])
     with pytest.raises(ValueError, match="no update"):
         ensemble.last_losses()
+
+
+def test_per_transition_discounts_match_the_torch_dqn_and_replace_gamma() -> None:
+    """n-step targets pass gamma ** m per transition; both learners must use it the same way."""
+    agent, ensemble, plain = _agent(BASE, 0), QEnsemble.from_agents([_agent(BASE, 0)]), _agent(BASE, 0)
+    rng = np.random.default_rng(3)
+    for batch in _batches(1, 60, (BATCH,)):
+        discounts = (BASE.gamma ** rng.integers(1, 4, size=BATCH)).astype(np.float32)
+        replay = ReplayBatch(batch["obs"], batch["actions"], np.zeros((BATCH, 3), np.float32),
+                             batch["next_obs"], batch["terminated"], batch["truncated"])  # fmt: skip
+        agent.update(replay, batch["rewards"], discounts)
+        plain.update(replay, batch["rewards"])
+        ensemble.update(*(batch[name][None] for name in FIELDS), discounts[None])
+    assert _max_difference(agent, ensemble) < 2e-6
+    pairs = zip(agent.online.parameters(), plain.online.parameters(), strict=True)
+    assert max(float((a - b).abs().max()) for a, b in pairs) > 1e-3

@@ -130,6 +130,25 @@ def test_run_id_is_readable_deterministic_and_differs_between_configs():
     assert run_id_for(other).rsplit("-", 1)[0] == run_id.rsplit("-", 1)[0]
 
 
+def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_once_changed():
+    import dataclasses
+
+    from prefmorl_cli.config import LATER_FIELDS, DQNConfig
+
+    # The id of the default pmorl run since before these switches existed (the Figure 3 runs keep it).
+    assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
+    changed = {
+        ("dqn", "n_step"): TrainConfig(dqn=DQNConfig(n_step=3)),
+        ("learner", "weight_decay"): TrainConfig(learner=LearnerConfig(weight_decay=1e-4)),
+        ("learner", "label_smoothing"): TrainConfig(learner=LearnerConfig(label_smoothing=0.1)),
+    }
+    assert set(changed) == set(LATER_FIELDS)
+    for config in changed.values():
+        assert run_id_for(config) != run_id_for(TrainConfig())
+    section = dataclasses.replace(TrainConfig().dqn, n_step=1)
+    assert run_id_for(TrainConfig(dqn=section)) == run_id_for(TrainConfig())
+
+
 @pytest.mark.parametrize("bad", ["", ".hidden", "../escape", "a/b", "has space", "x" * 300])
 def test_unsafe_run_ids_are_refused(tmp_path, bad):
     with pytest.raises(StoreError, match="invalid run id"):

@@ -195,3 +195,33 @@ def test_numpy_reward_counts_only_the_objectives_that_fired():
     expected = session.learner.reward(obs, actions, objectives)
     np.testing.assert_allclose(reward(obs, actions, objectives), expected, rtol=1e-5, atol=1e-6)
     assert reward(obs, actions, objectives)[[0, 5]].tolist() == [0.0, 0.0]
+
+
+def test_n_step_returns_discount_each_windows_rewards_and_its_bootstrap():
+    from prefmorl_cli.buffer import NStepBatch, ReplayBatch
+    from prefmorl_cli.train import n_step_returns
+
+    objectives = np.array([[[1.0], [0.0], [2.0]], [[0.0], [3.0], [5.0]]], dtype=np.float32)
+    valid = np.array([[True, True, True], [True, True, False]])
+    obs = np.zeros((2, 3, 10), dtype=np.float32)
+    first = ReplayBatch(obs[:, 0], np.zeros(2, np.int64), objectives[:, 0], obs[:, 0], np.zeros(2, bool),
+                        np.zeros(2, bool))  # fmt: skip
+    window = NStepBatch(first, obs, np.zeros((2, 3), np.int64), objectives, valid)
+    returns, discounts = n_step_returns(window, lambda o, a, r: 2.0 * r[:, 0], gamma=0.5)
+    np.testing.assert_allclose(returns, [2.0 * (1 + 0.25 * 2), 2.0 * (0.5 * 3)])  # row 2's step 3 is cut
+    np.testing.assert_allclose(discounts, [0.125, 0.25])
+
+
+@pytest.mark.parametrize("method", ["pmorl", "expert"])
+def test_n_step_training_changes_the_run_and_both_backends_agree(method):
+    n_step = dataclasses.replace(tiny(method).dqn, n_step=3)
+    torch_run = train(dataclasses.replace(tiny(method), dqn=n_step))
+    numpy_run = train(dataclasses.replace(tiny(method), dqn=dataclasses.replace(n_step, backend="numpy")))
+    one_step = train(tiny(method))
+    episodes = {name: run.frames()["episodes"] for name, run in
+                (("torch", torch_run), ("numpy", numpy_run), ("one", one_step))}  # fmt: skip
+    assert not episodes["torch"].equals(episodes["one"])
+    # Float summation order differs between the backends (see test_ensemble for the exact check of
+    # the targets), so after 4k steps the parameters agree closely, not bit for bit.
+    for x, y in zip(torch_run.agent.online.parameters(), numpy_run.agent.online.parameters(), strict=True):
+        assert torch.allclose(x, y, atol=5e-2)

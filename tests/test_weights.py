@@ -708,3 +708,23 @@ def test_numpy_weights_are_the_networks_weights_of_the_taken_actions(inputs):
     actions = rng.integers(0, 4, 50)
     expected = network.select(torch.from_numpy(obs), torch.from_numpy(actions)).detach().numpy()
     np.testing.assert_allclose(numpy_weights(network, obs, actions), expected, rtol=1e-5, atol=1e-6)
+
+
+def test_label_smoothing_changes_the_training_loss_but_not_the_held_out_accuracy() -> None:
+    trajs = random_trajectories(np.random.default_rng(5), 30)
+    plain = make_learner(updates_per_round=1).fit(trajs, np.random.default_rng(0))[0]
+    smooth = make_learner(updates_per_round=1, label_smoothing=0.2).fit(trajs, np.random.default_rng(0))[0]
+    # The first step scores the same initial network on the same pairs: only the targets differ.
+    assert smooth["holdout_accuracy"] == plain["holdout_accuracy"]
+    assert smooth["train_pairs"] == plain["train_pairs"]
+    assert smooth["loss"] != pytest.approx(plain["loss"])
+
+
+def test_weight_decay_reaches_the_optimiser_and_shrinks_the_weights_it_trains() -> None:
+    trajs = random_trajectories(np.random.default_rng(5), 30)
+    plain, decayed = make_learner(updates_per_round=30), make_learner(updates_per_round=30, weight_decay=0.5)
+    assert decayed.optimizer.param_groups[0]["weight_decay"] == 0.5
+    plain.fit(trajs, np.random.default_rng(0))
+    decayed.fit(trajs, np.random.default_rng(0))
+    norms = [sum(float(p.detach().norm()) for p in x.network.body.parameters()) for x in (decayed, plain)]
+    assert norms[0] < norms[1]
