@@ -172,6 +172,34 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
 }
 
 
+#: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
+#: start from one, and any setting given as well overrides it. "paper" is the defaults.
+PRESETS: dict[str, dict[str, Any]] = {
+    "paper": {},
+}
+
+
+def preset_settings(name: str) -> dict[str, Any]:
+    """The settings of preset `name`; ValueError naming the presets for an unknown one."""
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; choose one of {', '.join(PRESETS)}")
+    return dict(PRESETS[name])
+
+
+def with_settings(config: TrainConfig, settings: dict[str, Any]) -> TrainConfig:
+    """`config` with the fields at dotted paths (`dqn.n_step`, `seed`) set (not validated)."""
+    data = to_dict(config)
+    for path, value in settings.items():
+        *parents, last = path.split(".")
+        target = data
+        for part in parents:
+            target = target[part]
+        if last not in target:
+            raise ValueError(f"unknown setting {path!r}")
+        target[last] = list(value) if isinstance(value, tuple) else value
+    return from_dict(TrainConfig, data)
+
+
 def identity(config: TrainConfig) -> dict[str, Any]:
     """The config as a dict without the fields that cannot change a run's results."""
     data = to_dict(config)

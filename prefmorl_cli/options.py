@@ -130,19 +130,28 @@ def _parse(flag: Flag, raw: Any) -> Any:
 def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], Callable]:
     """Give a command one option per config field (after its own `extra` parameters).
 
-    The wrapped function receives `config=TrainConfig(...)` plus its own parameters.
+    The wrapped function receives `config=TrainConfig(...)` plus its own parameters. `--preset`
+    picks the settings the flags start from; a flag given on the command line overrides it.
     """
     all_flags = flags()
 
     def decorate(func: Callable) -> Callable:
-        params = list(extra)
+        context_param = inspect.Parameter("ctx", inspect.Parameter.KEYWORD_ONLY, annotation=typer.Context)
+        params = [context_param, *extra, _preset_option()]
         for flag in all_flags:
             cls = next(c for c, _, s in SECTIONS if s == flag.section)
             params.append(_option(flag, field_docs(cls)))
 
         def command(**kwargs: Any) -> Any:
             own = {p.name: kwargs.pop(p.name) for p in extra}
-            return func(config=build_config(all_flags, kwargs), **own)
+            preset, context = kwargs.pop("preset"), kwargs.pop("ctx")
+            # By name: Typer carries its own copy of click, whose enum is not click's.
+            given = {
+                name
+                for name in kwargs
+                if getattr(context.get_parameter_source(name), "name", None) not in ("DEFAULT", "DEFAULT_MAP")
+            }
+            return func(config=build_config(all_flags, kwargs, preset, given), **own)
 
         command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
         command.__doc__ = func.__doc__
@@ -152,13 +161,27 @@ def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], 
     return decorate
 
 
-def build_config(all_flags: list[Flag], values: dict[str, Any]) -> cfg.TrainConfig:
-    sections: dict[str | None, dict[str, Any]] = {None: {}, "dqn": {}, "learner": {}, "env": {}}
-    for flag in all_flags:
-        sections[flag.section][flag.field] = _parse(flag, values[flag.param])
-    return cfg.TrainConfig(
-        **sections[None],
-        dqn=cfg.DQNConfig(**sections["dqn"]),
-        learner=cfg.LearnerConfig(**sections["learner"]),
-        env=cfg.EnvConfig(**sections["env"]),
+def _preset_option() -> inspect.Parameter:
+    option = typer.Option(
+        "paper",
+        "--preset",
+        help=f"Settings to start from: {', '.join(cfg.PRESETS)}; flags given as well override them.",
+        rich_help_panel=PANELS[None],
     )
+    return inspect.Parameter("preset", inspect.Parameter.KEYWORD_ONLY, default=option, annotation=str)
+
+
+def build_config(
+    all_flags: list[Flag], values: dict[str, Any], preset: str = "paper", given: set[str] | None = None
+) -> cfg.TrainConfig:
+    """The config of the flag `values` over `preset`; only the flags in `given` (default: all) count."""
+    try:
+        start = cfg.with_settings(cfg.TrainConfig(), cfg.preset_settings(preset))
+    except ValueError as exc:
+        raise typer.BadParameter(str(exc), param_hint="--preset") from None
+    settings = {}
+    for flag in all_flags:
+        if given is None or flag.param in given:
+            path = flag.field if flag.section is None else f"{flag.section}.{flag.field}"
+            settings[path] = _parse(flag, values[flag.param])
+    return cfg.with_settings(start, settings)

@@ -42,7 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from prefmorl_cli.config import TrainConfig, from_dict, to_dict, validate
+from prefmorl_cli.config import TrainConfig, from_dict, preset_settings, to_dict, validate, with_settings
 
 ENGINES: tuple[str, ...] = ("local", "ray")
 LOGS = ".sweep-logs"
@@ -123,6 +123,8 @@ def _flatten(table: Any, where: str, prefix: str = "") -> dict[str, Any]:
 
 def _field_hint(path: str) -> Any:
     """The type of the config field at a dotted path; ValueError naming an unknown setting."""
+    if path == "preset":
+        return str
     cls: Any = TrainConfig
     parts = path.split(".")
     for i, part in enumerate(parts):
@@ -148,7 +150,13 @@ def _values(path: str, value: Any) -> list[Any]:
 
 
 def _config(settings: Mapping[str, Any]) -> TrainConfig:
-    data = to_dict(TrainConfig())
+    settings = dict(settings)
+    start = TrainConfig()
+    if "preset" in settings:
+        preset = settings.pop("preset")
+        _check_type("preset", str, preset)
+        start = with_settings(start, preset_settings(preset))  # the block's own settings override it
+    data = to_dict(start)
     for path, value in settings.items():
         _check_type(path, _field_hint(path), value)
         *parents, last = path.split(".")

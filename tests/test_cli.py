@@ -294,3 +294,21 @@ def test_bench_train_shares_cover_the_wall_time():
         assert set(r.shares) == set(PHASES) and all(v >= 0 for v in r.shares.values())
         assert sum(r.shares.values()) == pytest.approx(1.0)
     assert results[0].shares["w_fit"] > 0 and results[1].shares["w_fit"] == 0  # dqn fits no W
+
+
+def test_a_preset_sets_the_flags_not_given_and_a_given_flag_overrides_it(tmp_path, monkeypatch):
+    from prefmorl_cli import config
+
+    monkeypatch.setitem(config.PRESETS, "fast", {"dqn.n_step": 3, "seed": 5, "learner.top_k": 7})
+    result = train_tiny(tmp_path, "--preset", "fast", "--seed", "2", "--name", "p")
+    assert result.exit_code == 0, result.output
+    stored = json.loads((tmp_path / "p" / "manifest.json").read_text())["config"]
+    assert stored["dqn"]["n_step"] == 3 and stored["learner"]["top_k"] == 7
+    assert stored["seed"] == 2  # given on the command line
+    assert stored["dqn"]["hidden"] == [16, 16]  # TINY's flag, given as well
+
+
+def test_an_unknown_preset_is_a_one_line_error(tmp_path):
+    result = train_tiny(tmp_path, "--preset", "nope")
+    assert result.exit_code != 0 and "unknown preset 'nope'" in result.output
+    assert not any(tmp_path.iterdir())

@@ -257,3 +257,19 @@ def test_the_ray_engine_refuses_a_runs_folder_a_node_cannot_see(tmp_path):
     with pytest.raises(SweepError, match="cannot share the runs folder"):
         check_shared_storage(FakeRay(), tmp_path / "runs")
     assert not list((tmp_path / "runs").glob(".probe-*"))  # the probe is cleaned up
+
+
+def test_a_preset_is_an_axis_whose_settings_the_blocks_own_settings_override(monkeypatch):
+    from prefmorl_cli import config
+
+    monkeypatch.setitem(config.PRESETS, "fast", {"dqn.n_step": 3, "dqn.learning_rate": 1e-3})
+    configs = expand(
+        {
+            "base": {"seed": 0},
+            "grid": [{"preset": ["paper", "fast"]}, {"preset": "fast", "dqn": {"learning_rate": 2e-4}}],
+        }
+    )
+    got = [(c.dqn.n_step, c.dqn.learning_rate) for c in configs]
+    assert got == [(1, 5e-4), (3, 1e-3), (3, 2e-4)]
+    with pytest.raises(ValueError, match="unknown preset 'nope'; choose one of paper"):
+        expand({"grid": [{"preset": "nope"}]})
