@@ -348,6 +348,9 @@ def compare_command(
     skip_bad: bool = typer.Option(
         False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
     ),
+    baseline: str = typer.Option(
+        "method=dqn", help="KEY=VALUE: the runs every group is compared with, e.g. variant=paper."
+    ),
     best_fixed: bool = typer.Option(
         True,
         "--best-fixed/--no-best-fixed",
@@ -363,7 +366,21 @@ def compare_command(
         if fmt not in ("table", "csv", "markdown"):
             raise ValueError(f"--format must be table, csv or markdown, got {fmt!r}")
         keys = [k.strip() for k in group_by.split(",") if k.strip()]
-        frame = compare_runs(runs_dir, runs or [], keys, seed, planner, skip_bad, _warn, best_fixed, _note)
+        key, sep, value = baseline.partition("=")
+        if not sep or not key.strip() or not value.strip():
+            raise ValueError(f"--baseline takes KEY=VALUE, e.g. method=dqn, got {baseline!r}")
+        frame = compare_runs(
+            runs_dir,
+            runs or [],
+            keys,
+            seed,
+            planner,
+            skip_bad,
+            _warn,
+            best_fixed,
+            _note,
+            (key.strip(), value.strip()),
+        )
     if fmt == "table":
         console.print(render_table(frame))
     elif fmt == "csv":

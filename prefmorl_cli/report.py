@@ -15,11 +15,13 @@ from rich.table import Table
 from prefmorl_cli.config import (
     EVALUATION_SEED,
     OBJECTIVE_NAMES,
+    PRESETS,
     VALIDATION_SEED,
     EnvConfig,
     LearnerConfig,
     TrainConfig,
     identity,
+    with_settings,
 )
 from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 
@@ -48,8 +50,49 @@ def run_facts(run: Run) -> dict:
         "gamma": config.dqn.gamma,
         "seed": config.seed,
         "steps": config.total_steps,
+        "variant": variant(config),
         "deliveries": summary.get("deliveries", math.nan),
     }
+
+
+#: Settings a variant is not named by: they are compare's own keys, or choose what is measured.
+_NOT_A_VARIANT = {"method", "objectives", "seed", "dqn.gamma"}
+
+
+def variant(config: TrainConfig) -> str:
+    """How the config differs from the defaults beyond method, objectives, gamma and seed: "paper"
+    for none, a preset's name when it is exactly that preset, else `path=value, ...`."""
+    changes = _changes(identity(config), identity(TrainConfig()))
+    changes = {path: value for path, value in changes.items() if path not in _NOT_A_VARIANT}
+    if not changes:
+        return "paper"
+    for name, settings in PRESETS.items():
+        preset = with_settings(TrainConfig(), settings)
+        if settings and changes == {
+            path: value
+            for path, value in _changes(identity(preset), identity(TrainConfig())).items()
+            if path not in _NOT_A_VARIANT
+        }:
+            return name
+    return ", ".join(f"{path}={_shown(value)}" for path, value in changes.items())
+
+
+def _changes(data: dict, default: dict, prefix: str = "") -> dict[str, object]:
+    """Dotted paths whose value in `data` differs from `default` (a field missing there counts)."""
+    out: dict[str, object] = {}
+    for key, value in data.items():
+        path = f"{prefix}{key}"
+        if isinstance(value, dict):
+            out.update(_changes(value, default.get(key, {}), f"{path}."))
+        elif key not in default or default[key] != value:
+            out[path] = value
+    return out
+
+
+def _shown(value: object) -> str:
+    if isinstance(value, list | tuple):
+        return "[" + ", ".join(_shown(v) for v in value) + "]"
+    return f"{value:g}" if isinstance(value, float) else str(value)
 
 
 def _config_fields(config: TrainConfig) -> dict:
@@ -109,6 +152,7 @@ def compare_runs(
     say: Say | None = None,
     best_fixed: bool = True,
     tell: Say | None = None,
+    baseline: tuple[str, str] = ("method", "dqn"),
 ) -> pd.DataFrame:
     """The compare table of the runs; with `planner`, the mean as % of the scripted planner's.
 
@@ -146,7 +190,12 @@ def compare_runs(
         raise ValueError(
             f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
         )
-    table = compare_table(facts, group_by=list(group_by), baseline="dqn", seed=seed)
+    key, value = baseline
+    if key not in group_by:
+        raise ValueError(
+            f"the baseline's key {key!r} must be one of the grouping keys ({', '.join(group_by)})"
+        )
+    table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key, seed=seed)
     if planner:
         facts["planner"] = facts["run_id"].map(reference)
         means = facts.groupby(list(group_by))["planner"].mean().rename("planner_mean").reset_index()

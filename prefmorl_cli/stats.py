@@ -112,6 +112,7 @@ def compare_table(
     baseline: str = "dqn",
     seed: int = 0,
     *,
+    baseline_key: str = "method",
     value: str = "deliveries",
     confidence: float = 0.95,
     n_resamples: int = 10_000,
@@ -122,16 +123,17 @@ def compare_table(
     mean evaluation deliveries); runs whose value is missing (NaN) are left out. A configuration may
     hold each seed once: a repeated seed would count one run twice.
 
-    The baseline of a group is every run with `method == baseline` that agrees with it on the group
-    keys other than "method" and "objectives" (for the default keys: the dqn runs with the same gamma;
-    dqn ignores the objectives setting, so its runs are pooled whatever it says). Column
+    The baseline of a group is every run with `baseline_key == baseline` (by default method == "dqn")
+    that agrees with it on the other group keys; a method baseline ignores "objectives" as well (for
+    the default keys: the dqn runs with the same gamma; dqn ignores the objectives setting, so its
+    runs are pooled whatever it says). Column
     `diff_vs_<baseline>` is mean(group) - mean(baseline) with its bootstrap interval in `diff_low`,
     `diff_high`; the baseline's own rows have 0.0 and a nan interval, and groups without a baseline
     have nan throughout. Every bootstrap uses `seed`, so the table is deterministic.
     """
     keys = list(group_by)
-    if "method" not in keys:
-        raise ValueError("group_by must include 'method' to find the baseline of each group")
+    if baseline_key not in keys:
+        raise ValueError(f"group_by must include {baseline_key!r} to find the baseline of each group")
     required = [*keys, "seed", value]
     missing = [c for c in required if c not in final.columns]
     if missing:
@@ -159,8 +161,10 @@ def compare_table(
     if runs.empty:
         return pd.DataFrame(columns=columns)
 
-    match_keys = [k for k in keys if k not in ("method", "objectives")]
-    is_baseline = runs["method"] == baseline
+    # dqn sees one objective whatever the setting says, so a method baseline ignores objectives.
+    ignored = (baseline_key, "objectives") if baseline_key == "method" else (baseline_key,)
+    match_keys = [k for k in keys if k not in ignored]
+    is_baseline = runs[baseline_key].astype(str) == str(baseline)
     options = {"confidence": confidence, "n_resamples": n_resamples, "seed": seed}
     rows: list[dict[str, Any]] = []
     for group, frame in runs.groupby(keys, sort=True):
@@ -171,7 +175,7 @@ def compare_table(
         row["mean_low"], row["mean_high"] = bootstrap_ci(values, "mean", **options)
         row["iqm"] = iqm(values)
         row["iqm_low"], row["iqm_high"] = bootstrap_ci(values, "iqm", **options)
-        if label["method"] == baseline:
+        if str(label[baseline_key]) == str(baseline):
             row[diff_col], row["diff_low"], row["diff_high"] = 0.0, float("nan"), float("nan")
         else:
             mask = is_baseline.copy()

@@ -140,3 +140,19 @@ def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
     monkeypatch.setattr(plots, "save_figure", lambda figure, path: None)
     make_figure("fig3a", trained_pool, trained_pool / "f.png")
     assert drawn["labels"] == {"dqn (delivery only)"}
+
+
+def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(monkeypatch):
+    from prefmorl_cli import config
+    from prefmorl_cli.config import LearnerConfig
+    from prefmorl_cli.report import variant
+
+    assert variant(TrainConfig(method="dqn", seed=3, dqn=DQNConfig(gamma=0.7))) == "paper"
+    changed = TrainConfig(dqn=DQNConfig(n_step=3), learner=LearnerConfig(top_k=50))
+    assert variant(changed) == "dqn.n_step=3, learner.top_k=50"
+    assert (
+        variant(TrainConfig(method="expert", expert_weights=(1.0, 0.1, 0.0))) == "expert_weights=[1, 0.1, 0]"
+    )
+    monkeypatch.setitem(config.PRESETS, "fast", {"dqn.n_step": 3, "learner.top_k": 50})
+    assert variant(changed) == "fast"
+    assert variant(dataclasses.replace(changed, seed=4, dqn=DQNConfig(n_step=3, gamma=0.8))) == "fast"

@@ -241,3 +241,24 @@ def test_curve_band_groups_by_several_columns_and_refuses_a_repeated_seed():
     assert list(band.columns[:3]) == ["method", "gamma", "env_step"] and len(band) == 4
     with pytest.raises(ValueError, match="more than one value"):
         curve_band(pd.concat([_curves(), _curves().iloc[[0]]]))
+
+
+def test_compare_table_takes_its_baseline_from_any_grouping_key():
+    final = pd.DataFrame(
+        [
+            ("pmorl", "paper", 0, 5.0),
+            ("pmorl", "paper", 1, 7.0),
+            ("pmorl", "tuned", 0, 9.0),
+            ("pmorl", "tuned", 1, 11.0),
+            ("dqn", "paper", 0, 1.0),
+            ("dqn", "tuned", 0, 4.0),
+        ],
+        columns=["method", "variant", "seed", "deliveries"],
+    )
+    table = compare_table(final, ["method", "variant"], "paper", baseline_key="variant", n_resamples=FAST)
+    diffs = table.set_index(["method", "variant"])["diff_vs_paper"]
+    # Each method's tuned runs against the same method's paper runs, never across methods.
+    assert diffs[("pmorl", "tuned")] == 4.0 and diffs[("dqn", "tuned")] == 3.0
+    assert diffs[("pmorl", "paper")] == 0.0
+    with pytest.raises(ValueError, match="must include 'variant'"):
+        compare_table(final, ["method"], "paper", baseline_key="variant")
