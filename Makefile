@@ -5,7 +5,7 @@ BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
 EXTRAS := dev,ray,sb3,mo
 
-.PHONY: install test test-all demo reproduce bench lint
+.PHONY: install test test-all demo reproduce baselines bench lint
 
 install: $(STAMP)
 
@@ -41,10 +41,22 @@ demo: install
 reproduce: install
 	$(BIN)/prefmorl sweep sweeps/fig3.toml --runs-dir runs --workers $(JOBS)
 	mkdir -p runs/figures
-	$(BIN)/prefmorl compare --runs-dir runs --format markdown > runs/figures/.compare.md
+	$(BIN)/prefmorl compare --runs-dir runs --sweep sweeps/fig3.toml --format markdown > runs/figures/.compare.md
 	mv runs/figures/.compare.md runs/figures/compare.md
 	cat runs/figures/compare.md
-	$(BIN)/prefmorl plot all --runs-dir runs
+	$(BIN)/prefmorl plot all --runs-dir runs --sweep sweeps/fig3.toml
+
+# Beyond the paper: the best-fixed weighting (25 fixed weightings x 3 seeds, chosen on validation
+# episodes) and the ablations, then the comparison of every method and the ablation figure.
+baselines: install
+	$(BIN)/prefmorl sweep sweeps/best-fixed.toml --runs-dir runs --workers $(JOBS)
+	$(BIN)/prefmorl sweep sweeps/ablations.toml --runs-dir runs --workers $(JOBS)
+	mkdir -p runs/figures
+	$(BIN)/prefmorl compare --runs-dir runs --sweep sweeps/fig3.toml --sweep sweeps/best-fixed.toml \
+		--sweep sweeps/ablations.toml --format markdown > runs/figures/.baselines.md
+	mv runs/figures/.baselines.md runs/figures/baselines.md
+	cat runs/figures/baselines.md
+	$(BIN)/prefmorl plot ablations --runs-dir runs --sweep sweeps/ablations.toml
 
 bench: install
 	$(BIN)/prefmorl bench env

@@ -67,6 +67,20 @@ def _warn(message: str) -> None:
     err_console.print(f"[yellow]warning:[/] {message}", highlight=False, soft_wrap=True)
 
 
+def _named_runs(runs: list[str] | None, sweeps: list[Path] | None) -> list[str]:
+    """The runs named on the command line and those of the sweep files, in that order."""
+    from prefmorl_cli.store import run_id_for
+    from prefmorl_cli.sweep import SweepError, load_sweep
+
+    named = list(runs or [])
+    for path in sweeps or []:
+        try:
+            named += [run_id_for(config) for config in load_sweep(path).configs]
+        except SweepError as error:
+            raise ValueError(str(error)) from None
+    return named
+
+
 def _note(message: str) -> None:
     err_console.print(message, highlight=False, soft_wrap=True)
 
@@ -341,7 +355,10 @@ def sweep_progress(name: str, total: int) -> Iterator[Callable[[Any], None]]:
 def compare_command(
     runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
-    group_by: str = typer.Option("method,objectives,gamma", help="Comma-separated grouping keys."),
+    sweeps: list[Path] = typer.Option(
+        None, "--sweep", help="Take the runs of this sweep file (repeatable), as if named one by one."
+    ),
+    group_by: str = typer.Option("method,objectives,gamma,variant", help="Comma-separated grouping keys."),
     fmt: str = typer.Option("table", "--format", help="table, csv or markdown."),
     seed: int = typer.Option(0, help="Seed of the bootstrap resampling."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Add the mean as % of the planner's."),
@@ -371,7 +388,7 @@ def compare_command(
             raise ValueError(f"--baseline takes KEY=VALUE, e.g. method=dqn, got {baseline!r}")
         frame = compare_runs(
             runs_dir,
-            runs or [],
+            _named_runs(runs, sweeps),
             keys,
             seed,
             planner,
@@ -396,6 +413,9 @@ def plot_command(
     ),
     runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    sweeps: list[Path] = typer.Option(
+        None, "--sweep", help="Take the runs of this sweep file (repeatable), as if named one by one."
+    ),
     out: Path = typer.Option(None, help="Output file; the suffix picks the format (.png, .pdf, .svg)."),
     run: str = typer.Option("", help="For `weights`: the run to draw (default: the first pmorl run)."),
     skip_bad: bool = typer.Option(
@@ -410,7 +430,7 @@ def plot_command(
         if figure == "all" and out is not None:
             raise ValueError("--out names one file: draw one figure, or leave --out out with 'all'")
         for name in FIGURE_3 if figure == "all" else (figure,):
-            path = make_figure(name, runs_dir, out, run or None, runs or [], skip_bad, _warn)
+            path = make_figure(name, runs_dir, out, run or None, _named_runs(runs, sweeps), skip_bad, _warn)
             console.print(f"wrote {path}")
 
 

@@ -178,8 +178,13 @@ def compare_runs(
                 f"deliveries {choice.validation:.2f} over {len(choice.runs)} seeds (gamma {choice.gamma:g})"
             )
             for run, deliveries in zip(choice.runs, choice.deliveries, strict=True):
+                # The row is the method "best-fixed", scored where every row is: its variant is what
+                # the grid shares (the chosen weights are said above, the validation seed is undone).
+                shared = dataclasses.replace(
+                    reported(run.config), expert_weights=TrainConfig().expert_weights
+                )
                 rows.append({**run_facts(run), "method": "best-fixed", "deliveries": deliveries,
-                             "eval_seed": EVALUATION_SEED})  # fmt: skip
+                             "eval_seed": EVALUATION_SEED, "variant": variant(shared)})  # fmt: skip
                 if planner:
                     reference[run.run_id] = planner_reference(reported(run.config))
     if not rows:

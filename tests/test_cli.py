@@ -312,3 +312,27 @@ def test_an_unknown_preset_is_a_one_line_error(tmp_path):
     result = train_tiny(tmp_path, "--preset", "nope")
     assert result.exit_code != 0 and "unknown preset 'nope'" in result.output
     assert not any(tmp_path.iterdir())
+
+
+def test_compare_and_plot_take_the_runs_of_a_sweep_file(tmp_path):
+    for method in ("pmorl", "dqn"):
+        assert train_tiny(tmp_path, "--method", method).exit_code == 0
+    spec = tmp_path / "only-dqn.toml"
+    flags = dict(zip(TINY[::2], TINY[1::2], strict=True))
+    spec.write_text(
+        "[base]\n"
+        f'method = "dqn"\ntotal_steps = {flags["--steps"]}\nnum_envs = {flags["--num-envs"]}\n'
+        f"eval_every = {flags['--eval-every']}\neval_episodes = {flags['--eval-episodes']}\n"
+        f"dqn.learning_starts = {flags['--learning-starts']}\ndqn.hidden = [16, 16]\n"
+        f"dqn.batch_size = {flags['--batch-size']}\nlearner.hidden = [8, 8]\n"
+        f"learner.episodes_per_round = 4\nlearner.updates_per_round = 2\n"
+    )
+    args = ["--runs-dir", str(tmp_path), "--sweep", str(spec), "--no-planner", "--format", "csv"]
+    result = runner.invoke(app, ["compare", *args])
+    assert result.exit_code == 0, result.output
+    rows = [line for line in result.output.strip().splitlines() if not line.startswith("method")]
+    assert len(rows) == 1 and rows[0].startswith("dqn,")
+    missing = runner.invoke(
+        app, ["compare", "--runs-dir", str(tmp_path), "--sweep", str(tmp_path / "no.toml")]
+    )
+    assert missing.exit_code == 1 and "no such sweep file" in missing.output
