@@ -184,7 +184,7 @@ def test_runs_lists_every_run_and_compare_and_plot_read_them(tmp_path):
     csv = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--format", "csv"])
     assert csv.exit_code == 0, csv.output
     lines = csv.output.strip().splitlines()
-    assert lines[0].startswith("method,objectives,gamma,seeds") and len(lines) == 3
+    assert lines[0].startswith("method,objectives,gamma,variant,seeds") and len(lines) == 3
     assert lines[0].endswith(",pct_of_planner")
     markdown = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--format", "markdown"])
     assert markdown.exit_code == 0 and markdown.output.startswith("| method")
