@@ -347,4 +347,4 @@ def test_per_transition_discounts_match_the_torch_dqn_and_replace_gamma() -> Non
         ensemble.update(*(batch[name][None] for name in FIELDS), discounts[None])
     assert _max_difference(agent, ensemble) < 2e-6
     pairs = zip(agent.online.parameters(), plain.online.parameters(), strict=True)
-    assert max(float((a - b).abs().max()) for a, b in pairs) > 1e-3
+    assert max(float((a - b).detach().abs().max()) for a, b in pairs) > 1e-3
