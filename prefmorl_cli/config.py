@@ -118,6 +118,8 @@ class LearnerConfig:
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = 0.0
     """Pulls each pair label toward 1/2 by this much (y -> y (1 - 2 e) + e), so no weight saturates."""
+    helper_weight_max: float = 1.0
+    """Upper end of every helper objective's weight (the primary's stays in [0, 1]); the paper's is 1."""
 
 
 @dataclass(frozen=True)
@@ -169,6 +171,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("dqn", "n_step"): 1,
     ("learner", "weight_decay"): 0.0,
     ("learner", "label_smoothing"): 0.0,
+    ("learner", "helper_weight_max"): 1.0,
 }
 
 
@@ -229,6 +232,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"n_step must be at least 1, got {config.dqn.n_step}")
     if config.learner.weight_decay < 0:
         raise ValueError(f"weight_decay must be >= 0, got {config.learner.weight_decay}")
+    if not config.learner.helper_weight_max > 0:
+        raise ValueError(f"helper_weight_max must be positive, got {config.learner.helper_weight_max}")
     if not 0.0 <= config.learner.label_smoothing < 0.5:
         raise ValueError(f"label_smoothing must be in [0, 0.5), got {config.learner.label_smoothing}")
     if config.num_envs <= 0:

@@ -222,11 +222,13 @@ def weight_maps(
 def weights_figure(maps: dict[str, Any], *, show_actions: bool = True) -> Figure:
     """Heat maps of `weight_maps` output: one row per battery level, one column per objective.
 
-    Colours span [0, 1] in every panel with one shared colourbar. The station (square), delivery
+    Colours span [0, 1] in every panel (up to the largest weight when helpers may exceed 1) with one
+    shared colourbar. The station (square), delivery
     location (star) and accelerator (triangle) are marked; with `show_actions`, a small arrow in each
     cell shows the greedy action whose weight is drawn.
     """
     weights = np.asarray(maps["weights"], dtype=float)
+    top = max(1.0, float(np.nanmax(weights)))
     n_levels, n_objectives, size, _ = weights.shape
     names = list(maps["objectives"])
     levels = list(maps["battery_levels"])
@@ -238,7 +240,7 @@ def weights_figure(maps: dict[str, Any], *, show_actions: bool = True) -> Figure
     for i in range(n_levels):
         for j in range(n_objectives):
             ax = axes[i, j]
-            image = ax.imshow(weights[i, j], vmin=0.0, vmax=1.0, cmap="viridis", origin="upper")
+            image = ax.imshow(weights[i, j], vmin=0.0, vmax=top, cmap="viridis", origin="upper")
             if actions is not None:
                 moves = MOVES[actions[i]]
                 cols, rows = np.meshgrid(np.arange(size), np.arange(size))

@@ -45,6 +45,7 @@ class WeightNetwork(nn.Module):
     * "constant": one free logit per objective and no input at all, a learned fixed weighting.
 
     Every variant answers with the same shapes, so the learner and the DQN never know which it is.
+    `helper_max` scales the sigmoid of every objective but the first (the primary) to [0, helper_max].
     """
 
     def __init__(
@@ -54,10 +55,15 @@ class WeightNetwork(nn.Module):
         n_objectives: int,
         hidden: Sequence[int],
         inputs: WeightInputs = "state-action",
+        helper_max: float = 1.0,
     ) -> None:
         super().__init__()
         if inputs not in WEIGHT_INPUTS:
             raise ValueError(f"inputs must be one of {', '.join(WEIGHT_INPUTS)}, got {inputs!r}")
+        # A plain attribute, not a buffer: it comes from the config, and checkpoints keep their keys.
+        self.scale = (
+            None if helper_max == 1.0 else np.array([1.0] + [helper_max] * (n_objectives - 1), np.float32)
+        )
         self.obs_dim = obs_dim
         self.n_actions = n_actions
         self.n_objectives = n_objectives
@@ -91,16 +97,19 @@ class WeightNetwork(nn.Module):
         return self._objective_logits(obs).unsqueeze(2).expand(-1, -1, self.n_actions)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
-        """All weights, (B, n_objectives, n_actions), in [0, 1]."""
-        return torch.sigmoid(self.logits(obs))
+        """All weights, (B, n_objectives, n_actions), in [0, 1] (helpers: [0, helper_max])."""
+        w = torch.sigmoid(self.logits(obs))
+        return w if self.scale is None else w * torch.from_numpy(self.scale)[:, None]
 
     def select(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Weights of the taken actions, (B, n_objectives)."""
         if self.inputs != "state-action":
-            return torch.sigmoid(self._objective_logits(obs))
-        index = actions.long().view(-1, 1, 1).expand(-1, self.n_objectives, 1)
-        # Gathering before the sigmoid skips the heads of actions that were not taken.
-        return torch.sigmoid(self.logits(obs).gather(2, index).squeeze(2))
+            w = torch.sigmoid(self._objective_logits(obs))
+        else:
+            index = actions.long().view(-1, 1, 1).expand(-1, self.n_objectives, 1)
+            # Gathering before the sigmoid skips the heads of actions that were not taken.
+            w = torch.sigmoid(self.logits(obs).gather(2, index).squeeze(2))
+        return w if self.scale is None else w * torch.from_numpy(self.scale)
 
 
 def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
@@ -118,7 +127,8 @@ def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) 
         if network.inputs == "state-action":
             logits = logits.reshape(len(obs), network.n_objectives, network.n_actions)
             logits = logits[np.arange(len(obs)), :, actions]
-    return (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
+    w = (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
+    return w if network.scale is None else w * network.scale
 
 
 class _EventSteps:
@@ -167,7 +177,9 @@ class WeightLearner:
         self.n_objectives = n_objectives
         self.config = config
         self.primary = primary
-        self.network = WeightNetwork(obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs)
+        self.network = WeightNetwork(
+            obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs, config.helper_weight_max
+        )
         self.optimizer = torch.optim.Adam(
             self.network.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
         )

@@ -141,6 +141,7 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("dqn", "n_step"): TrainConfig(dqn=DQNConfig(n_step=3)),
         ("learner", "weight_decay"): TrainConfig(learner=LearnerConfig(weight_decay=1e-4)),
         ("learner", "label_smoothing"): TrainConfig(learner=LearnerConfig(label_smoothing=0.1)),
+        ("learner", "helper_weight_max"): TrainConfig(learner=LearnerConfig(helper_weight_max=2.0)),
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():

@@ -17,7 +17,14 @@ from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
 from prefmorl_cli.options import build_config, flags
 from prefmorl_cli.trajectories import Trajectory
-from prefmorl_cli.weights import WeightLearner, WeightNetwork, _draw_pairs, numpy_weights, pearson
+from prefmorl_cli.weights import (
+    WEIGHT_INPUTS,
+    WeightLearner,
+    WeightNetwork,
+    _draw_pairs,
+    numpy_weights,
+    pearson,
+)
 
 OBS_DIM = 4
 N_ACTIONS = 3
@@ -728,3 +735,21 @@ def test_weight_decay_reaches_the_optimiser_and_shrinks_the_weights_it_trains() 
     decayed.fit(trajs, np.random.default_rng(0))
     norms = [sum(float(p.detach().norm()) for p in x.network.body.parameters()) for x in (decayed, plain)]
     assert norms[0] < norms[1]
+
+
+@pytest.mark.parametrize("inputs", WEIGHT_INPUTS)
+def test_helper_weight_max_scales_the_helpers_only_in_torch_and_numpy_alike(inputs) -> None:
+    torch.manual_seed(0)
+    plain = WeightNetwork(OBS_DIM, N_ACTIONS, 3, (16,), inputs)
+    torch.manual_seed(0)
+    wide = WeightNetwork(OBS_DIM, N_ACTIONS, 3, (16,), inputs, helper_max=3.0)
+    wide.load_state_dict(plain.state_dict())  # same keys: the scale is not a parameter
+    obs = np.random.default_rng(0).random((50, OBS_DIM), dtype=np.float32)
+    actions = np.random.default_rng(1).integers(0, N_ACTIONS, 50)
+    with torch.no_grad():
+        base = plain.select(torch.from_numpy(obs), torch.from_numpy(actions)).numpy()
+        scaled = wide.select(torch.from_numpy(obs), torch.from_numpy(actions)).numpy()
+        full = wide(torch.from_numpy(obs)).numpy()
+    np.testing.assert_allclose(scaled, base * np.array([1.0, 3.0, 3.0]), rtol=1e-6)
+    np.testing.assert_allclose(numpy_weights(wide, obs, actions), scaled, rtol=1e-5)
+    assert full[:, 0].max() <= 1.0 and full[:, 1:].max() > 1.0
