@@ -381,9 +381,12 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
     for run in runs:
         config = run.config
         evals = read_evals(run)[["env_step", "deliveries"]]
+        name = label(config.method, len(config.objective_indices), config.expert_weights)
+        kind = variant(dataclasses.replace(config, expert_weights=TrainConfig().expert_weights))
         frames.append(
             evals.assign(
-                label=label(config.method, len(config.objective_indices), config.expert_weights),
+                # Runs of other settings get lines of their own instead of pooling into the paper's.
+                label=name if kind == "paper" else f"{name}, {kind}",
                 method=config.method,
                 objectives=len(config.objective_indices),
                 gamma=config.dqn.gamma,

@@ -156,3 +156,14 @@ def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(
     monkeypatch.setitem(config.PRESETS, "fast", {"dqn.n_step": 3, "learner.top_k": 50})
     assert variant(changed) == "fast"
     assert variant(dataclasses.replace(changed, seed=4, dqn=DQNConfig(n_step=3, gamma=0.8))) == "fast"
+
+
+def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
+    from prefmorl_cli.report import curves, select_runs
+
+    labels = set(curves(select_runs(trained_pool, []))["label"])
+    assert labels == {
+        "dqn (delivery only)",
+        "expert (1, 0, 0), eval_seed=2000000",
+        "expert (1, 0.5, 0.5), eval_seed=2000000",
+    }
