@@ -374,19 +374,26 @@ def label(method: str, objectives: int, expert_weights: Sequence[float] = ()) ->
 
 
 def curves(runs: Sequence[Run]) -> pd.DataFrame:
-    """Evaluation curves of many runs: label, method, objectives, gamma, seed, env_step, deliveries."""
+    """Evaluation curves of many runs: label, method, objectives, gamma, seed, env_step, deliveries.
+
+    Runs whose settings differ get lines of their own instead of pooling into one: the label names
+    the settings (beyond method, objectives, gamma, seed and the expert's weights, which the base
+    label shows) in which the runs drawn together differ; settings all of them share are not named.
+    """
     from prefmorl_cli.runner import read_evals
 
+    changes = [_variant_changes(run.config) for run in runs]
+    paths = {path for change in changes for path in change}
+    varying = [p for p in sorted(paths) if len({_shown(c.get(p, "default")) for c in changes}) > 1]
     frames = []
-    for run in runs:
+    for run, change in zip(runs, changes, strict=True):
         config = run.config
         evals = read_evals(run)[["env_step", "deliveries"]]
         name = label(config.method, len(config.objective_indices), config.expert_weights)
-        kind = variant(dataclasses.replace(config, expert_weights=TrainConfig().expert_weights))
+        own = [f"{path}={_shown(change[path])}" for path in varying if path in change]
         frames.append(
             evals.assign(
-                # Runs of other settings get lines of their own instead of pooling into the paper's.
-                label=name if kind == "paper" else f"{name}, {kind}",
+                label=", ".join([name, *own]),
                 method=config.method,
                 objectives=len(config.objective_indices),
                 gamma=config.dqn.gamma,
@@ -394,6 +401,11 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
             )
         )
     return pd.concat(frames, ignore_index=True)
+
+
+def _variant_changes(config: TrainConfig) -> dict[str, object]:
+    changes = _changes(identity(config), identity(TrainConfig()))
+    return {p: v for p, v in changes.items() if p not in _NOT_A_VARIANT and p != "expert_weights"}
 
 
 def make_figure(

@@ -162,6 +162,7 @@ def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
     from prefmorl_cli.report import curves, select_runs
 
     labels = set(curves(select_runs(trained_pool, []))["label"])
+    # Every run here shares the tiny budget; only the validation episodes set some apart.
     assert labels == {
         "dqn (delivery only)",
         "expert (1, 0, 0), eval_seed=2000000",
