@@ -179,6 +179,8 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
 #: start from one, and any setting given as well overrides it. "paper" is the defaults.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
+    # The one lever of sweeps/study.toml whose gain over the paper's settings cleared its interval.
+    "tuned": {"dqn.hidden": (128, 128)},
 }
 
 
