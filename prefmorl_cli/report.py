@@ -173,9 +173,10 @@ def compare_runs(
         pool = [run for run in runs if is_validation(run.config)]
         for choice in choose_best_fixed(pool):
             weights = ", ".join(f"{w:g}" for w in choice.weights)
+            where = f"gamma {choice.gamma:g}, {_grid_variant(choice.runs[0])}"
             tell(
                 f"best-fixed: ({weights}) chosen among {choice.candidates} weightings by mean validation "
-                f"deliveries {choice.validation:.2f} over {len(choice.runs)} seeds (gamma {choice.gamma:g})"
+                f"deliveries {choice.validation:.2f} over {len(choice.runs)} seeds ({where})"
             )
             for run, deliveries in zip(choice.runs, choice.deliveries, strict=True):
                 # The row is the method "best-fixed", scored where every row is: its variant is what
@@ -207,6 +208,11 @@ def compare_runs(
         table = table.merge(means, on=list(group_by), how="left")
         table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
     return table
+
+
+def _grid_variant(run: Run) -> str:
+    """The variant a best-fixed grid shares: its runs' settings but the weights and validation seed."""
+    return variant(dataclasses.replace(reported(run.config), expert_weights=TrainConfig().expert_weights))
 
 
 def is_validation(config: TrainConfig) -> bool:
