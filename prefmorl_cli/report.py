@@ -62,19 +62,19 @@ _NOT_A_VARIANT = {"method", "objectives", "seed", "dqn.gamma"}
 def variant(config: TrainConfig) -> str:
     """How the config differs from the defaults beyond method, objectives, gamma and seed: "paper"
     for none, a preset's name when it is exactly that preset, else `path=value, ...`."""
-    changes = _changes(identity(config), identity(TrainConfig()))
-    changes = {path: value for path, value in changes.items() if path not in _NOT_A_VARIANT}
+    changes = _setting_changes(config)
     if not changes:
         return "paper"
     for name, settings in PRESETS.items():
-        preset = with_settings(TrainConfig(), settings)
-        if settings and changes == {
-            path: value
-            for path, value in _changes(identity(preset), identity(TrainConfig())).items()
-            if path not in _NOT_A_VARIANT
-        }:
+        if settings and changes == _setting_changes(with_settings(TrainConfig(), settings)):
             return name
     return ", ".join(f"{path}={_shown(value)}" for path, value in changes.items())
+
+
+def _setting_changes(config: TrainConfig) -> dict[str, object]:
+    """The settings, by dotted path, in which `config` differs from the defaults (variants only)."""
+    changes = _changes(identity(config), identity(TrainConfig()))
+    return {path: value for path, value in changes.items() if path not in _NOT_A_VARIANT}
 
 
 def _changes(data: dict, default: dict, prefix: str = "") -> dict[str, object]:
@@ -181,11 +181,8 @@ def compare_runs(
             for run, deliveries in zip(choice.runs, choice.deliveries, strict=True):
                 # The row is the method "best-fixed", scored where every row is: its variant is what
                 # the grid shares (the chosen weights are said above, the validation seed is undone).
-                shared = dataclasses.replace(
-                    reported(run.config), expert_weights=TrainConfig().expert_weights
-                )
                 rows.append({**run_facts(run), "method": "best-fixed", "deliveries": deliveries,
-                             "eval_seed": EVALUATION_SEED, "variant": variant(shared)})  # fmt: skip
+                             "eval_seed": EVALUATION_SEED, "variant": _grid_variant(run)})  # fmt: skip
                 if planner:
                     reference[run.run_id] = planner_reference(reported(run.config))
     if not rows:
@@ -388,7 +385,9 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
     """
     from prefmorl_cli.runner import read_evals
 
-    changes = [_variant_changes(run.config) for run in runs]
+    # The expert's weights are in the base label already.
+    changes = [_setting_changes(run.config) for run in runs]
+    changes = [{p: v for p, v in change.items() if p != "expert_weights"} for change in changes]
     paths = {path for change in changes for path in change}
     varying = [p for p in sorted(paths) if len({_shown(c.get(p, "default")) for c in changes}) > 1]
     frames = []
@@ -407,11 +406,6 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
             )
         )
     return pd.concat(frames, ignore_index=True)
-
-
-def _variant_changes(config: TrainConfig) -> dict[str, object]:
-    changes = _changes(identity(config), identity(TrainConfig()))
-    return {p: v for p, v in changes.items() if p not in _NOT_A_VARIANT and p != "expert_weights"}
 
 
 def make_figure(
