@@ -156,15 +156,9 @@ def _config(settings: Mapping[str, Any]) -> TrainConfig:
         preset = settings.pop("preset")
         _check_type("preset", str, preset)
         start = with_settings(start, preset_settings(preset))  # the block's own settings override it
-    data = to_dict(start)
     for path, value in settings.items():
         _check_type(path, _field_hint(path), value)
-        *parents, last = path.split(".")
-        target = data
-        for part in parents:
-            target = target[part]
-        target[last] = value
-    config = from_dict(TrainConfig, data)
+    config = with_settings(start, settings)
     validate(config)
     return config
 
