@@ -193,11 +193,7 @@ def compare_runs(
         raise ValueError(
             f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
         )
-    key, value = baseline
-    if key not in group_by:
-        raise ValueError(
-            f"the baseline's key {key!r} must be one of the grouping keys ({', '.join(group_by)})"
-        )
+    key, value = baseline  # compare_table refuses a baseline key that is not a grouping key
     table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key, seed=seed)
     if planner:
         facts["planner"] = facts["run_id"].map(reference)
