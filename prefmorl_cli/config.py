@@ -120,6 +120,9 @@ class LearnerConfig:
     """Pulls each pair label toward 1/2 by this much (y -> y (1 - 2 e) + e), so no weight saturates."""
     helper_weight_max: float = 1.0
     """Upper end of every helper objective's weight (the primary's stays in [0, 1]); the paper's is 1."""
+    backend: Backend = "torch"
+    """Bradley-Terry fit arithmetic: torch (what every stored result used) or numpy (faster, same steps
+    up to float32 rounding)."""
 
 
 @dataclass(frozen=True)
@@ -172,6 +175,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "weight_decay"): 0.0,
     ("learner", "label_smoothing"): 0.0,
     ("learner", "helper_weight_max"): 1.0,
+    ("learner", "backend"): "torch",
 }
 
 
@@ -213,6 +217,9 @@ def identity(config: TrainConfig) -> dict[str, Any]:
     for (section, name), before in LATER_FIELDS.items():
         if data[section][name] == before:
             data[section].pop(name)
+    if config.method != "pmorl":
+        # Only pmorl fits W: how it would be fitted cannot change a baseline's results.
+        data["learner"].pop("backend", None)
     return data
 
 
@@ -228,6 +235,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"steps must be positive, got {config.total_steps}")
     if config.dqn.backend not in BACKENDS:
         raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {config.dqn.backend!r}")
+    if config.learner.backend not in BACKENDS:
+        raise ValueError(f"w_backend must be one of {', '.join(BACKENDS)}, got {config.learner.backend!r}")
     if config.checkpoint_every <= 0:
         raise ValueError(f"checkpoint_every must be positive, got {config.checkpoint_every}")
     if config.dqn.n_step < 1:

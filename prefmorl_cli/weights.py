@@ -114,21 +114,111 @@ class WeightNetwork(nn.Module):
 
 def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """W of the taken actions (B, n_objectives), as `network.select` computes it, in NumPy."""
-    if network.inputs == "constant":
-        logits = np.broadcast_to(network.constant.detach().numpy(), (len(obs), network.n_objectives))
-    else:
-        h = np.asarray(obs, dtype=np.float32)
-        for layer in network.body:
-            if isinstance(layer, nn.Linear):
-                h = h @ layer.weight.detach().numpy().T + layer.bias.detach().numpy()
-            else:
+    return _Forward(network, np.asarray(obs, dtype=np.float32), np.asarray(actions)).weights
+
+
+def _numpy_layers(network: WeightNetwork) -> list[tuple[np.ndarray, np.ndarray]]:
+    """(weight (out, in), bias) of every affine layer, body then head, as views of the parameters.
+
+    The reward calls this on every replay batch, where fetching six views costs more than the
+    forward pass; the views are kept on the network and rebuilt only if a parameter's storage
+    moved (every update and `load_state_dict` write in place, so in practice never).
+    """
+    pointers = tuple(p.data_ptr() for p in network.parameters())
+    cached = network.__dict__.get("_numpy_layers")
+    if cached is not None and cached[0] == pointers:
+        return cached[1]
+    modules = [m for m in network.body if isinstance(m, nn.Linear)] + [network.head]
+    layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in modules]
+    network.__dict__["_numpy_layers"] = (pointers, layers)
+    return layers
+
+
+class _Forward:
+    """W's forward pass in NumPy on views of the torch parameters, kept for the backward pass."""
+
+    def __init__(self, network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> None:
+        self.network = network
+        n, rows = network.n_objectives, len(obs)
+        if network.inputs == "constant":
+            self.layers: list[tuple[np.ndarray, np.ndarray]] = []
+            self.activations: list[np.ndarray] = []
+            logits = np.broadcast_to(network.constant.detach().numpy(), (rows, n))
+        else:
+            self.layers = _numpy_layers(network)
+            h = obs
+            self.activations = [h]
+            for weight, bias in self.layers[:-1]:
+                h = h @ weight.T + bias
                 h = np.maximum(h, 0.0)
-        logits = h @ network.head.weight.detach().numpy().T + network.head.bias.detach().numpy()
-        if network.inputs == "state-action":
-            logits = logits.reshape(len(obs), network.n_objectives, network.n_actions)
-            logits = logits[np.arange(len(obs)), :, actions]
-    w = (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
-    return w if network.scale is None else w * network.scale
+                self.activations.append(h)
+            weight, bias = self.layers[-1]
+            head = h @ weight.T + bias
+            self.head_shape = head.shape
+            # Flat index of head output (row, objective i, action a): i * n_actions + a for W(s, a).
+            if network.inputs == "state-action":
+                width = head.shape[1]
+                self.columns = (np.arange(rows) * width)[:, None] + (
+                    np.arange(n)[None, :] * network.n_actions + np.asarray(actions)[:, None]
+                )
+                logits = head.reshape(-1)[self.columns]
+            else:
+                self.columns = (np.arange(rows) * n)[:, None] + np.arange(n)[None, :]
+                logits = head
+        # This formula (not scipy's expit) is the one every stored run's reward was computed with.
+        with np.errstate(over="ignore"):
+            self.sigmoid = (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
+        scale = network.scale
+        self.weights = self.sigmoid if scale is None else self.sigmoid * scale
+
+    def gradients(self, d_weights: np.ndarray) -> list[np.ndarray]:
+        """d loss / d parameter, in `network.parameters()` order, from d loss / d weights (B, n)."""
+        scale = self.network.scale
+        d_logits = d_weights * self.sigmoid * (np.float32(1.0) - self.sigmoid)
+        if scale is not None:
+            d_logits *= scale
+        if self.network.inputs == "constant":
+            return [d_logits.sum(axis=0)]
+        dz = np.zeros(self.head_shape, dtype=np.float32)
+        dz.reshape(-1)[self.columns] = d_logits
+        grads: list[np.ndarray] = []
+        for i in reversed(range(len(self.layers))):
+            inputs = self.activations[i]
+            grads += [dz.sum(axis=0), dz.T @ inputs]  # bias, weight (reversed below)
+            if i:
+                dh = dz @ self.layers[i][0]
+                # `inputs` is a ReLU output: positive exactly where its pre-activation is.
+                dh *= inputs > 0
+                dz = dh
+        return grads[::-1]
+
+
+def _numpy_adam(optimizer: torch.optim.Adam, grads: Sequence[np.ndarray]) -> None:
+    """One step of torch's Adam (single-tensor form) on the optimiser's own parameters and state.
+
+    The moments live in the optimiser's state tensors, so its state dict, checkpoints and a later
+    torch step see exactly what a torch step would have left.
+    """
+    group = optimizer.param_groups[0]
+    lr, (beta1, beta2), eps, decay = group["lr"], group["betas"], group["eps"], group["weight_decay"]
+    for param, grad in zip(group["params"], grads, strict=True):
+        state = optimizer.state[param]
+        if not state:
+            state["step"] = torch.tensor(0.0)
+            state["exp_avg"] = torch.zeros_like(param, memory_format=torch.preserve_format)
+            state["exp_avg_sq"] = torch.zeros_like(param, memory_format=torch.preserve_format)
+        state["step"] += 1
+        step = float(state["step"])
+        value = param.detach().numpy()
+        exp_avg, exp_avg_sq = state["exp_avg"].numpy(), state["exp_avg_sq"].numpy()
+        if decay:
+            grad = grad + np.float32(decay) * value
+        exp_avg += (grad - exp_avg) * np.float32(1.0 - beta1)
+        exp_avg_sq *= np.float32(beta2)
+        exp_avg_sq += np.float32(1.0 - beta2) * grad * grad
+        denom = np.sqrt(exp_avg_sq) / np.float32(math.sqrt(1.0 - beta2**step))
+        denom += np.float32(eps)
+        value -= np.float32(lr / (1.0 - beta1**step)) * exp_avg / denom
 
 
 class _EventSteps:
@@ -139,18 +229,16 @@ class _EventSteps:
         self.lengths = lengths
         self.starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
         # reshape keeps trajectories without events (k = 0) concatenable whatever their stored shape.
-        self.obs = torch.as_tensor(
-            np.concatenate([np.asarray(t.obs, np.float32).reshape(-1, obs_dim) for t in trajectories])
-        )
-        self.actions = torch.as_tensor(
-            np.concatenate([np.asarray(t.actions, np.int64).reshape(-1) for t in trajectories])
-        )
-        self.objectives = torch.as_tensor(
-            np.concatenate(
-                [np.asarray(t.objectives, np.float32).reshape(-1, n_objectives) for t in trajectories]
-            )
+        self.obs = np.concatenate([np.asarray(t.obs, np.float32).reshape(-1, obs_dim) for t in trajectories])
+        self.actions = np.concatenate([np.asarray(t.actions, np.int64).reshape(-1) for t in trajectories])
+        self.objectives = np.concatenate(
+            [np.asarray(t.objectives, np.float32).reshape(-1, n_objectives) for t in trajectories]
         )
         self.evaluations = np.stack([np.asarray(t.evaluation, np.float64) for t in trajectories])
+
+    def tensors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+        """obs, actions and objectives as torch tensors sharing the arrays' memory."""
+        return torch.from_numpy(self.obs), torch.from_numpy(self.actions), torch.from_numpy(self.objectives)
 
     def rows(self, members: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Step rows of the trajectories `members` and the position in `members` each row belongs to."""
@@ -189,9 +277,11 @@ class WeightLearner:
     @torch.no_grad()
     def weights(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """W(s, a) of the taken actions, (B, n_objectives) float32."""
-        obs_t = torch.as_tensor(np.asarray(obs, np.float32).reshape(-1, self.obs_dim))
-        actions_t = torch.as_tensor(np.asarray(actions, np.int64).reshape(-1))
-        return self.network.select(obs_t, actions_t).numpy()
+        obs = np.asarray(obs, np.float32).reshape(-1, self.obs_dim)
+        actions = np.asarray(actions, np.int64).reshape(-1)
+        if self.config.backend == "numpy":
+            return numpy_weights(self.network, obs, actions)
+        return self.network.select(torch.as_tensor(obs), torch.as_tensor(actions)).numpy()
 
     def reward(self, obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray) -> np.ndarray:
         """Scalarised reward sum_i w_i(s, a) r_i(s, a), (B,) float32."""
@@ -211,9 +301,13 @@ class WeightLearner:
         if len(trajectories) == 0:
             return np.zeros(0, dtype=np.float64)
         steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives)
-        with torch.no_grad():
-            returns = self._segment_returns(steps, np.arange(len(trajectories)))
-        return returns.numpy().astype(np.float64)
+        members = np.arange(len(trajectories))
+        if self.config.backend == "numpy":
+            returns = self._numpy_returns(steps, members)[0]
+        else:
+            with torch.no_grad():
+                returns = self._segment_returns(steps, members).numpy()
+        return returns.astype(np.float64)
 
     def _segment_returns(self, steps: _EventSteps, members: np.ndarray) -> torch.Tensor:
         """R_hat of trajectories `members` from one forward pass over all their event steps."""
@@ -221,10 +315,23 @@ class WeightLearner:
         returns = torch.zeros(len(members), dtype=torch.float32)
         if rows.size == 0:
             return returns
+        obs, actions, objectives = steps.tensors()
         rows_t = torch.as_tensor(rows)
-        w = self.network.select(steps.obs[rows_t], steps.actions[rows_t])
-        step_rewards = (w * steps.objectives[rows_t]).sum(dim=1)
+        w = self.network.select(obs[rows_t], actions[rows_t])
+        step_rewards = (w * objectives[rows_t]).sum(dim=1)
         return returns.index_add(0, torch.as_tensor(segment), step_rewards)
+
+    def _numpy_returns(
+        self, steps: _EventSteps, members: np.ndarray
+    ) -> tuple[np.ndarray, _Forward | None, np.ndarray, np.ndarray]:
+        """R_hat (float32) of trajectories `members`, with the forward pass, rows and segments behind it."""
+        rows, segment = steps.rows(members)
+        if rows.size == 0:
+            return np.zeros(len(members), dtype=np.float32), None, rows, segment
+        forward = _Forward(self.network, steps.obs[rows], steps.actions[rows])
+        step_rewards = (forward.weights * steps.objectives[rows]).sum(axis=1, dtype=np.float32)
+        returns = np.bincount(segment, step_rewards, minlength=len(members)).astype(np.float32)
+        return returns, forward, rows, segment
 
     # -- fitting ---------------------------------------------------------------------------------
 
@@ -272,23 +379,16 @@ class WeightLearner:
     ) -> dict[str, Any]:
         members, inverse = np.unique(np.concatenate([a, b]), return_inverse=True)
         pos_a, pos_b = inverse[: len(a)], inverse[len(a) :]
-        returns = self._segment_returns(steps, members)
-        diff = returns[torch.as_tensor(pos_a)] - returns[torch.as_tensor(pos_b)]
         smoothing = self.config.label_smoothing
         # Smoothed targets only train; the held-out accuracy below is scored on the labels themselves.
         train_labels = labels * (1.0 - 2.0 * smoothing) + smoothing if smoothing else labels
-        target = torch.as_tensor(train_labels, dtype=torch.float32)
+        target = np.asarray(train_labels, dtype=np.float32)
+        fit_step = self._numpy_fit_step if self.config.backend == "numpy" else self._torch_fit_step
+        # R_hat of every member before the step: held-out pairs are scored on them.
+        returns, loss = fit_step(steps, members, pos_a, pos_b, target, n_hold)
+        diff = returns[pos_a] - returns[pos_b]
 
-        # BCE on logits is BCE(sigmoid(R_a - R_b), label) without the overflow of exp(R_hat).
-        loss = F.binary_cross_entropy_with_logits(diff[n_hold:], target[n_hold:])
-        # Without a single event step among the pairs (possible only for ties kept at 0.5), R_hat is
-        # a constant 0 and there is nothing to differentiate; the record still reports the loss.
-        if loss.requires_grad:
-            self.optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            self.optimizer.step()
-
-        held_diff = diff[:n_hold].detach().numpy()
+        held_diff = diff[:n_hold]
         held_labels = labels[:n_hold]
         strict = held_labels != 0.5
         if strict.any():
@@ -299,16 +399,61 @@ class WeightLearner:
         else:
             accuracy = float("nan")
         held = np.unique(np.concatenate([pos_a[:n_hold], pos_b[:n_hold]]))
-        correlation = pearson(
-            returns.detach().numpy()[held].astype(np.float64), steps.evaluations[members[held], self.primary]
-        )
+        true_returns = steps.evaluations[members[held], self.primary]
+        correlation = pearson(returns[held].astype(np.float64), true_returns)
         return {
-            "loss": float(loss.item()),
+            "loss": loss,
             "holdout_accuracy": accuracy,
             "holdout_return_correlation": correlation,
             "holdout_pairs": int(n_hold),
             "train_pairs": int(len(labels) - n_hold),
         }
+
+    def _torch_fit_step(
+        self,
+        steps: _EventSteps,
+        members: np.ndarray,
+        pos_a: np.ndarray,
+        pos_b: np.ndarray,
+        target: np.ndarray,
+        n_hold: int,
+    ) -> tuple[np.ndarray, float]:
+        """One Bradley-Terry step by autograd; R_hat of `members` before it and the training loss."""
+        returns = self._segment_returns(steps, members)
+        diff = returns[torch.as_tensor(pos_a)] - returns[torch.as_tensor(pos_b)]
+        # BCE on logits is BCE(sigmoid(R_a - R_b), label) without the overflow of exp(R_hat).
+        loss = F.binary_cross_entropy_with_logits(diff[n_hold:], torch.from_numpy(target[n_hold:]))
+        # Without a single event step among the pairs (possible only for ties kept at 0.5), R_hat is
+        # a constant 0 and there is nothing to differentiate; the record still reports the loss.
+        if loss.requires_grad:
+            self.optimizer.zero_grad(set_to_none=True)
+            loss.backward()
+            self.optimizer.step()
+        return returns.detach().numpy(), float(loss.item())
+
+    def _numpy_fit_step(
+        self,
+        steps: _EventSteps,
+        members: np.ndarray,
+        pos_a: np.ndarray,
+        pos_b: np.ndarray,
+        target: np.ndarray,
+        n_hold: int,
+    ) -> tuple[np.ndarray, float]:
+        """The same step as `_torch_fit_step` with a hand-written backward pass and Adam in NumPy."""
+        returns, forward, rows, segment = self._numpy_returns(steps, members)
+        train_a, train_b, y = pos_a[n_hold:], pos_b[n_hold:], target[n_hold:]
+        diff = returns[train_a] - returns[train_b]
+        loss = float(np.mean(np.logaddexp(np.float32(0.0), diff) - y * diff))
+        if forward is None:  # no event step: R_hat is a constant 0, as in the torch step
+            return returns, loss
+        with np.errstate(over="ignore"):
+            d_diff = (1.0 / (1.0 + np.exp(-diff)) - y) / np.float32(len(diff))
+        m = len(members)
+        d_returns = np.bincount(train_a, d_diff, minlength=m) - np.bincount(train_b, d_diff, minlength=m)
+        d_weights = d_returns.astype(np.float32)[segment][:, None] * steps.objectives[rows]
+        _numpy_adam(self.optimizer, forward.gradients(d_weights))
+        return returns, loss
 
     # -- persistence -----------------------------------------------------------------------------
 

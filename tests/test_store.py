@@ -142,12 +142,20 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("learner", "weight_decay"): TrainConfig(learner=LearnerConfig(weight_decay=1e-4)),
         ("learner", "label_smoothing"): TrainConfig(learner=LearnerConfig(label_smoothing=0.1)),
         ("learner", "helper_weight_max"): TrainConfig(learner=LearnerConfig(helper_weight_max=2.0)),
+        ("learner", "backend"): TrainConfig(learner=LearnerConfig(backend="numpy")),
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():
         assert run_id_for(config) != run_id_for(TrainConfig())
     section = dataclasses.replace(TrainConfig().dqn, n_step=1)
     assert run_id_for(TrainConfig(dqn=section)) == run_id_for(TrainConfig())
+
+
+def test_the_w_backend_renames_pmorl_runs_only_since_baselines_never_fit_w():
+    for method in ("dqn", "expert"):
+        numpy_fit = TrainConfig(method=method, learner=LearnerConfig(backend="numpy"))
+        assert run_id_for(numpy_fit) == run_id_for(TrainConfig(method=method))
+    assert run_id_for(TrainConfig(learner=LearnerConfig(backend="numpy"))) != run_id_for(TrainConfig())
 
 
 @pytest.mark.parametrize("bad", ["", ".hidden", "../escape", "a/b", "has space", "x" * 300])

@@ -129,6 +129,31 @@ def test_the_numpy_backend_resumes_bit_exactly_from_a_checkpoint():
         assert torch.equal(x, y)
 
 
+def numpy_w_tiny(**overrides) -> TrainConfig:
+    config = numpy_tiny("pmorl", **overrides)
+    return dataclasses.replace(config, learner=dataclasses.replace(config.learner, backend="numpy"))
+
+
+def test_the_numpy_w_fit_resumes_bit_exactly_and_trains_seeds_together_as_alone():
+    config = dataclasses.replace(numpy_w_tiny(), checkpoint_every=1_000)
+    states = {}
+    full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
+    assert len(full.weight_updates) > 0
+    resumed = train(config, resume=states[2_000])
+    together = train_together([config, numpy_w_tiny(seed=8)])[0]
+    for other in (resumed, together):
+        for name, frame in full.frames().items():
+            pd.testing.assert_frame_equal(frame, other.frames()[name], check_exact=True)
+        for x, y in zip(full.learner.network.parameters(), other.learner.network.parameters(), strict=True):
+            assert torch.equal(x, y)
+    # Against the torch fit: the first step is the same step up to float32 rounding, and the
+    # rounding is enough to make the runs differ.
+    reference = train(numpy_tiny("pmorl"))
+    ours, theirs = full.frames()["weight_updates"], reference.frames()["weight_updates"]
+    assert ours["loss"].iloc[0] == pytest.approx(theirs["loss"].iloc[0], rel=1e-5)
+    assert not ours["loss"].equals(theirs["loss"])
+
+
 def backends_curves(seeds: range, steps: int, method: str) -> dict[str, np.ndarray]:
     """Greedy-evaluation deliveries (seeds x eval points) of both backends on the same seeds."""
     curves = {}

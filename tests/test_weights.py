@@ -14,6 +14,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from prefmorl_cli import tpd
+from prefmorl_cli import weights as weights_module
 from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
 from prefmorl_cli.options import build_config, flags
 from prefmorl_cli.trajectories import Trajectory
@@ -145,28 +146,44 @@ def test_reward_equals_weighted_sum_of_objectives_and_is_exactly_zero_on_rows_wi
     assert np.all(reward[quiet] == 0.0)
 
 
-def test_reward_makes_no_network_call_when_no_row_has_an_event(monkeypatch: pytest.MonkeyPatch) -> None:
-    learner = make_learner()
+def count_network_rows(learner: WeightLearner, monkeypatch: pytest.MonkeyPatch) -> list[int]:
+    """Rows each call of W's forward pass sees, whichever backend the learner computes with."""
+    seen: list[int] = []
+    if learner.config.backend == "torch":
+        select = learner.network.select
 
-    def fail(*_: object) -> None:
-        raise AssertionError("the network must not run on a batch without events")
+        def counting(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
+            seen.append(len(obs))
+            return select(obs, actions)
 
-    monkeypatch.setattr(learner.network, "select", fail)
+        monkeypatch.setattr(learner.network, "select", counting)
+    else:
+        forward = weights_module.numpy_weights
+
+        def counting_numpy(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
+            seen.append(len(obs))
+            return forward(network, obs, actions)
+
+        monkeypatch.setattr(weights_module, "numpy_weights", counting_numpy)
+    return seen
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_reward_makes_no_network_call_when_no_row_has_an_event(
+    monkeypatch: pytest.MonkeyPatch, backend
+) -> None:
+    learner = make_learner(backend=backend)
+    seen = count_network_rows(learner, monkeypatch)
     reward = learner.reward(np.ones((32, OBS_DIM), np.float32), np.zeros(32, np.int64), np.zeros((32, 3)))
     assert reward.dtype == np.float32
     assert np.array_equal(reward, np.zeros(32, dtype=np.float32))
+    assert seen == []
 
 
-def test_reward_runs_the_network_only_on_rows_with_events(monkeypatch: pytest.MonkeyPatch) -> None:
-    learner = make_learner()
-    seen: list[int] = []
-    select = learner.network.select
-
-    def counting(obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
-        seen.append(len(obs))
-        return select(obs, actions)
-
-    monkeypatch.setattr(learner.network, "select", counting)
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_reward_runs_the_network_only_on_rows_with_events(monkeypatch: pytest.MonkeyPatch, backend) -> None:
+    learner = make_learner(backend=backend)
+    seen = count_network_rows(learner, monkeypatch)
     objectives = np.zeros((100, N_OBJECTIVES), np.float32)
     objectives[[3, 50, 97], 1] = 1.0
     learner.reward(np.zeros((100, OBS_DIM), np.float32), np.zeros(100, np.int64), objectives)
@@ -486,8 +503,8 @@ def test_state_inputs_give_every_action_of_a_state_the_same_weights_but_vary_wit
     for action in range(N_ACTIONS):
         np.testing.assert_array_equal(full[:, :, action], full[:, :, 0])
         np.testing.assert_array_equal(learner.weights(obs, np.full(40, action)), first)
-    # The sigmoid of an expanded view may take another kernel: equal up to float32 rounding.
-    np.testing.assert_allclose(first, full[:, :, 0], rtol=1e-6)
+    # NumPy's forward pass against torch's: equal up to float32 rounding.
+    np.testing.assert_allclose(first, full[:, :, 0], rtol=1e-5, atol=1e-6)
     assert np.ptp(full[:, :, 0], axis=0).min() > 1e-3
     assert learner.network.head.out_features == N_OBJECTIVES
 
@@ -753,3 +770,88 @@ def test_helper_weight_max_scales_the_helpers_only_in_torch_and_numpy_alike(inpu
     np.testing.assert_allclose(scaled, base * np.array([1.0, 3.0, 3.0]), rtol=1e-6)
     np.testing.assert_allclose(numpy_weights(wide, obs, actions), scaled, rtol=1e-5)
     assert full[:, 0].max() <= 1.0 and full[:, 1:].max() > 1.0
+
+
+# -- the NumPy fit against the torch reference ---------------------------------------------------------
+
+
+def fitted_pair(inputs: str, **overrides: object) -> tuple[WeightLearner, WeightLearner, list, list]:
+    """The same learner fitted for two rounds on the same pairs, once per backend."""
+    trajs = random_trajectories(np.random.default_rng(5), 40)
+    fitted = []
+    for backend in ("numpy", "torch"):
+        learner = make_learner(
+            seed=2, weight_inputs=inputs, backend=backend, updates_per_round=15, **overrides
+        )
+        rng = np.random.default_rng(0)
+        records = learner.fit(trajs, rng) + learner.fit(trajs, rng)
+        fitted.append((learner, records))
+    (numpy_learner, numpy_records), (torch_learner, torch_records) = fitted
+    return numpy_learner, torch_learner, numpy_records, torch_records
+
+
+@pytest.mark.parametrize("inputs", WEIGHT_INPUTS)
+@pytest.mark.parametrize(
+    "overrides",
+    [{}, {"weight_decay": 0.05, "label_smoothing": 0.1, "helper_weight_max": 2.0, "incomparable_label": 0.5}],
+    ids=["paper", "switches"],
+)
+def test_the_numpy_fit_takes_the_steps_of_the_torch_fit(inputs, overrides) -> None:
+    numpy_learner, torch_learner, numpy_records, torch_records = fitted_pair(inputs, **overrides)
+    assert len(numpy_records) == len(torch_records) == 30
+    for ours, reference in zip(numpy_records, torch_records, strict=True):
+        assert (
+            ours["train_pairs"] == reference["train_pairs"]
+            and ours["holdout_pairs"] == reference["holdout_pairs"]
+        )
+        assert ours["loss"] == pytest.approx(reference["loss"], rel=1e-4, abs=1e-6)
+    moved = False
+    for ours, reference, start in zip(
+        parameters(numpy_learner),
+        parameters(torch_learner),
+        parameters(make_learner(seed=2, weight_inputs=inputs)),
+        strict=True,
+    ):
+        # 30 Adam steps apart only by float32 summation order (BLAS against torch's kernels).
+        np.testing.assert_allclose(ours.numpy(), reference.numpy(), rtol=1e-3, atol=2e-5)
+        moved |= not torch.equal(ours, start)
+    assert moved
+
+
+def test_a_numpy_fit_leaves_the_optimiser_state_a_torch_fit_continues_from() -> None:
+    numpy_learner, torch_learner, _, _ = fitted_pair("state-action")
+    ours, reference = numpy_learner.optimizer.state_dict(), torch_learner.optimizer.state_dict()
+    assert ours["param_groups"] == reference["param_groups"]
+    assert set(ours["state"]) == set(reference["state"])
+    for index, state in reference["state"].items():
+        assert set(ours["state"][index]) == set(state)
+        assert float(ours["state"][index]["step"]) == float(state["step"]) == 30.0
+        for name in ("exp_avg", "exp_avg_sq"):
+            np.testing.assert_allclose(ours["state"][index][name], state[name], rtol=1e-3, atol=1e-7)
+    # A checkpoint of a NumPy fit loads into a torch learner, which steps on from it.
+    buffer = io.BytesIO()
+    torch.save(numpy_learner.state_dict(), buffer)
+    buffer.seek(0)
+    resumed = make_learner(seed=9, backend="torch", updates_per_round=5)
+    resumed.load_state_dict(torch.load(buffer, weights_only=True))
+    before = parameters(resumed)
+    resumed.fit(random_trajectories(np.random.default_rng(5), 40), np.random.default_rng(1))
+    assert float(resumed.optimizer.state_dict()["state"][0]["step"]) == 35.0
+    assert any(not torch.equal(a, b) for a, b in zip(before, parameters(resumed), strict=True))
+
+
+def test_the_numpy_fit_learns_the_synthetic_problem_as_the_torch_fit_does(synthetic: dict) -> None:
+    assert synthetic["learner"].config.backend == "torch"
+    rng = np.random.default_rng(2024)
+    train, _ = synthetic_trajectories(rng, 300)
+    torch.manual_seed(0)
+    fast = WeightLearner(
+        OBS_DIM, N_ACTIONS, N_OBJECTIVES, LearnerConfig(updates_per_round=600, backend="numpy")
+    )
+    fast.fit(train, np.random.default_rng(0))
+    a, b, labels = strict_pairs(synthetic["test"])
+    accuracies = [
+        pair_accuracy(learner.predicted_returns(synthetic["test"]), a, b, labels)
+        for learner in (fast, synthetic["learner"])
+    ]
+    assert accuracies[0] == pytest.approx(accuracies[1], abs=0.02)
