@@ -92,6 +92,28 @@ def rank(evaluations: np.ndarray, ages: np.ndarray | None = None, primary: int =
     return np.lexsort((-ages, fronts, -main))
 
 
+def best(evaluations: np.ndarray, k: int, ages: np.ndarray | None = None, primary: int = 0) -> np.ndarray:
+    """(N,) bool: the trajectories among the first `k` of `rank`, without ranking all of them.
+
+    The order is lexicographic with the primary return first and Pareto fronts computed within a
+    tie group, so every trajectory above the k-th one's primary return is in, every one below is
+    out, and only that return's own tie group needs its fronts peeled (a small part of a full buffer,
+    whose peel costs O(N^2) per front).
+    """
+    evaluations = np.asarray(evaluations)
+    count = evaluations.shape[0]
+    if k >= count or k <= 0:
+        return np.full(count, k > 0)
+    main = evaluations[:, primary]
+    threshold = -np.partition(-main, k - 1)[k - 1]  # the k-th largest primary return
+    chosen = main > threshold
+    ties = np.flatnonzero(main == threshold)
+    wanted = k - int(chosen.sum())
+    ages = np.arange(count) if ages is None else np.asarray(ages)
+    chosen[ties[rank(evaluations[ties], ages[ties], primary)[:wanted]]] = True
+    return chosen
+
+
 def _pareto_matrix(points: np.ndarray) -> np.ndarray:
     """dominance[i, j] is True when row i Pareto-dominates row j (maximisation)."""
     count = points.shape[0]

@@ -266,8 +266,7 @@ class TrajectoryBuffer:
         """Index of the trajectory to evict from an overflowing buffer."""
         if self.retention == "fifo":
             return 0
-        protected = np.zeros(len(self._trajectories), dtype=bool)
-        protected[self.ranking()[: self.top_k]] = True
+        protected = tpd.best(self.evaluations(), self.top_k, self.ages(), self.primary)
         # The lists are in insertion order, so the first unprotected entry is the oldest one.
         return int(np.flatnonzero(~protected)[0])
 

@@ -167,6 +167,26 @@ def test_rank_matches_a_sort_by_primary_front_and_age(case: tuple[np.ndarray, in
     assert tpd.rank(evaluations, np.array(ages, dtype=np.int64), primary).tolist() == expected
 
 
+@settings(max_examples=300, deadline=None)
+@given(_evaluation_sets(max_rows=20), st.integers(0, 22), st.randoms(use_true_random=False))
+def test_best_picks_exactly_the_first_k_of_the_ranking(case: tuple[np.ndarray, int], k: int, random) -> None:
+    evaluations, primary = case
+    ages = list(range(len(evaluations)))
+    random.shuffle(ages)
+    ages_array = np.array(ages, dtype=np.int64)
+    expected = np.zeros(len(evaluations), dtype=bool)
+    expected[tpd.rank(evaluations, ages_array, primary)[:k]] = True
+    np.testing.assert_array_equal(tpd.best(evaluations, k, ages_array, primary), expected)
+
+
+def test_best_breaks_the_tie_at_the_cut_by_front_then_recency() -> None:
+    # Three share the cut's primary return 1: (1, 5) and (1, 4) are front 0 and 1, (1, 5) newer.
+    evaluations = np.array([[2.0, 0.0], [1.0, 4.0], [1.0, 5.0], [1.0, 5.0], [0.0, 9.0]])
+    ages = np.array([0, 1, 2, 3, 4])
+    assert tpd.best(evaluations, 2, ages).tolist() == [True, False, False, True, False]
+    assert tpd.best(evaluations, 4, ages).tolist() == [True, True, True, True, False]
+
+
 def test_rank_with_one_objective_is_primary_then_recency() -> None:
     evaluations = np.array([[1.0], [3.0], [1.0], [2.0]])
     np.testing.assert_array_equal(tpd.rank(evaluations), [1, 3, 2, 0])
