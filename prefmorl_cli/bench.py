@@ -327,10 +327,17 @@ def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[Tr
     import tempfile
 
     base = TrainConfig(total_steps=steps, seed=seed)
+    seeds = [replace(base, seed=seed + i) for i in range(members)]
+    numpy_fit = replace(base.learner, backend="numpy")
     cases = [
         ("pmorl, 1 seed", [base]),
         ("dqn, 1 seed", [replace(base, method="dqn")]),
-        (f"pmorl, {members} seeds together", [replace(base, seed=seed + i) for i in range(members)]),
+        (f"pmorl, {members} seeds together", seeds),
+        (f"dqn, {members} seeds together", [replace(c, method="dqn") for c in seeds]),
+        (
+            f"pmorl, {members} seeds together, --w-backend numpy",
+            [replace(c, learner=numpy_fit) for c in seeds],
+        ),
     ]
     results = []
     for name, configs in cases:
