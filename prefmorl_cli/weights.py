@@ -120,17 +120,20 @@ def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) 
 def _numpy_layers(network: WeightNetwork) -> list[tuple[np.ndarray, np.ndarray]]:
     """(weight (out, in), bias) of every affine layer, body then head, as views of the parameters.
 
-    The reward calls this on every replay batch, where fetching six views costs more than the
-    forward pass; the views are kept on the network and rebuilt only if a parameter's storage
-    moved (every update and `load_state_dict` write in place, so in practice never).
+    The reward calls this on every replay batch, where fetching six views (and walking the module
+    tree for them) costs more than the forward pass; so the views are kept on the network. Updates
+    and `load_state_dict` write into the parameters in place, so the views stay current; a tensor
+    whose storage was replaced (`.data = ...`) makes them be fetched again.
     """
-    pointers = tuple(p.data_ptr() for p in network.parameters())
     cached = network.__dict__.get("_numpy_layers")
-    if cached is not None and cached[0] == pointers:
-        return cached[1]
+    if cached is not None:
+        tensors, pointers, layers = cached
+        if all(t.data_ptr() == ptr for t, ptr in zip(tensors, pointers, strict=True)):
+            return layers
     modules = [m for m in network.body if isinstance(m, nn.Linear)] + [network.head]
+    tensors = [t for m in modules for t in (m.weight, m.bias)]
     layers = [(m.weight.detach().numpy(), m.bias.detach().numpy()) for m in modules]
-    network.__dict__["_numpy_layers"] = (pointers, layers)
+    network.__dict__["_numpy_layers"] = (tensors, [t.data_ptr() for t in tensors], layers)
     return layers
 
 

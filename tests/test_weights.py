@@ -855,3 +855,27 @@ def test_the_numpy_fit_learns_the_synthetic_problem_as_the_torch_fit_does(synthe
         for learner in (fast, synthetic["learner"])
     ]
     assert accuracies[0] == pytest.approx(accuracies[1], abs=0.02)
+
+
+def test_numpy_weights_follow_in_place_updates_loads_and_replaced_parameters() -> None:
+    torch.manual_seed(0)
+    network = WeightNetwork(OBS_DIM, N_ACTIONS, 3, (8,))
+    obs = np.random.default_rng(0).random((20, OBS_DIM), dtype=np.float32)
+    actions = np.random.default_rng(1).integers(0, N_ACTIONS, 20)
+
+    def expected() -> np.ndarray:
+        with torch.no_grad():
+            return network.select(torch.from_numpy(obs), torch.from_numpy(actions)).numpy()
+
+    numpy_weights(network, obs, actions)  # the views are now kept on the network
+    with torch.no_grad():
+        network.head.weight.add_(1.0)  # in place, as every optimiser step
+    np.testing.assert_allclose(numpy_weights(network, obs, actions), expected(), rtol=1e-5, atol=1e-6)
+    other = WeightNetwork(OBS_DIM, N_ACTIONS, 3, (8,))
+    with torch.no_grad():
+        for p in other.parameters():
+            p.normal_()
+    network.load_state_dict(other.state_dict())
+    np.testing.assert_allclose(numpy_weights(network, obs, actions), expected(), rtol=1e-5, atol=1e-6)
+    network.head.bias.data = torch.full_like(network.head.bias, 3.0)  # new storage
+    np.testing.assert_allclose(numpy_weights(network, obs, actions), expected(), rtol=1e-5, atol=1e-6)
