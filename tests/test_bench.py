@@ -1,4 +1,4 @@
-"""`bench_train` (where the time goes) and `bench_sb3` (SB3 against prefmorl; needs prefmorl[sb3])."""
+"""`bench_sb3`: SB3's DQN and prefmorl's on one budget, scored on the same seeds (needs prefmorl[sb3])."""
 
 from __future__ import annotations
 
@@ -12,14 +12,9 @@ from prefmorl_cli.bench import LibraryBenchResult, bench_sb3, sb3_dqn_kwargs
 from prefmorl_cli.config import DQNConfig
 from prefmorl_cli.envs import SCALAR_ENV_ID
 
-try:
-    import stable_baselines3 as sb3
-except ImportError:
-    sb3 = None
-needs_sb3 = pytest.mark.skipif(sb3 is None, reason="stable-baselines3 is the optional extra prefmorl[sb3]")
+sb3 = pytest.importorskip("stable_baselines3", reason="stable-baselines3 is the optional extra prefmorl[sb3]")
 
 
-@needs_sb3
 def test_sb3_is_configured_with_prefmorls_dqn_hyper_parameters() -> None:
     config = DQNConfig()
     model = sb3.DQN("MlpPolicy", gym.make(SCALAR_ENV_ID), seed=0, device="cpu", **sb3_dqn_kwargs(config))
@@ -39,7 +34,6 @@ def test_sb3_is_configured_with_prefmorls_dqn_hyper_parameters() -> None:
     )
 
 
-@needs_sb3
 def test_bench_sb3_reports_both_trainers_on_the_same_budget_and_evaluation_episodes() -> None:
     threads = torch.get_num_threads()
     results = bench_sb3(steps=800, seed=0, eval_episodes=5, eval_seed=7, threads=1)
@@ -53,23 +47,3 @@ def test_bench_sb3_reports_both_trainers_on_the_same_budget_and_evaluation_episo
         assert 0.0 <= result.deliveries == result.evaluation.deliveries
         row = result.to_dict()
         assert row["name"] == result.name and row["deliveries"] == result.deliveries
-
-
-def test_bench_train_times_every_job_of_make_reproduce_and_accounts_for_all_of_its_time() -> None:
-    from prefmorl_cli.bench import PHASES, bench_train
-
-    results = bench_train(steps=1_500, members=2)
-    assert [r.name for r in results] == [
-        "pmorl, 1 seed",
-        "dqn, 1 seed",
-        "pmorl, 2 seeds together",
-        "dqn, 2 seeds together",
-        "pmorl, 2 seeds together, --w-backend numpy",
-    ]
-    for result in results:
-        assert set(result.shares) == set(PHASES)
-        assert sum(result.shares.values()) == pytest.approx(1.0)
-        # 1,500 steps end before `learning_starts`: no DQN update is timed, only acting and envs.
-        assert result.shares["env"] > 0 and result.shares["act"] > 0 and result.peak_rss_mb > 0
-        assert result.steps_per_second == pytest.approx(result.members * 1_500 / result.seconds)
-    assert results[0].shares["w_fit"] > 0 and results[1].shares["w_fit"] == 0

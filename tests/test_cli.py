@@ -288,12 +288,20 @@ def test_bench_train_shares_cover_the_wall_time():
     from prefmorl_cli.bench import PHASES, bench_train
 
     results = bench_train(steps=2_000, members=2)
-    assert [r.members for r in results] == [1, 1, 2]
+    assert [r.name for r in results] == [
+        "pmorl, 1 seed",
+        "dqn, 1 seed",
+        "pmorl, 2 seeds together",
+        "dqn, 2 seeds together",
+        "pmorl, 2 seeds together, --w-backend numpy",
+    ]
+    assert [r.members for r in results] == [1, 1, 2, 2, 2]
     for r in results:
         assert r.seconds > 0 and r.peak_rss_mb > 50
         assert set(r.shares) == set(PHASES) and all(v >= 0 for v in r.shares.values())
         assert sum(r.shares.values()) == pytest.approx(1.0)
-    assert results[0].shares["w_fit"] > 0 and results[1].shares["w_fit"] == 0  # dqn fits no W
+    assert all(results[i].shares["w_fit"] > 0 for i in (0, 2, 4))
+    assert results[1].shares["w_fit"] == results[3].shares["w_fit"] == 0  # dqn fits no W
 
 
 def test_a_preset_sets_the_flags_not_given_and_a_given_flag_overrides_it(tmp_path, monkeypatch):
