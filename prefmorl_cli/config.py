@@ -120,6 +120,9 @@ class LearnerConfig:
     """Pulls each pair label toward 1/2 by this much (y -> y (1 - 2 e) + e), so no weight saturates."""
     helper_weight_max: float = 1.0
     """Upper end of every helper objective's weight (the primary's stays in [0, 1]); the paper's is 1."""
+    return_scale: float = 1.0
+    """Multiplies R_hat(a) - R_hat(b) in the Bradley-Terry sigmoid; below 1 a confident order needs a
+    larger return gap, so weights that order pairs are pushed further toward their caps."""
     backend: Backend = "torch"
     """Bradley-Terry fit arithmetic: torch (what every stored result used) or numpy (faster, same steps
     up to float32 rounding)."""
@@ -176,6 +179,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "label_smoothing"): 0.0,
     ("learner", "helper_weight_max"): 1.0,
     ("learner", "backend"): "torch",
+    ("learner", "return_scale"): 1.0,
 }
 
 
@@ -245,6 +249,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"weight_decay must be >= 0, got {config.learner.weight_decay}")
     if not config.learner.helper_weight_max > 0:
         raise ValueError(f"helper_weight_max must be positive, got {config.learner.helper_weight_max}")
+    if not config.learner.return_scale > 0:
+        raise ValueError(f"return_scale must be positive, got {config.learner.return_scale}")
     if not 0.0 <= config.learner.label_smoothing < 0.5:
         raise ValueError(f"label_smoothing must be in [0, 0.5), got {config.learner.label_smoothing}")
     if config.num_envs <= 0:

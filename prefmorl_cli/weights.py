@@ -425,7 +425,10 @@ class WeightLearner:
         returns = self._segment_returns(steps, members)
         diff = returns[torch.as_tensor(pos_a)] - returns[torch.as_tensor(pos_b)]
         # BCE on logits is BCE(sigmoid(R_a - R_b), label) without the overflow of exp(R_hat).
-        loss = F.binary_cross_entropy_with_logits(diff[n_hold:], torch.from_numpy(target[n_hold:]))
+        logits = (
+            diff[n_hold:] if self.config.return_scale == 1.0 else diff[n_hold:] * self.config.return_scale
+        )
+        loss = F.binary_cross_entropy_with_logits(logits, torch.from_numpy(target[n_hold:]))
         # Without a single event step among the pairs (possible only for ties kept at 0.5), R_hat is
         # a constant 0 and there is nothing to differentiate; the record still reports the loss.
         if loss.requires_grad:
@@ -446,12 +449,13 @@ class WeightLearner:
         """The same step as `_torch_fit_step` with a hand-written backward pass and Adam in NumPy."""
         returns, forward, rows, segment = self._numpy_returns(steps, members)
         train_a, train_b, y = pos_a[n_hold:], pos_b[n_hold:], target[n_hold:]
-        diff = returns[train_a] - returns[train_b]
-        loss = float(np.mean(np.logaddexp(np.float32(0.0), diff) - y * diff))
+        scale = np.float32(self.config.return_scale)
+        logits = (returns[train_a] - returns[train_b]) * scale
+        loss = float(np.mean(np.logaddexp(np.float32(0.0), logits) - y * logits))
         if forward is None:  # no event step: R_hat is a constant 0, as in the torch step
             return returns, loss
         with np.errstate(over="ignore"):
-            d_diff = (1.0 / (1.0 + np.exp(-diff)) - y) / np.float32(len(diff))
+            d_diff = (1.0 / (1.0 + np.exp(-logits)) - y) * (scale / np.float32(len(logits)))
         m = len(members)
         d_returns = np.bincount(train_a, d_diff, minlength=m) - np.bincount(train_b, d_diff, minlength=m)
         d_weights = d_returns.astype(np.float32)[segment][:, None] * steps.objectives[rows]

@@ -793,7 +793,16 @@ def fitted_pair(inputs: str, **overrides: object) -> tuple[WeightLearner, Weight
 @pytest.mark.parametrize("inputs", WEIGHT_INPUTS)
 @pytest.mark.parametrize(
     "overrides",
-    [{}, {"weight_decay": 0.05, "label_smoothing": 0.1, "helper_weight_max": 2.0, "incomparable_label": 0.5}],
+    [
+        {},
+        {
+            "weight_decay": 0.05,
+            "label_smoothing": 0.1,
+            "helper_weight_max": 2.0,
+            "incomparable_label": 0.5,
+            "return_scale": 0.3,
+        },
+    ],
     ids=["paper", "switches"],
 )
 def test_the_numpy_fit_takes_the_steps_of_the_torch_fit(inputs, overrides) -> None:
@@ -879,3 +888,23 @@ def test_numpy_weights_follow_in_place_updates_loads_and_replaced_parameters() -
     np.testing.assert_allclose(numpy_weights(network, obs, actions), expected(), rtol=1e-5, atol=1e-6)
     network.head.bias.data = torch.full_like(network.head.bias, 3.0)  # new storage
     np.testing.assert_allclose(numpy_weights(network, obs, actions), expected(), rtol=1e-5, atol=1e-6)
+
+
+def test_a_smaller_return_scale_pushes_the_helper_weights_that_order_pairs_toward_their_cap(
+    synthetic,
+) -> None:
+    # The synthetic problem: low-battery charges count toward the hidden primary return, so their
+    # weight is what orders pairs of equal primary returns; a smaller scale needs larger gaps.
+    rng = np.random.default_rng(2024)
+    train, _ = synthetic_trajectories(rng, 300)
+    obs = np.random.default_rng(3).random((400, OBS_DIM), dtype=np.float32)
+    low = obs[:, 0] < LOW_BATTERY
+    actions = np.random.default_rng(4).integers(0, N_ACTIONS, 400)
+    charge_weight = {}
+    for scale in (1.0, 0.25):
+        torch.manual_seed(0)
+        config = LearnerConfig(updates_per_round=600, helper_weight_max=4.0, return_scale=scale)
+        learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
+        learner.fit(train, np.random.default_rng(0))
+        charge_weight[scale] = float(learner.weights(obs[low], actions[low])[:, 1].mean())
+    assert charge_weight[0.25] > 1.5 * charge_weight[1.0]
