@@ -15,7 +15,7 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from prefmorl_cli import __version__
-from prefmorl_cli.config import TrainConfig
+from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
 from prefmorl_cli.options import with_config_options
 
 app = typer.Typer(
@@ -432,6 +432,47 @@ def plot_command(
         for name in FIGURE_3 if figure == "all" else (figure,):
             path = make_figure(name, runs_dir, out, run or None, _named_runs(runs, sweeps), skip_bad, _warn)
             console.print(f"wrote {path}")
+
+
+@app.command("horizon")
+def horizon_command(
+    gamma: list[float] = typer.Option(
+        [0.9], "--gamma", help="Discount of the solved objective (repeatable)."
+    ),
+    charge_weight: list[float] = typer.Option(
+        [0.0],
+        "--charge-weight",
+        help="Reward of an arrival at the station (repeatable; pairs with --charge-below).",
+    ),
+    charge_below: list[int] = typer.Option(
+        [0], "--charge-below", help="An arrival counts only with at most this much battery (before the step)."
+    ),
+    episodes: int = typer.Option(1_000, min=1, help="Evaluation episodes each policy plays."),
+    seed: int = typer.Option(EVALUATION_SEED, help="First env seed of the evaluation episodes."),
+) -> None:
+    """Exact optimal play of the game without the accelerator: each gamma and charge weighting against
+    the undiscounted optimum, to bound what a learner with that discount and reward can reach."""
+    from prefmorl_cli.horizon import play, solve
+
+    with clear_errors():
+        if len(charge_weight) != len(charge_below):
+            raise ValueError("give --charge-weight and --charge-below the same number of times")
+        env = EnvConfig()
+        best = play(solve(env, None), env, episodes, seed)
+        table = Table(title=f"Efficient Delivery without the accelerator, {episodes} evaluation episodes")
+        for column in ("objective", "deliveries", "% of optimum", "crash rate", "charges"):
+            table.add_column(column, justify="left" if column == "objective" else "right")
+        rows = [("optimum (undiscounted)", best)]
+        for g in gamma:
+            for weight, below in zip(charge_weight, charge_below, strict=True):
+                name = f"gamma {g}, " + (
+                    f"charge {weight:g} at battery <= {below}" if weight else "deliveries"
+                )
+                rows.append((name, play(solve(env, g, weight, below), env, episodes, seed)))
+        for name, r in rows:
+            share = f"{100 * r.deliveries / best.deliveries:.0f}%"
+            table.add_row(name, f"{r.deliveries:.2f}", share, f"{r.crash_rate:.2f}", f"{r.charges:.2f}")
+    console.print(table)
 
 
 @bench_app.command("env")
