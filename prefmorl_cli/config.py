@@ -222,8 +222,11 @@ def identity(config: TrainConfig) -> dict[str, Any]:
         if data[section][name] == before:
             data[section].pop(name)
     if config.method != "pmorl":
-        # Only pmorl fits W: how it would be fitted cannot change a baseline's results.
-        data["learner"].pop("backend", None)
+        # Only pmorl has a W: how it would be fitted cannot change a baseline's results, so a preset
+        # that sets a W switch gives its baselines the ids they have without it.
+        for section, name in LATER_FIELDS:
+            if section == "learner":
+                data["learner"].pop(name, None)
     return data
 
 

@@ -143,6 +143,7 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("learner", "label_smoothing"): TrainConfig(learner=LearnerConfig(label_smoothing=0.1)),
         ("learner", "helper_weight_max"): TrainConfig(learner=LearnerConfig(helper_weight_max=2.0)),
         ("learner", "backend"): TrainConfig(learner=LearnerConfig(backend="numpy")),
+        ("learner", "return_scale"): TrainConfig(learner=LearnerConfig(return_scale=0.5)),
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():
@@ -151,11 +152,20 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
     assert run_id_for(TrainConfig(dqn=section)) == run_id_for(TrainConfig())
 
 
-def test_the_w_backend_renames_pmorl_runs_only_since_baselines_never_fit_w():
+def test_the_w_switches_rename_pmorl_runs_only_since_baselines_never_fit_w():
+    switches = {"backend": "numpy", "helper_weight_max": 4.0, "return_scale": 0.5, "weight_decay": 1e-3}
     for method in ("dqn", "expert"):
-        numpy_fit = TrainConfig(method=method, learner=LearnerConfig(backend="numpy"))
-        assert run_id_for(numpy_fit) == run_id_for(TrainConfig(method=method))
-    assert run_id_for(TrainConfig(learner=LearnerConfig(backend="numpy"))) != run_id_for(TrainConfig())
+        for name, value in switches.items():
+            changed = TrainConfig(method=method, learner=LearnerConfig(**{name: value}))
+            assert run_id_for(changed) == run_id_for(TrainConfig(method=method)), name
+        # The paper's W settings still count: they were part of every baseline's id from the start.
+        assert run_id_for(TrainConfig(method=method, learner=LearnerConfig(top_k=50))) != run_id_for(
+            TrainConfig(method=method)
+        )
+    for name, value in switches.items():
+        assert run_id_for(TrainConfig(learner=LearnerConfig(**{name: value}))) != run_id_for(TrainConfig()), (
+            name
+        )
 
 
 @pytest.mark.parametrize("bad", ["", ".hidden", "../escape", "a/b", "has space", "x" * 300])
