@@ -187,8 +187,11 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
 #: start from one, and any setting given as well overrides it. "paper" is the defaults.
 PRESETS: dict[str, dict[str, Any]] = {
     "paper": {},
-    # The one lever of sweeps/study.toml whose gain over the paper's settings cleared its interval.
-    "tuned": {"dqn.hidden": (128, 128)},
+    # The levers of sweeps/study.toml whose gains cleared their intervals: a 128x128 Q-network over
+    # the paper's settings (round 1), then helper weights up to 4x the delivery's on top of it (round 5).
+    "tuned": {"dqn.hidden": (128, 128), "learner.helper_weight_max": 4.0},
+    # Round 1's lever alone: the base of rounds 4 and 5 (and what "tuned" was before round 5).
+    "wide": {"dqn.hidden": (128, 128)},
 }
 
 

@@ -65,8 +65,11 @@ def variant(config: TrainConfig) -> str:
     changes = _setting_changes(config)
     if not changes:
         return "paper"
+    # The preset is applied to a config of the run's own method, so that a baseline trained with a
+    # preset is named by it even where the preset's W settings do not apply (the first match wins).
+    start = dataclasses.replace(TrainConfig(), method=config.method)
     for name, settings in PRESETS.items():
-        if settings and changes == _setting_changes(with_settings(TrainConfig(), settings)):
+        if settings and changes == _setting_changes(with_settings(start, settings)):
             return name
     return ", ".join(f"{path}={_shown(value)}" for path, value in changes.items())
 

@@ -158,6 +158,19 @@ def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(
     assert variant(dataclasses.replace(changed, seed=4, dqn=DQNConfig(n_step=3, gamma=0.8))) == "fast"
 
 
+def test_a_baseline_trained_with_a_preset_is_named_by_it_though_the_presets_w_settings_do_not_apply():
+    from prefmorl_cli.config import PRESETS, preset_settings, with_settings
+    from prefmorl_cli.report import variant
+
+    assert "learner.helper_weight_max" in PRESETS["tuned"]
+    for method in ("pmorl", "dqn", "expert"):
+        assert variant(with_settings(TrainConfig(method=method), preset_settings("tuned"))) == "tuned"
+    wide = with_settings(TrainConfig(), preset_settings("wide"))
+    assert variant(wide) == "wide"  # pmorl with the wide network only is not "tuned"
+    # A dqn run with the wide network is the dqn of both presets; it is named by the first, "tuned".
+    assert variant(with_settings(TrainConfig(method="dqn"), preset_settings("wide"))) == "tuned"
+
+
 def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
     from prefmorl_cli.report import curves, select_runs
 
