@@ -19,6 +19,7 @@ from __future__ import annotations
 import math
 import typing
 from collections.abc import Sequence
+from dataclasses import dataclass
 from typing import Any, Literal
 
 import numpy as np
@@ -224,6 +225,18 @@ def _numpy_adam(optimizer: torch.optim.Adam, grads: Sequence[np.ndarray]) -> Non
         value -= np.float32(lr / (1.0 - beta1**step)) * exp_avg / denom
 
 
+@dataclass(frozen=True)
+class _Pairs:
+    """One Bradley-Terry step's pairs: the trajectories `members`, each pair's positions among them,
+    the training targets, and how many leading pairs are held out (scored, never trained on)."""
+
+    members: np.ndarray
+    pos_a: np.ndarray
+    pos_b: np.ndarray
+    target: np.ndarray
+    n_hold: int
+
+
 class _EventSteps:
     """The event steps of a list of trajectories, concatenated once so a fit never loops over them."""
 
@@ -385,10 +398,10 @@ class WeightLearner:
         smoothing = self.config.label_smoothing
         # Smoothed targets only train; the held-out accuracy below is scored on the labels themselves.
         train_labels = labels * (1.0 - 2.0 * smoothing) + smoothing if smoothing else labels
-        target = np.asarray(train_labels, dtype=np.float32)
+        pairs = _Pairs(members, pos_a, pos_b, np.asarray(train_labels, dtype=np.float32), n_hold)
         fit_step = self._numpy_fit_step if self.config.backend == "numpy" else self._torch_fit_step
         # R_hat of every member before the step: held-out pairs are scored on them.
-        returns, loss = fit_step(steps, members, pos_a, pos_b, target, n_hold)
+        returns, loss = fit_step(steps, pairs)
         diff = returns[pos_a] - returns[pos_b]
 
         held_diff = diff[:n_hold]
@@ -412,23 +425,14 @@ class WeightLearner:
             "train_pairs": int(len(labels) - n_hold),
         }
 
-    def _torch_fit_step(
-        self,
-        steps: _EventSteps,
-        members: np.ndarray,
-        pos_a: np.ndarray,
-        pos_b: np.ndarray,
-        target: np.ndarray,
-        n_hold: int,
-    ) -> tuple[np.ndarray, float]:
-        """One Bradley-Terry step by autograd; R_hat of `members` before it and the training loss."""
-        returns = self._segment_returns(steps, members)
-        diff = returns[torch.as_tensor(pos_a)] - returns[torch.as_tensor(pos_b)]
+    def _torch_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
+        """One Bradley-Terry step by autograd; R_hat of the members before it and the training loss."""
+        returns = self._segment_returns(steps, pairs.members)
+        diff = returns[torch.as_tensor(pairs.pos_a)] - returns[torch.as_tensor(pairs.pos_b)]
         # BCE on logits is BCE(sigmoid(R_a - R_b), label) without the overflow of exp(R_hat).
-        logits = (
-            diff[n_hold:] if self.config.return_scale == 1.0 else diff[n_hold:] * self.config.return_scale
-        )
-        loss = F.binary_cross_entropy_with_logits(logits, torch.from_numpy(target[n_hold:]))
+        trained, scale = diff[pairs.n_hold :], self.config.return_scale
+        logits = trained if scale == 1.0 else trained * scale
+        loss = F.binary_cross_entropy_with_logits(logits, torch.from_numpy(pairs.target[pairs.n_hold :]))
         # Without a single event step among the pairs (possible only for ties kept at 0.5), R_hat is
         # a constant 0 and there is nothing to differentiate; the record still reports the loss.
         if loss.requires_grad:
@@ -437,26 +441,18 @@ class WeightLearner:
             self.optimizer.step()
         return returns.detach().numpy(), float(loss.item())
 
-    def _numpy_fit_step(
-        self,
-        steps: _EventSteps,
-        members: np.ndarray,
-        pos_a: np.ndarray,
-        pos_b: np.ndarray,
-        target: np.ndarray,
-        n_hold: int,
-    ) -> tuple[np.ndarray, float]:
+    def _numpy_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
         """The same step as `_torch_fit_step` with a hand-written backward pass and Adam in NumPy."""
-        returns, forward, rows, segment = self._numpy_returns(steps, members)
-        train_a, train_b, y = pos_a[n_hold:], pos_b[n_hold:], target[n_hold:]
-        scale = np.float32(self.config.return_scale)
+        returns, forward, rows, segment = self._numpy_returns(steps, pairs.members)
+        train_a, train_b = pairs.pos_a[pairs.n_hold :], pairs.pos_b[pairs.n_hold :]
+        y, scale = pairs.target[pairs.n_hold :], np.float32(self.config.return_scale)
         logits = (returns[train_a] - returns[train_b]) * scale
         loss = float(np.mean(np.logaddexp(np.float32(0.0), logits) - y * logits))
         if forward is None:  # no event step: R_hat is a constant 0, as in the torch step
             return returns, loss
         with np.errstate(over="ignore"):
             d_diff = (1.0 / (1.0 + np.exp(-logits)) - y) * (scale / np.float32(len(logits)))
-        m = len(members)
+        m = len(pairs.members)
         d_returns = np.bincount(train_a, d_diff, minlength=m) - np.bincount(train_b, d_diff, minlength=m)
         d_weights = d_returns.astype(np.float32)[segment][:, None] * steps.objectives[rows]
         _numpy_adam(self.optimizer, forward.gradients(d_weights))
