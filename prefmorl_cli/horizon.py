@@ -73,8 +73,8 @@ class _Game:
         the cells that are neither the station nor the UAV's (a UAV on the station has 1 cell fewer)."""
         total = values.sum(axis=1)
         own = np.zeros_like(total)
-        on_target = np.flatnonzero(np.arange(self.cells) != self.station)
-        own[on_target] = values[on_target, np.arange(len(self.targets))]
+        # Delivery index d is cell self.targets[d]: a UAV on that cell excludes exactly it.
+        own[self.targets] = values[self.targets, np.arange(len(self.targets))]
         return (total - own) / (len(self.targets) - 1)
 
     def q_values(self, values: np.ndarray, rewards: list[np.ndarray], discount: float) -> np.ndarray:
