@@ -123,6 +123,11 @@ class LearnerConfig:
     return_scale: float = 1.0
     """Multiplies R_hat(a) - R_hat(b) in the Bradley-Terry sigmoid; below 1 a confident order needs a
     larger return gap, so weights that order pairs are pushed further toward their caps."""
+    segment_length: int = 0
+    """0: pairs of whole trajectories (the paper). L > 0: pairs of time-aligned windows of L steps
+    from a random step t, labelled by TPD of the returns from t to the episode's end; R_hat sums only
+    the window, so W must price each event by what it leads to later (a recharge by the deliveries
+    it makes possible)."""
     backend: Backend = "torch"
     """Bradley-Terry fit arithmetic: torch (what every stored result used) or numpy (faster, same steps
     up to float32 rounding)."""
@@ -180,6 +185,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "helper_weight_max"): 1.0,
     ("learner", "backend"): "torch",
     ("learner", "return_scale"): 1.0,
+    ("learner", "segment_length"): 0,
 }
 
 
@@ -257,6 +263,8 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"helper_weight_max must be positive, got {config.learner.helper_weight_max}")
     if not config.learner.return_scale > 0:
         raise ValueError(f"return_scale must be positive, got {config.learner.return_scale}")
+    if config.learner.segment_length < 0:
+        raise ValueError(f"segment_length must be >= 0, got {config.learner.segment_length}")
     if not 0.0 <= config.learner.label_smoothing < 0.5:
         raise ValueError(f"label_smoothing must be in [0, 0.5), got {config.learner.label_smoothing}")
     if config.num_envs <= 0:

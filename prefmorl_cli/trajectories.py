@@ -35,6 +35,9 @@ class Trajectory:
     """(k,) int64 actions taken at the event steps."""
     objectives: np.ndarray
     """(k, n) float32 objective vectors of the event steps."""
+    times: np.ndarray | None = None
+    """(k,) int64 step of each event step in its episode (0 = the first step), or None when unknown
+    (trajectories of checkpoints written before it was kept); only window pairs need it."""
 
     def __post_init__(self) -> None:
         # Private read-only copies: the buffer ranks by `evaluation`, so nobody may change it later.
@@ -59,6 +62,12 @@ class Trajectory:
                 f"expected objectives of shape {(events, self.evaluation.shape[0])}, "
                 f"got {self.objectives.shape}"
             )
+        if self.times is not None:
+            times = np.array(self.times, dtype=np.int64)
+            times.flags.writeable = False
+            object.__setattr__(self, "times", times)
+            if times.shape != (events,):
+                raise ValueError(f"expected times of shape {(events,)}, got {times.shape}")
 
     @classmethod
     def from_episode(cls, obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray) -> Trajectory:
@@ -75,7 +84,11 @@ class Trajectory:
         evaluation = objectives.astype(np.float64).sum(axis=0)
         events = np.any(objectives != 0, axis=1)
         return cls(
-            evaluation=evaluation, obs=obs[events], actions=actions[events], objectives=objectives[events]
+            evaluation=evaluation,
+            obs=obs[events],
+            actions=actions[events],
+            objectives=objectives[events],
+            times=np.flatnonzero(events),
         )
 
     @property
@@ -188,12 +201,15 @@ class TrajectoryBuffer:
             obs = np.concatenate([t.obs for t in items])
             actions = np.concatenate([t.actions for t in items])
             objectives = np.concatenate([t.objectives for t in items])
+            known = all(t.times is not None for t in items)
+            times = np.concatenate([t.times for t in items]) if known else None  # type: ignore[misc]
         else:
             evaluations = np.zeros((0, 0), dtype=np.float64)
             obs = np.zeros((0, 0), dtype=np.float32)
             actions = np.zeros(0, dtype=np.int64)
             objectives = np.zeros((0, 0), dtype=np.float32)
-        return {
+            times = np.zeros(0, dtype=np.int64)
+        state = {
             "capacity": self.capacity,
             "top_k": self.top_k,
             "primary": self.primary,
@@ -206,6 +222,9 @@ class TrajectoryBuffer:
             "actions": torch.from_numpy(actions),
             "objectives": torch.from_numpy(objectives),
         }
+        if times is not None:
+            state["times"] = torch.from_numpy(times)
+        return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         """Replace the contents with those of `state` (tensors or numpy arrays).
@@ -229,6 +248,7 @@ class TrajectoryBuffer:
         evaluations = _numpy(state["evaluations"])
         offsets = _numpy(state["offsets"]).astype(np.int64)
         obs, actions, objectives = (_numpy(state[key]) for key in ("obs", "actions", "objectives"))
+        times = _numpy(state["times"]).astype(np.int64) if "times" in state else None
         count = ages.shape[0]
         if evaluations.shape[0] != count or offsets.shape != (count + 1,) or count > self.capacity:
             raise ValueError("trajectory buffer state is inconsistent: ages, evaluations, offsets disagree")
@@ -240,6 +260,7 @@ class TrajectoryBuffer:
                 obs=obs[start:stop],
                 actions=actions[start:stop],
                 objectives=objectives[start:stop],
+                times=None if times is None else times[start:stop],
             )
             for i, (start, stop) in enumerate(zip(offsets[:-1], offsets[1:], strict=True))
         ]

@@ -10,6 +10,12 @@ trajectories with the Bradley-Terry model (paper section 5):
 * Equation 7. The loss is the binary cross-entropy between that probability and the TPD label of the
   pair (1 if tau_1 dominates, 0 if tau_2 does, optionally 0.5 for incomparable pairs).
 
+`segment_length` > 0 replaces whole trajectories by windows: two trajectories cut to the same L steps
+from the same random step t, R_hat summed over the window, and the TPD label taken on their returns
+from t to the end. A window's own events then no longer decide the label; what they lead to does, so
+W has to weight an event by what it is worth later, and a recharge that keeps the UAV flying is worth
+the deliveries it makes possible (a horizon the DQN's discount does not see at gamma 0.9).
+
 `LearnerConfig` holds the ablations of these choices: what W sees (`weight_inputs`), and how pairs
 are labelled (`comparison`: TPD or the primary return alone; `incomparable_label`).
 """
@@ -227,10 +233,15 @@ def _numpy_adam(optimizer: torch.optim.Adam, grads: Sequence[np.ndarray]) -> Non
 
 @dataclass(frozen=True)
 class _Pairs:
-    """One Bradley-Terry step's pairs: the trajectories `members`, each pair's positions among them,
-    the training targets, and how many leading pairs are held out (scored, never trained on)."""
+    """One Bradley-Terry step's pairs over `count` scored items (whole trajectories or windows of
+    them): the event rows of each item and the item (`segment`) each row belongs to, each item's
+    true return vector, each pair's items, the training targets, and how many leading pairs are
+    held out (scored, never trained on)."""
 
-    members: np.ndarray
+    rows: np.ndarray
+    segment: np.ndarray
+    count: int
+    evaluations: np.ndarray
     pos_a: np.ndarray
     pos_b: np.ndarray
     target: np.ndarray
@@ -251,6 +262,12 @@ class _EventSteps:
             [np.asarray(t.objectives, np.float32).reshape(-1, n_objectives) for t in trajectories]
         )
         self.evaluations = np.stack([np.asarray(t.evaluation, np.float64) for t in trajectories])
+        known = all(t.times is not None for t in trajectories)
+        self.times = (
+            np.concatenate([np.asarray(t.times, np.int64).reshape(-1) for t in trajectories])
+            if known
+            else None
+        )
 
     def tensors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """obs, actions and objectives as torch tensors sharing the arrays' memory."""
@@ -317,18 +334,19 @@ class WeightLearner:
         if len(trajectories) == 0:
             return np.zeros(0, dtype=np.float64)
         steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives)
-        members = np.arange(len(trajectories))
+        rows, segment = steps.rows(np.arange(len(trajectories)))
         if self.config.backend == "numpy":
-            returns = self._numpy_returns(steps, members)[0]
+            returns = self._numpy_returns(steps, rows, segment, len(trajectories))[0]
         else:
             with torch.no_grad():
-                returns = self._segment_returns(steps, members).numpy()
+                returns = self._segment_returns(steps, rows, segment, len(trajectories)).numpy()
         return returns.astype(np.float64)
 
-    def _segment_returns(self, steps: _EventSteps, members: np.ndarray) -> torch.Tensor:
-        """R_hat of trajectories `members` from one forward pass over all their event steps."""
-        rows, segment = steps.rows(members)
-        returns = torch.zeros(len(members), dtype=torch.float32)
+    def _segment_returns(
+        self, steps: _EventSteps, rows: np.ndarray, segment: np.ndarray, count: int
+    ) -> torch.Tensor:
+        """R_hat of `count` items, item `segment[j]` summing event row `rows[j]`, in one forward pass."""
+        returns = torch.zeros(count, dtype=torch.float32)
         if rows.size == 0:
             return returns
         obs, actions, objectives = steps.tensors()
@@ -338,16 +356,15 @@ class WeightLearner:
         return returns.index_add(0, torch.as_tensor(segment), step_rewards)
 
     def _numpy_returns(
-        self, steps: _EventSteps, members: np.ndarray
-    ) -> tuple[np.ndarray, _Forward | None, np.ndarray, np.ndarray]:
-        """R_hat (float32) of trajectories `members`, with the forward pass, rows and segments behind it."""
-        rows, segment = steps.rows(members)
+        self, steps: _EventSteps, rows: np.ndarray, segment: np.ndarray, count: int
+    ) -> tuple[np.ndarray, _Forward | None]:
+        """R_hat (float32) of `count` items as `_segment_returns`, with the forward pass behind it."""
         if rows.size == 0:
-            return np.zeros(len(members), dtype=np.float32), None, rows, segment
+            return np.zeros(count, dtype=np.float32), None
         forward = _Forward(self.network, steps.obs[rows], steps.actions[rows])
         step_rewards = (forward.weights * steps.objectives[rows]).sum(axis=1, dtype=np.float32)
-        returns = np.bincount(segment, step_rewards, minlength=len(members)).astype(np.float32)
-        return returns, forward, rows, segment
+        returns = np.bincount(segment, step_rewards, minlength=count).astype(np.float32)
+        return returns, forward
 
     # -- fitting ---------------------------------------------------------------------------------
 
@@ -371,14 +388,22 @@ class WeightLearner:
         # (retention has its own switch) keeps that the one difference between the two runs.
         steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives)
         n_pairs = min(cfg.pairs_per_update, n * (n - 1) // 2)
+        windows = cfg.segment_length > 0
+        if windows and steps.times is None:
+            raise ValueError("window pairs need the event times of every trajectory")
+        # Windows start anywhere an event could still happen, so late-episode decisions are scored too.
+        horizon = int(steps.times.max()) + 1 if windows and steps.times.size else 1  # type: ignore[union-attr]
         records: list[dict[str, Any]] = []
         for _ in range(cfg.updates_per_round):
             a, b = _draw_pairs(n, n_pairs, rng)
-            labels = tpd.label_pairs(steps.evaluations[a], steps.evaluations[b], self.primary, cfg.comparison)
+            starts = rng.integers(0, horizon, size=len(a)) if windows else None
+            ea, eb = self._compared(steps, a, b, starts)
+            labels = tpd.label_pairs(ea, eb, self.primary, cfg.comparison)
             incomparable = np.isnan(labels)
             if cfg.incomparable_label is None:
                 keep = ~incomparable
                 a, b, labels = a[keep], b[keep], labels[keep]
+                starts = None if starts is None else starts[keep]
             else:
                 labels = np.where(incomparable, cfg.incomparable_label, labels)
             m = len(labels)
@@ -387,21 +412,49 @@ class WeightLearner:
             # Pairs come out of `_draw_pairs` in random order, so the first ones are a random holdout;
             # at least one pair always trains.
             n_hold = min(int(math.floor(cfg.holdout_fraction * m)), m - 1)
-            records.append(self._step(steps, a, b, labels, n_hold))
+            records.append(self._step(steps, self._pairs(steps, a, b, starts, labels, n_hold), labels))
         return records
 
-    def _step(
-        self, steps: _EventSteps, a: np.ndarray, b: np.ndarray, labels: np.ndarray, n_hold: int
-    ) -> dict[str, Any]:
-        members, inverse = np.unique(np.concatenate([a, b]), return_inverse=True)
-        pos_a, pos_b = inverse[: len(a)], inverse[len(a) :]
+    def _compared(
+        self, steps: _EventSteps, a: np.ndarray, b: np.ndarray, starts: np.ndarray | None
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """The return vectors TPD labels each pair by: whole episodes, or from each window's start on."""
+        if starts is None:
+            return steps.evaluations[a], steps.evaluations[b]
+        evaluations = _windows(steps, np.concatenate([a, b]), np.concatenate([starts, starts]), 0)[2]
+        return evaluations[: len(a)], evaluations[len(a) :]
+
+    def _pairs(
+        self,
+        steps: _EventSteps,
+        a: np.ndarray,
+        b: np.ndarray,
+        starts: np.ndarray | None,
+        labels: np.ndarray,
+        n_hold: int,
+    ) -> _Pairs:
         smoothing = self.config.label_smoothing
-        # Smoothed targets only train; the held-out accuracy below is scored on the labels themselves.
+        # Smoothed targets only train; the held-out accuracy is scored on the labels themselves.
         train_labels = labels * (1.0 - 2.0 * smoothing) + smoothing if smoothing else labels
-        pairs = _Pairs(members, pos_a, pos_b, np.asarray(train_labels, dtype=np.float32), n_hold)
+        target = np.asarray(train_labels, dtype=np.float32)
+        if starts is None:
+            members, inverse = np.unique(np.concatenate([a, b]), return_inverse=True)
+            rows, segment = steps.rows(members)
+            count, evaluations = len(members), steps.evaluations[members]
+            pos_a, pos_b = inverse[: len(a)], inverse[len(a) :]
+        else:
+            m = len(a)
+            rows, segment, evaluations = _windows(
+                steps, np.concatenate([a, b]), np.concatenate([starts, starts]), self.config.segment_length
+            )
+            count, pos_a, pos_b = 2 * m, np.arange(m), np.arange(m, 2 * m)
+        return _Pairs(rows, segment, count, evaluations, pos_a, pos_b, target, n_hold)
+
+    def _step(self, steps: _EventSteps, pairs: _Pairs, labels: np.ndarray) -> dict[str, Any]:
         fit_step = self._numpy_fit_step if self.config.backend == "numpy" else self._torch_fit_step
-        # R_hat of every member before the step: held-out pairs are scored on them.
+        # R_hat of every item before the step: held-out pairs are scored on them.
         returns, loss = fit_step(steps, pairs)
+        pos_a, pos_b, n_hold = pairs.pos_a, pairs.pos_b, pairs.n_hold
         diff = returns[pos_a] - returns[pos_b]
 
         held_diff = diff[:n_hold]
@@ -415,7 +468,7 @@ class WeightLearner:
         else:
             accuracy = float("nan")
         held = np.unique(np.concatenate([pos_a[:n_hold], pos_b[:n_hold]]))
-        true_returns = steps.evaluations[members[held], self.primary]
+        true_returns = pairs.evaluations[held, self.primary]
         correlation = pearson(returns[held].astype(np.float64), true_returns)
         return {
             "loss": loss,
@@ -426,15 +479,15 @@ class WeightLearner:
         }
 
     def _torch_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
-        """One Bradley-Terry step by autograd; R_hat of the members before it and the training loss."""
-        returns = self._segment_returns(steps, pairs.members)
+        """One Bradley-Terry step by autograd; R_hat of the items before it and the training loss."""
+        returns = self._segment_returns(steps, pairs.rows, pairs.segment, pairs.count)
         diff = returns[torch.as_tensor(pairs.pos_a)] - returns[torch.as_tensor(pairs.pos_b)]
         # BCE on logits is BCE(sigmoid(R_a - R_b), label) without the overflow of exp(R_hat).
         trained, scale = diff[pairs.n_hold :], self.config.return_scale
         logits = trained if scale == 1.0 else trained * scale
         loss = F.binary_cross_entropy_with_logits(logits, torch.from_numpy(pairs.target[pairs.n_hold :]))
-        # Without a single event step among the pairs (possible only for ties kept at 0.5), R_hat is
-        # a constant 0 and there is nothing to differentiate; the record still reports the loss.
+        # Without a single event step among the pairs (ties kept at 0.5, or windows without events),
+        # R_hat is a constant 0 and there is nothing to differentiate; the record still reports the loss.
         if loss.requires_grad:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
@@ -443,7 +496,8 @@ class WeightLearner:
 
     def _numpy_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
         """The same step as `_torch_fit_step` with a hand-written backward pass and Adam in NumPy."""
-        returns, forward, rows, segment = self._numpy_returns(steps, pairs.members)
+        rows, segment, m = pairs.rows, pairs.segment, pairs.count
+        returns, forward = self._numpy_returns(steps, rows, segment, m)
         train_a, train_b = pairs.pos_a[pairs.n_hold :], pairs.pos_b[pairs.n_hold :]
         y, scale = pairs.target[pairs.n_hold :], np.float32(self.config.return_scale)
         logits = (returns[train_a] - returns[train_b]) * scale
@@ -452,7 +506,6 @@ class WeightLearner:
             return returns, loss
         with np.errstate(over="ignore"):
             d_diff = (1.0 / (1.0 + np.exp(-logits)) - y) * (scale / np.float32(len(logits)))
-        m = len(pairs.members)
         d_returns = np.bincount(train_a, d_diff, minlength=m) - np.bincount(train_b, d_diff, minlength=m)
         d_weights = d_returns.astype(np.float32)[segment][:, None] * steps.objectives[rows]
         _numpy_adam(self.optimizer, forward.gradients(d_weights))
@@ -482,6 +535,22 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
         return float("nan")
     # Rounding can carry a perfect correlation a hair past 1, which no reader of the metric expects.
     return float(np.clip(float(dx @ dy) / scale, -1.0, 1.0))
+
+
+def _windows(
+    steps: _EventSteps, trajectories: np.ndarray, starts: np.ndarray, length: int
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Window j of trajectory `trajectories[j]` from step `starts[j]`: its event rows (`length` steps
+    from the start; 0 = none), the window each row belongs to, and each window's return vector from
+    its start to the episode's end (float64, what TPD labels it by)."""
+    rows, segment = steps.rows(trajectories)
+    times = steps.times[rows]  # type: ignore[index]
+    begin = starts[segment]
+    later = times >= begin
+    evaluations = np.zeros((len(trajectories), steps.objectives.shape[1]), dtype=np.float64)
+    np.add.at(evaluations, segment[later], steps.objectives[rows[later]].astype(np.float64))
+    inside = later & (times < begin + length)
+    return rows[inside], segment[inside], evaluations
 
 
 def _draw_pairs(n: int, count: int, rng: np.random.Generator) -> tuple[np.ndarray, np.ndarray]:

@@ -36,6 +36,7 @@ def test_from_episode_keeps_only_event_steps() -> None:
     np.testing.assert_array_equal(trajectory.actions, [3, 1, 5])
     np.testing.assert_array_equal(trajectory.objectives, objectives[[1, 3, 5]])
     np.testing.assert_array_equal(trajectory.evaluation, [2.0, -0.5, 0.25])
+    np.testing.assert_array_equal(trajectory.times, [1, 3, 5])
     assert trajectory.obs.dtype == np.float32
     assert trajectory.actions.dtype == np.int64
     assert trajectory.objectives.dtype == np.float32
@@ -63,6 +64,23 @@ def test_trajectory_is_an_immutable_copy() -> None:
     assert trajectory.evaluation[0] == 1.0
     with pytest.raises(ValueError):
         trajectory.evaluation[0] = 5.0
+
+
+def test_trajectory_rejects_event_times_that_do_not_match_its_event_steps() -> None:
+    with pytest.raises(ValueError, match="times"):
+        Trajectory(np.zeros(2), np.zeros((2, 4)), np.zeros(2, dtype=np.int64), np.zeros((2, 2)), np.zeros(3))
+
+
+def test_buffer_state_keeps_event_times_and_loads_a_state_written_without_them() -> None:
+    buffer = TrajectoryBuffer(capacity=4, top_k=1)
+    buffer.add(Trajectory.from_episode(np.ones((4, 2)), np.zeros(4, dtype=int), np.eye(4, 3)))
+    buffer.add(Trajectory.from_episode(np.ones((5, 2)), np.zeros(5, dtype=int), np.eye(5, 3)[::-1]))
+    state = buffer.state_dict()
+    restored = TrajectoryBuffer.from_state_dict(state)
+    assert [t.times.tolist() for t in restored.trajectories] == [[0, 1, 2], [2, 3, 4]]
+    # Checkpoints from before event times were kept still resume; their trajectories have none.
+    old = {key: value for key, value in state.items() if key != "times"}
+    assert all(t.times is None for t in TrajectoryBuffer.from_state_dict(old).trajectories)
 
 
 def test_trajectory_rejects_objectives_that_do_not_match_the_evaluation() -> None:

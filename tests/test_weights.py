@@ -58,13 +58,20 @@ def randomise_head(learner: WeightLearner, seed: int = 1) -> None:
 
 
 def trajectory(
-    evaluation: np.ndarray, obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray
+    evaluation: np.ndarray,
+    obs: np.ndarray,
+    actions: np.ndarray,
+    objectives: np.ndarray,
+    times: np.ndarray | None = None,
 ) -> Trajectory:
+    actions = np.asarray(actions, dtype=np.int64)
     return Trajectory(
         evaluation=np.asarray(evaluation, dtype=np.float64),
         obs=np.asarray(obs, dtype=np.float32).reshape(-1, OBS_DIM),
-        actions=np.asarray(actions, dtype=np.int64),
+        actions=actions,
         objectives=np.asarray(objectives, dtype=np.float32).reshape(-1, N_OBJECTIVES),
+        # Events three steps apart unless given: only window pairs read them.
+        times=3 * np.arange(len(actions)) if times is None else times,
     )
 
 
@@ -802,8 +809,9 @@ def fitted_pair(inputs: str, **overrides: object) -> tuple[WeightLearner, Weight
             "incomparable_label": 0.5,
             "return_scale": 0.3,
         },
+        {"segment_length": 5},
     ],
-    ids=["paper", "switches"],
+    ids=["paper", "switches", "windows"],
 )
 def test_the_numpy_fit_takes_the_steps_of_the_torch_fit(inputs, overrides) -> None:
     numpy_learner, torch_learner, numpy_records, torch_records = fitted_pair(inputs, **overrides)
@@ -908,3 +916,69 @@ def test_a_smaller_return_scale_pushes_the_helper_weights_that_order_pairs_towar
         learner.fit(train, np.random.default_rng(0))
         charge_weight[scale] = float(learner.weights(obs[low], actions[low])[:, 1].mean())
     assert charge_weight[0.25] > 1.5 * charge_weight[1.0]
+
+
+# -- window pairs: events priced by what follows them ----------------------------------------------------
+#
+# Two kinds of episode with the same two deliveries. A "crasher" picks up an accelerator (step 1),
+# delivers at step 2 and again at step 10 with the battery low (obs[0] = 0.1), and crashes. A "survivor"
+# recharges at step 10 instead and delivers at steps 15 and 25. Over whole episodes the deliveries tie
+# and the helpers are incomparable (1 charge against 1 pickup), so TPD gives no pair a label; windows
+# from a step between 3 and 10 hold the recharge against the low-battery delivery, and their labels
+# (the returns from the window's start) prefer the recharge.
+
+
+def delayed_value_trajectories(rng: np.random.Generator, count: int) -> list:
+    out = []
+    for index in range(count):
+        if index % 2 == 0:
+            times, kinds = [10, 15, 25], [1, 0, 0]
+        else:
+            times, kinds = [1, 2, 10], [2, 0, 0]
+        obs = rng.random((3, OBS_DIM))
+        obs[:, 0] = 0.5 + 0.5 * obs[:, 0]
+        obs[times.index(10), 0] = 0.1
+        objectives = np.eye(N_OBJECTIVES)[kinds]
+        out.append(trajectory(objectives.sum(axis=0), obs, rng.integers(0, N_ACTIONS, 3), objectives, times))
+    return out
+
+
+def low_battery_weights(learner: WeightLearner) -> np.ndarray:
+    obs = np.random.default_rng(7).random((200, OBS_DIM), dtype=np.float32)
+    obs[:, 0] = 0.1
+    return learner.weights(obs, np.arange(200) % N_ACTIONS).mean(axis=0)
+
+
+def test_windows_hold_the_events_of_their_steps_and_are_labelled_by_the_returns_from_their_start() -> None:
+    trajs = delayed_value_trajectories(np.random.default_rng(0), 2)
+    steps = weights_module._EventSteps(trajs, OBS_DIM, N_OBJECTIVES)
+    rows, segment, evaluations = weights_module._windows(
+        steps, np.array([0, 1, 0, 1]), np.array([8, 8, 11, 0]), 5
+    )
+    # Survivor from 8: its recharge at 10 (row 0); crasher from 8: its delivery at 10 (row 5); survivor
+    # from 11: the delivery at 15 (row 1); crasher from 0: the pickup and the delivery at 2 (rows 3, 4).
+    assert rows.tolist() == [0, 5, 1, 3, 4] and segment.tolist() == [0, 1, 2, 3, 3]
+    np.testing.assert_array_equal(evaluations, [[2, 1, 0], [1, 0, 0], [2, 0, 0], [2, 0, 1]])
+    assert tpd.label_pairs(evaluations[[0]], evaluations[[1]]).tolist() == [1.0]
+    # The whole episodes carry no preference at all.
+    assert np.isnan(tpd.label_pairs(steps.evaluations[[0]], steps.evaluations[[1]])).all()
+
+
+def test_window_pairs_price_a_low_battery_recharge_above_a_low_battery_delivery() -> None:
+    trajs = delayed_value_trajectories(np.random.default_rng(1), 60)
+    whole = make_learner(seed=0, updates_per_round=300)
+    assert whole.fit(trajs, np.random.default_rng(0)) == []  # no labelled pair: W stays at 1/2
+    windows = make_learner(seed=0, segment_length=5, updates_per_round=300)
+    assert len(windows.fit(trajs, np.random.default_rng(0))) == 300
+    w = low_battery_weights(windows)
+    assert w[1] - w[0] > 0.3
+
+
+def test_window_pairs_refuse_trajectories_without_event_times() -> None:
+    trajs = [
+        Trajectory(t.evaluation, t.obs, t.actions, t.objectives)
+        for t in random_trajectories(np.random.default_rng(0), 10)
+    ]
+    with pytest.raises(ValueError, match="event times"):
+        make_learner(segment_length=5).fit(trajs, np.random.default_rng(0))
+    assert make_learner().fit(trajs, np.random.default_rng(0))  # whole episodes do not need them
