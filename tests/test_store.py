@@ -144,6 +144,7 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("learner", "helper_weight_max"): TrainConfig(learner=LearnerConfig(helper_weight_max=2.0)),
         ("learner", "backend"): TrainConfig(learner=LearnerConfig(backend="numpy")),
         ("learner", "return_scale"): TrainConfig(learner=LearnerConfig(return_scale=0.5)),
+        ("learner", "segment_length"): TrainConfig(learner=LearnerConfig(segment_length=10)),
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():
@@ -153,7 +154,13 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
 
 
 def test_the_w_switches_rename_pmorl_runs_only_since_baselines_never_fit_w():
-    switches = {"backend": "numpy", "helper_weight_max": 4.0, "return_scale": 0.5, "weight_decay": 1e-3}
+    switches = {
+        "backend": "numpy",
+        "helper_weight_max": 4.0,
+        "return_scale": 0.5,
+        "weight_decay": 1e-3,
+        "segment_length": 10,
+    }
     for method in ("dqn", "expert"):
         for name, value in switches.items():
             changed = TrainConfig(method=method, learner=LearnerConfig(**{name: value}))
