@@ -130,18 +130,24 @@ def train_command(config: TrainConfig, runs_dir: Path, name: str, overwrite: boo
     console.print(f"run folder: {outcome.run.path}")
 
 
-def eval_table(title: str, summary: dict) -> Table:
-    """One row of greedy-evaluation means, as `train` ends and `eval` prints them."""
+def eval_table(title: str, summary: dict, early_crash: tuple[int, float] | None = None) -> Table:
+    """One row of greedy-evaluation means, as `train` ends and `eval` prints them; `early_crash`
+    (step, rate) adds the share of episodes that crashed before that step."""
     table = Table(title=title)
-    for column in ("deliveries", "charges", "pickups", "crash rate", "length"):
-        table.add_column(column, justify="right")
-    table.add_row(
+    columns = ["deliveries", "charges", "pickups", "crash rate", "length"]
+    cells = [
         f"{summary['deliveries']:.2f}",
         f"{summary['charges']:.2f}",
         f"{summary['pickups']:.2f}",
         f"{summary['crash_rate']:.2f}",
         f"{summary['length']:.1f}",
-    )
+    ]
+    if early_crash is not None:
+        columns.insert(4, f"crashed before t={early_crash[0]}")
+        cells.insert(4, f"{early_crash[1]:.2f}")
+    for column in columns:
+        table.add_column(column, justify="right")
+    table.add_row(*cells)
     return table
 
 
@@ -190,9 +196,12 @@ def eval_command(
     planner: bool = typer.Option(
         False, "--planner", help="Evaluate the scripted planner instead of an agent."
     ),
+    crash_before: int = typer.Option(
+        90, min=1, help="Also report the share of episodes that crashed before this step."
+    ),
 ) -> None:
     """Evaluate a stored agent (or the scripted planner) greedily on fixed seeded episodes."""
-    from prefmorl_cli.evaluate import evaluate_episodes, summarise
+    from prefmorl_cli.evaluate import early_crash_rate, evaluate_episodes, summarise
     from prefmorl_cli.store import resolve_runs
 
     _set_threads()
@@ -208,20 +217,21 @@ def eval_command(
             from prefmorl_cli.planner import Planner, evaluate_planner
 
             name, policy = "planner", None
-            summary = summarise(evaluate_planner(config.env, episodes, first_seed))
+            frame = evaluate_planner(config.env, episodes, first_seed)
             player = Planner(config.env)
         else:
             from prefmorl_cli.runner import load_agent
 
             agent, _ = load_agent(stored)
             name, policy, player = stored.run_id, agent.greedy, None
-            summary = summarise(evaluate_episodes(policy, config.env, episodes, first_seed))
+            frame = evaluate_episodes(policy, config.env, episodes, first_seed)
         if render == "ansi" or gif is not None:
             from prefmorl_cli.replay import play_episode
 
             play_episode(policy, config.env, first_seed, render == "ansi", gif, console, planner=player)
     title = f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}"
-    console.print(eval_table(title, summary.to_dict()))
+    early = (crash_before, early_crash_rate(frame, crash_before))
+    console.print(eval_table(title, summarise(frame).to_dict(), early))
 
 
 @app.command("runs")

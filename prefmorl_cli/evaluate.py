@@ -89,6 +89,12 @@ def summarise(frame: pd.DataFrame) -> EvalSummary:
     )
 
 
+def early_crash_rate(frame: pd.DataFrame, before: int) -> float:
+    """Share of the episodes of `evaluate_episodes` that crashed before step `before` (a crash on a
+    later step is counted as a survival: a last-moment crash costs at most a delivery or two)."""
+    return float((frame["crashed"] & (frame["length"] < before)).mean())
+
+
 def evaluate(
     policy: Policy, env_config: EnvConfig, episodes: int = 100, seed: int = 1_000_000
 ) -> EvalSummary:

@@ -253,6 +253,7 @@ def test_eval_planner_needs_no_run_and_plays_the_same_seeded_episodes(tmp_path):
     result = runner.invoke(app, ["eval", "--planner", "--episodes", "10", "--seed", "5"])
     assert result.exit_code == 0, result.output
     assert "planner" in result.output and "10 episodes from seed 5" in result.output
+    assert "crashed before t=90" in result.output
     nothing = runner.invoke(app, ["eval", "--runs-dir", str(tmp_path)])
     assert nothing.exit_code == 1 and "--planner" in nothing.output
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
-from prefmorl_cli.evaluate import evaluate, evaluate_episodes
+from prefmorl_cli.evaluate import early_crash_rate, evaluate, evaluate_episodes
 
 
 def stay_home(obs: np.ndarray) -> np.ndarray:
@@ -28,6 +28,13 @@ def test_flying_away_crashes_when_the_battery_runs_out():
     frame = evaluate_episodes(always_right, EnvConfig(), episodes=8, seed=0)
     assert frame["crashed"].all()
     assert (frame["length"] == 30).all()  # 30 units, one per step, never back on the station
+
+
+def test_early_crash_rate_counts_crashes_before_the_step_only():
+    frame = evaluate_episodes(always_right, EnvConfig(), episodes=8, seed=0)  # every crash at step 30
+    assert early_crash_rate(frame, 31) == 1.0
+    assert early_crash_rate(frame, 30) == 0.0
+    assert early_crash_rate(evaluate_episodes(stay_home, EnvConfig(), episodes=4, seed=0), 90) == 0.0
 
 
 def test_evaluation_matches_single_env_episodes_on_the_same_seeds():
