@@ -1,7 +1,7 @@
 """The trajectory buffer that supplies the TPD pairs the weight network is fitted on.
 
 Each finished episode is stored compactly: its per-objective undiscounted return, plus the
-observations, actions and objective vectors of only the steps where some objective fired, since the
+observations, actions, objective vectors and step numbers of only the steps where some objective fired, since the
 preference loss sums weighted rewards and a step with a zero reward vector contributes nothing.
 The buffer keeps at most `capacity` trajectories; the `top_k` best by `tpd.rank` are never evicted,
 and the remaining slots are first in, first out.
@@ -191,7 +191,8 @@ class TrajectoryBuffer:
 
         Tensors rather than numpy arrays because `torch.load(weights_only=True)` refuses numpy
         arrays unless their reconstruction globals are allow-listed. Event arrays of all
-        trajectories are concatenated; `offsets[i]:offsets[i + 1]` are trajectory i's rows.
+        trajectories are concatenated; `offsets[i]:offsets[i + 1]` are trajectory i's rows. "times"
+        is there when every trajectory knows its event times (states from before them lack it).
         """
         items = self._trajectories
         lengths = [t.num_events for t in items]
