@@ -61,17 +61,30 @@ _NOT_A_VARIANT = {"method", "objectives", "seed", "dqn.gamma"}
 
 def variant(config: TrainConfig) -> str:
     """How the config differs from the defaults beyond method, objectives, gamma and seed: "paper"
-    for none, a preset's name when it is exactly that preset, else `path=value, ...`."""
+    for none, a preset's name when it is exactly that preset, `preset + path=value, ...` when it adds
+    settings to the largest preset it contains, else `path=value, ...`."""
     changes = _setting_changes(config)
     if not changes:
         return "paper"
     # The preset is applied to a config of the run's own method, so that a baseline trained with a
     # preset is named by it even where the preset's W settings do not apply (the first match wins).
     start = dataclasses.replace(TrainConfig(), method=config.method)
-    for name, settings in PRESETS.items():
-        if settings and changes == _setting_changes(with_settings(start, settings)):
+    presets = {
+        name: _setting_changes(with_settings(start, settings))
+        for name, settings in PRESETS.items()
+        if settings
+    }
+    for name, own in presets.items():
+        if own == changes:
             return name
-    return ", ".join(f"{path}={_shown(value)}" for path, value in changes.items())
+    contained = [
+        (name, own)
+        for name, own in presets.items()
+        if all(path in changes and changes[path] == value for path, value in own.items())
+    ]
+    base, own = max(contained, key=lambda item: len(item[1]), default=("", {}))
+    extra = ", ".join(f"{path}={_shown(value)}" for path, value in changes.items() if path not in own)
+    return f"{base} + {extra}" if base else extra
 
 
 def _setting_changes(config: TrainConfig) -> dict[str, object]:

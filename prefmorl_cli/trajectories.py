@@ -1,8 +1,9 @@
 """The trajectory buffer that supplies the TPD pairs the weight network is fitted on.
 
 Each finished episode is stored compactly: its per-objective undiscounted return, plus the
-observations, actions, objective vectors and step numbers of only the steps where some objective fired, since the
-preference loss sums weighted rewards and a step with a zero reward vector contributes nothing.
+observations, actions, objective vectors and step numbers of only the steps where some objective
+fired, since the preference loss sums weighted rewards and a step with a zero reward vector
+contributes nothing.
 The buffer keeps at most `capacity` trajectories; the `top_k` best by `tpd.rank` are never evicted,
 and the remaining slots are first in, first out.
 """

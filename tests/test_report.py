@@ -171,6 +171,20 @@ def test_a_baseline_trained_with_a_preset_is_named_by_it_though_the_presets_w_se
     assert variant(with_settings(TrainConfig(method="dqn"), preset_settings("wide"))) == "tuned"
 
 
+def test_a_preset_with_more_settings_is_named_as_the_largest_preset_it_contains_plus_the_rest():
+    from prefmorl_cli.config import preset_settings, with_settings
+    from prefmorl_cli.report import variant
+
+    tuned = with_settings(TrainConfig(), preset_settings("tuned"))
+    more = with_settings(tuned, {"learner.segment_length": 10, "dqn.n_step": 3})
+    assert variant(more) == "tuned + dqn.n_step=3, learner.segment_length=10"
+    wide = with_settings(TrainConfig(), {**preset_settings("wide"), "learner.helper_weight_max": 2.0})
+    assert variant(wide) == "wide + learner.helper_weight_max=2"
+    # A setting that contradicts every preset leaves the plain list.
+    other = with_settings(TrainConfig(), {"dqn.hidden": (256, 256), "learner.helper_weight_max": 4.0})
+    assert variant(other) == "dqn.hidden=[256, 256], learner.helper_weight_max=4"
+
+
 def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
     from prefmorl_cli.report import curves, select_runs
 
