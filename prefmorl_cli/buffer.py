@@ -1,9 +1,13 @@
-"""Uniform experience replay for the Q-learner.
+"""Experience replay for the Q-learner: uniform, or prioritised by TD error (opt-in).
 
 Transitions are stored with the raw objective vector, not a scalar reward: the reward a
 gradient step trains on is computed from the sampled objectives at sampling time, so it
 follows the weight network W(s, a) as that network learns. `terminated` and `truncated`
 are kept apart so that the learner decides which of them ends the bootstrap.
+
+Prioritised replay is the proportional variant of Schaul et al. (2016): slot i is drawn with
+probability p_i^alpha / sum_j p_j^alpha, p_i = |TD error| + eps from the last time it was trained
+on, and the bias of that skew is undone by importance weights (N P(i))^-beta.
 """
 
 from __future__ import annotations
@@ -15,6 +19,8 @@ import numpy as np
 import torch
 
 _ARRAY_FIELDS: tuple[str, ...] = ("obs", "actions", "objectives", "next_obs", "terminated", "truncated")
+#: Added to every |TD error| so that a transition learned perfectly can still be drawn again.
+PRIORITY_EPS = 1e-6
 
 
 @dataclass(frozen=True)
@@ -63,9 +69,13 @@ class NStepBatch:
 
 
 class ReplayBuffer:
-    """A preallocated ring buffer that keeps the newest `capacity` transitions."""
+    """A preallocated ring buffer that keeps the newest `capacity` transitions.
 
-    def __init__(self, capacity: int, obs_dim: int, n_objectives: int) -> None:
+    With `prioritized`, every slot also holds a priority for `sample_prioritized`; `sample` and
+    `sample_n_step` stay uniform either way.
+    """
+
+    def __init__(self, capacity: int, obs_dim: int, n_objectives: int, prioritized: bool = False) -> None:
         if capacity <= 0:
             raise ValueError(f"capacity must be positive, got {capacity}")
         self.capacity = capacity
@@ -79,6 +89,17 @@ class ReplayBuffer:
         self.truncated = np.zeros(capacity, dtype=bool)
         self._pos = 0  # slot the next transition is written to
         self._size = 0
+        self.prioritized = prioritized
+        # float64: the cumulative sum over up to `capacity` priorities is searched with draws of
+        # 53 bits, and in float32 the tail slots of a large buffer would lose their share.
+        self.priorities: np.ndarray | None = np.zeros(capacity) if prioritized else None
+        self._max_priority = 1.0  # what a new transition gets: it is drawn at least once soon
+        # priorities ** alpha for the alpha of the last prioritised sample, kept up to date slot by
+        # slot: raising all 100k priorities per sample would cost 2 ms of a 2.6 ms sample. Saved with
+        # the priorities: a SIMD power may round a lane differently from a scalar one, so a cache
+        # rebuilt whole after a load could differ in the last bit from one built slot by slot.
+        self._scaled: np.ndarray | None = np.zeros(capacity) if prioritized else None
+        self._scaled_alpha: float | None = None
 
     def __len__(self) -> int:
         return self._size
@@ -129,6 +150,8 @@ class ReplayBuffer:
             store: np.ndarray = getattr(self, name)
             store[self._pos : self._pos + first] = value[:first]
             store[: n - first] = value[first:]
+        if self.prioritized:
+            self._set_priorities((self._pos + np.arange(n)) % self.capacity, np.full(n, self._max_priority))
         self._pos = (self._pos + n) % self.capacity
         self._size = min(self._size + n, self.capacity)
 
@@ -138,6 +161,52 @@ class ReplayBuffer:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = rng.integers(0, self._size, size=batch_size)
         return ReplayBatch(**{name: getattr(self, name)[idx] for name in _ARRAY_FIELDS})
+
+    def sample_prioritized(
+        self, batch_size: int, rng: np.random.Generator, alpha: float, beta: float
+    ) -> tuple[ReplayBatch, np.ndarray, np.ndarray]:
+        """Draw `batch_size` transitions with replacement, slot i with probability p_i^alpha / sum p^alpha.
+
+        Returns the batch, its slot indices (for `update_priorities`) and float32 importance weights
+        w_i = (N P(i))^-beta / max_j w_j, the max over the batch, so that no weight scales a gradient
+        up. One `rng.random(batch_size)` draw: the sampling stream does not depend on the priorities.
+        """
+        if self.priorities is None or self._scaled is None:
+            raise ValueError("sample_prioritized needs a buffer built with prioritized=True")
+        if self._size == 0:
+            raise ValueError("cannot sample from an empty replay buffer")
+        if self._scaled_alpha != alpha:
+            np.power(self.priorities, alpha, out=self._scaled)
+            self._scaled_alpha = alpha
+        scaled = self._scaled[: self._size]
+        cumulative = np.cumsum(scaled)
+        total = cumulative[-1]
+        # side="right": a draw on a boundary belongs to the next slot, so that [c_{i-1}, c_i) is slot i.
+        idx = np.searchsorted(cumulative, rng.random(batch_size) * total, side="right")
+        # A draw that rounded up to total would index past the filled slots (stale or zero rows).
+        np.minimum(idx, self._size - 1, out=idx)
+        weights = (self._size * (scaled[idx] / total)) ** -beta
+        weights /= weights.max()
+        batch = ReplayBatch(**{name: getattr(self, name)[idx] for name in _ARRAY_FIELDS})
+        return batch, idx, weights.astype(np.float32)
+
+    def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
+        """Set the priorities of slots `indices` to |td_errors| + 1e-6 (a repeated slot keeps one of them)."""
+        if self.priorities is None:
+            raise ValueError("update_priorities needs a buffer built with prioritized=True")
+        priorities = np.abs(np.asarray(td_errors, dtype=np.float64)) + PRIORITY_EPS
+        if priorities.shape != np.shape(indices):
+            raise ValueError(f"td_errors: expected shape {np.shape(indices)}, got {priorities.shape}")
+        self._set_priorities(np.asarray(indices), priorities)
+        if priorities.size:
+            self._max_priority = max(self._max_priority, float(priorities.max()))
+
+    def _set_priorities(self, slots: np.ndarray, priorities: np.ndarray) -> None:
+        assert self.priorities is not None and self._scaled is not None
+        self.priorities[slots] = priorities
+        if self._scaled_alpha is not None:
+            # The same index array in the same order: a repeated slot keeps the same one of its values.
+            self._scaled[slots] = np.power(priorities, self._scaled_alpha)
 
     def sample_n_step(self, batch_size: int, rng: np.random.Generator, n: int, stride: int) -> NStepBatch:
         """Draw `batch_size` transitions as `sample` does (the same draws) with their next n - 1 steps.
@@ -173,7 +242,8 @@ class ReplayBuffer:
         Tensors rather than numpy arrays because `torch.load(weights_only=True)` refuses
         numpy arrays unless their reconstructors are allow-listed. The arrays are copied so
         that the snapshot does not change as the buffer keeps filling; only the filled part
-        is saved.
+        is saved. The priorities are saved only by a prioritised buffer, so that a uniform buffer's
+        state is what it was before priorities existed.
         """
         state: dict[str, Any] = {
             "capacity": self.capacity,
@@ -184,14 +254,34 @@ class ReplayBuffer:
         }
         for name in _ARRAY_FIELDS:
             state[name] = torch.from_numpy(getattr(self, name)[: self._size].copy())
+        if self.priorities is not None:
+            state["priorities"] = torch.from_numpy(self.priorities[: self._size].copy())
+            state["max_priority"] = self._max_priority
+            if self._scaled is not None and self._scaled_alpha is not None:
+                state["scaled"] = torch.from_numpy(self._scaled[: self._size].copy())
+                state["scaled_alpha"] = self._scaled_alpha
         return state
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore `state_dict()` output (tensors or numpy arrays); the shapes must match."""
+        """Restore `state_dict()` output (tensors or numpy arrays); the shapes must match.
+
+        A state must have priorities exactly when this buffer is prioritised: filling in made-up
+        priorities would silently give a resumed run other draws than the run it continues.
+        """
         for key in ("capacity", "obs_dim", "n_objectives"):
             if int(state[key]) != getattr(self, key):
                 raise ValueError(f"{key}: buffer has {getattr(self, key)}, state has {state[key]}")
+        if ("priorities" in state) != self.prioritized:
+            has = "has" if "priorities" in state else "has no"
+            kind = "prioritised" if self.prioritized else "uniform"
+            raise ValueError(f"priorities: the state {has} priorities, the buffer is {kind}")
         size = int(state["size"])
+        priorities = None
+        if self.prioritized:
+            value = state["priorities"]
+            priorities = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+            if priorities.shape != (size,):
+                raise ValueError(f"priorities: expected shape {(size,)}, got {priorities.shape}")
         for name in _ARRAY_FIELDS:
             value = state[name]
             array = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
@@ -199,5 +289,18 @@ class ReplayBuffer:
             if array.shape != expected:
                 raise ValueError(f"{name}: expected shape {expected}, got {array.shape}")
             getattr(self, name)[:size] = array
+        if self.priorities is not None and priorities is not None:
+            self.priorities[:size] = priorities
+            self.priorities[size:] = 0.0
+            self._max_priority = float(state["max_priority"])
+            self._scaled_alpha = None  # rebuilt from the loaded priorities by the next sample ...
+            if "scaled" in state and self._scaled is not None:  # ... unless the state has it
+                value = state["scaled"]
+                scaled = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
+                if scaled.shape != (size,):
+                    raise ValueError(f"scaled: expected shape {(size,)}, got {scaled.shape}")
+                self._scaled[:size] = scaled
+                self._scaled[size:] = 0.0
+                self._scaled_alpha = float(state["scaled_alpha"])
         self._pos = int(state["pos"])
         self._size = size

@@ -84,6 +84,14 @@ class DQNConfig:
     """Q-learning arithmetic: numpy (fast; seeds of a sweep train as one ensemble) or torch (reference)."""
     n_step: int = 1
     """Rewards summed into each TD target (n-step return, cut at the episode's end); 1 = one-step."""
+    prioritized_replay: bool = False
+    """Sample transitions in proportion to |TD error|^alpha instead of uniformly, with importance
+    weights (proportional prioritised replay, Schaul et al. 2016); one-step targets only."""
+    priority_alpha: float = 0.6
+    """How strongly priorities skew replay sampling: 0 = uniform, 1 = proportional to |TD error|."""
+    priority_beta: float = 0.4
+    """Importance-weight exponent of prioritised replay at step 0, annealed linearly to 1 at the end
+    of the run (1 undoes the sampling bias fully)."""
 
 
 @dataclass(frozen=True)
@@ -180,6 +188,9 @@ NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every",)
 #: them: left out of the identity at that value, so that adding a switch renames no stored run.
 LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("dqn", "n_step"): 1,
+    ("dqn", "prioritized_replay"): False,
+    ("dqn", "priority_alpha"): 0.6,
+    ("dqn", "priority_beta"): 0.4,
     ("learner", "weight_decay"): 0.0,
     ("learner", "label_smoothing"): 0.0,
     ("learner", "helper_weight_max"): 1.0,
@@ -230,6 +241,10 @@ def identity(config: TrainConfig) -> dict[str, Any]:
     for (section, name), before in LATER_FIELDS.items():
         if data[section][name] == before:
             data[section].pop(name)
+    if not config.dqn.prioritized_replay:
+        # Uniform replay never reads them, so they cannot change its results.
+        for name in ("priority_alpha", "priority_beta"):
+            data["dqn"].pop(name, None)
     if config.method != "pmorl":
         # Only pmorl has a W: how it would be fitted cannot change a baseline's results, so a preset
         # that sets a W switch gives its baselines the ids they have without it.
@@ -257,6 +272,12 @@ def validate(config: TrainConfig) -> None:
         raise ValueError(f"checkpoint_every must be positive, got {config.checkpoint_every}")
     if config.dqn.n_step < 1:
         raise ValueError(f"n_step must be at least 1, got {config.dqn.n_step}")
+    if not config.dqn.priority_alpha >= 0:
+        raise ValueError(f"priority_alpha must be >= 0, got {config.dqn.priority_alpha}")
+    if not 0.0 <= config.dqn.priority_beta <= 1.0:
+        raise ValueError(f"priority_beta must be in [0, 1], got {config.dqn.priority_beta}")
+    if config.dqn.prioritized_replay and config.dqn.n_step > 1:
+        raise ValueError(f"prioritized_replay needs one-step targets, got n_step {config.dqn.n_step}")
     if config.learner.weight_decay < 0:
         raise ValueError(f"weight_decay must be >= 0, got {config.learner.weight_decay}")
     if not config.learner.helper_weight_max > 0:

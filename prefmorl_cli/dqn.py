@@ -75,6 +75,7 @@ class DQN:
         self.optimizer, self.fused = _make_adam(list(self.online.parameters()), config.learning_rate)
         self.steps = 0
         """Gradient steps taken."""
+        self._last_td: np.ndarray | None = None
         self._np_layers: list[tuple[np.ndarray, np.ndarray]] = []
         self._refresh_numpy_weights()
 
@@ -143,10 +144,18 @@ class DQN:
         return r + self.config.gamma * not_done * next_q
 
     def update(
-        self, batch: ReplayBatch, rewards: np.ndarray, discounts: np.ndarray | None = None
+        self,
+        batch: ReplayBatch,
+        rewards: np.ndarray,
+        discounts: np.ndarray | None = None,
+        weights: np.ndarray | None = None,
     ) -> dict[str, float]:
-        """One gradient step on the Huber TD loss; returns the loss and the mean Q(s, a)."""
-        for name, values in (("rewards", rewards), ("discounts", discounts)):
+        """One gradient step on the Huber TD loss; returns the loss and the mean Q(s, a).
+
+        `weights` (B,) are importance weights of a prioritised batch: the loss is then the mean of
+        weights * elementwise Huber. The step's TD errors are available afterwards from `last_td`.
+        """
+        for name, values in (("rewards", rewards), ("discounts", discounts), ("weights", weights)):
             if values is not None and np.shape(values) != (len(batch),):
                 # A (B, 1) reward would broadcast against (B,) Q-values into a (B, B) loss.
                 raise ValueError(f"{name} must have shape ({len(batch)},), got {np.shape(values)}")
@@ -154,7 +163,11 @@ class DQN:
         obs = torch.from_numpy(np.asarray(batch.obs, dtype=np.float32))
         actions = torch.from_numpy(np.asarray(batch.actions, dtype=np.int64)).unsqueeze(1)
         q = self.online(obs).gather(1, actions).squeeze(1)
-        loss = F.smooth_l1_loss(q, targets)
+        if weights is None:
+            loss = F.smooth_l1_loss(q, targets)
+        else:
+            w = torch.from_numpy(np.asarray(weights, dtype=np.float32))
+            loss = (w * F.smooth_l1_loss(q, targets, reduction="none")).mean()
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         nn.utils.clip_grad_norm_(self.online.parameters(), self.config.max_grad_norm)
@@ -162,7 +175,19 @@ class DQN:
         self.steps += 1
         if self.steps % self.config.target_update_interval == 0:
             self._update_target()
-        return {"loss": loss.item(), "q_mean": q.detach().mean().item()}
+        q = q.detach()
+        self._last_td = (q - targets).numpy()
+        return {"loss": loss.item(), "q_mean": q.mean().item()}
+
+    def last_td(self) -> np.ndarray:
+        """TD errors Q(s, a) - y (B,) float32 of the last update's batch, before the step (a copy).
+
+        What prioritised replay sets the sampled transitions' priorities from. A method rather than
+        a key of `update`'s result, so that the result stays a dict of floats.
+        """
+        if self._last_td is None:
+            raise ValueError("no update has been taken yet")
+        return self._last_td.copy()
 
     @torch.no_grad()
     def _update_target(self) -> None:

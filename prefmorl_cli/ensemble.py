@@ -160,7 +160,7 @@ class QEnsemble:
         # included); Adam on placeholder tensors draws nothing from torch's global generator.
         placeholders = [torch.nn.Parameter(torch.zeros(1)) for _ in range(2 * len(self._layers))]
         self._param_groups = _make_adam(placeholders, config.learning_rate)[0].state_dict()["param_groups"]
-        self._last: tuple[np.ndarray, np.ndarray] | None = None
+        self._last: tuple[np.ndarray, np.ndarray, np.ndarray | None] | None = None  # td, Q(s, a), weights
 
     @classmethod
     def from_agents(cls, agents: Sequence[DQN]) -> QEnsemble:
@@ -234,13 +234,16 @@ class QEnsemble:
         terminated: np.ndarray,
         truncated: np.ndarray,
         discounts: np.ndarray | None = None,
+        sample_weights: np.ndarray | None = None,
     ) -> None:
         """One gradient step of every member on its own batch; every array has leading dims (K, B).
 
         `discounts` replaces gamma per transition (gamma ** m for m-step returns in `rewards`).
+        `sample_weights` are importance weights of prioritised batches: each sample's Huber gradient
+        is multiplied by its weight, as `DQN.update(..., weights=...)` does.
 
-        The loss and mean Q(s, a) of this step are available afterwards from `last_losses` and
-        `last_q_means`, computed only when asked for.
+        The loss, mean Q(s, a) and TD errors of this step are available afterwards from
+        `last_losses`, `last_q_means` and `last_td`, computed only when asked for.
         """
         obs = self._checked_obs("obs", obs)
         batch = obs.shape[1]
@@ -257,6 +260,9 @@ class QEnsemble:
         dones = terminated if self.config.bootstrap_on_truncation else terminated | truncated
         if discounts is not None:
             discounts = _checked("discounts", discounts, shape, "f", "real discounts").astype(np.float32)
+        if sample_weights is not None:
+            sample_weights = _checked("sample_weights", sample_weights, shape, "f", "real weights")
+            sample_weights = sample_weights.astype(np.float32)
 
         # The online net sees s and s' in one pass: half the matmul calls of two passes.
         outputs = self._online.forward(np.concatenate((obs, next_obs), axis=1))
@@ -265,12 +271,12 @@ class QEnsemble:
         index = self._action_index(actions, 2 * batch)
         q_taken = q_all.reshape(-1)[index].reshape(shape)
         td = q_taken - targets
-        self._backward(outputs, self._huber_grad(td, actions), batch)
+        self._backward(outputs, self._huber_grad(td, actions, sample_weights), batch)
         self._clip_grad_norm()
         self._adam_step()
         self._steps += 1
         self._update_targets()
-        self._last = (td, q_taken)
+        self._last = (td, q_taken, sample_weights)
 
     def _action_index(self, actions: np.ndarray, rows: int) -> np.ndarray:
         """Flat indices of Q(s, a) into a C-contiguous (K, rows, n_actions) array."""
@@ -299,11 +305,18 @@ class QEnsemble:
             return rewards + discounts * not_done * next_q
         return rewards + np.float32(self.config.gamma) * not_done * next_q
 
-    def _huber_grad(self, td: np.ndarray, actions: np.ndarray) -> np.ndarray:
-        """d loss / d Q (K, B, n_actions) of the batch-mean Huber loss (beta 1): clip(q - y) / B."""
+    def _huber_grad(
+        self, td: np.ndarray, actions: np.ndarray, weights: np.ndarray | None = None
+    ) -> np.ndarray:
+        """d loss / d Q (K, B, n_actions) of the batch-mean Huber loss (beta 1): clip(q - y) / B.
+
+        With `weights` (K, B), of the batch mean of weights * Huber: weights * clip(q - y) / B.
+        """
         k, b = td.shape
         grad = np.clip(td, -1.0, 1.0)
         grad *= np.float32(1.0) / np.float32(b)
+        if weights is not None:
+            grad *= weights
         dq = np.zeros((k, b, self.n_actions), dtype=np.float32)
         dq.reshape(-1)[self._action_index(actions, b)] = grad.reshape(-1)
         return dq
@@ -386,15 +399,24 @@ class QEnsemble:
             target[rows] = online - diff * (np.float32(1.0) - tau)
 
     def last_losses(self) -> np.ndarray:
-        """Huber loss (K,) of the last update, as `DQN.update` reports it."""
-        td = np.abs(self._last_step()[0])
-        return np.where(td < 1.0, 0.5 * td * td, td - 0.5).mean(axis=1)
+        """Huber loss (K,) of the last update (importance-weighted if it was), as `DQN.update` reports it."""
+        td, _, weights = self._last_step()
+        td = np.abs(td)
+        huber = np.where(td < 1.0, 0.5 * td * td, td - 0.5)
+        return (huber if weights is None else weights * huber).mean(axis=1)
 
     def last_q_means(self) -> np.ndarray:
         """Mean Q(s, a) (K,) of the last update's batch."""
         return self._last_step()[1].mean(axis=1)
 
-    def _last_step(self) -> tuple[np.ndarray, np.ndarray]:
+    def last_td(self) -> np.ndarray:
+        """TD errors Q(s, a) - y (K, B) float32 of the last update's batches, before the step (a copy).
+
+        What prioritised replay sets each member's priorities from, as `DQN.update`'s "td".
+        """
+        return self._last_step()[0].copy()
+
+    def _last_step(self) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         if self._last is None:
             raise ValueError("no update has been taken yet")
         return self._last

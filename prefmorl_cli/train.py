@@ -79,7 +79,10 @@ def train(
         if s.env_steps >= config.dqn.learning_starts:
             s.due_updates += config.num_envs / config.dqn.train_freq
             while s.due_updates >= 1.0:
-                s.agent.update(*s.sample(config.dqn.batch_size, s.reward_fn))
+                batch, rewards, discounts, weights, slots = s.sample(config.dqn.batch_size, s.reward_fn)
+                s.agent.update(batch, rewards, discounts, weights)
+                if slots is not None:
+                    s.replay.update_priorities(slots, s.agent.last_td())
                 s.due_updates -= 1.0
         if s.eval_due():
             s.evaluate()
@@ -132,7 +135,11 @@ def train_together(
         if lead.env_steps >= config.dqn.learning_starts:
             due = lead.due_updates + config.num_envs / config.dqn.train_freq
             while due >= 1.0:
-                q.update(*sample_together(sessions, rewards, config.dqn.batch_size))
+                arrays, slots = sample_together(sessions, rewards, config.dqn.batch_size)
+                q.update(*arrays)
+                if slots is not None:
+                    for session, member_slots, td in zip(sessions, slots, q.last_td(), strict=True):
+                        session.replay.update_priorities(member_slots, td)
                 due -= 1.0
             for session in sessions:
                 session.due_updates = due
@@ -171,20 +178,28 @@ def schedule(config: TrainConfig) -> dict[str, Any]:
 
 def sample_together(
     sessions: Sequence[Session], rewards: Sequence[RewardFn], batch_size: int
-) -> tuple[np.ndarray, ...]:
-    """One replay batch per member, each from its own buffer and generator, stacked (K, B, ...)."""
+) -> tuple[tuple[np.ndarray | None, ...], list[np.ndarray] | None]:
+    """One replay batch per member, each from its own buffer and generator, stacked (K, B, ...).
+
+    Returns the arguments of `QEnsemble.update` and, for prioritised replay, each member's sampled
+    slots (None for uniform replay), to which the members' TD errors go back after the step.
+    """
     samples = [s.sample(batch_size, fn) for s, fn in zip(sessions, rewards, strict=True)]
-    batches = [batch for batch, _, _ in samples]
-    discounts = [d for _, _, d in samples]
-    return (
+    batches = [batch for batch, *_ in samples]
+    discounts = [sample[2] for sample in samples]
+    weights = [sample[3] for sample in samples]
+    arrays = (
         np.stack([b.obs for b in batches]),
         np.stack([b.actions for b in batches]),
-        np.stack([r for _, r, _ in samples]),
+        np.stack([sample[1] for sample in samples]),
         np.stack([b.next_obs for b in batches]),
         np.stack([b.terminated for b in batches]),
         np.stack([b.truncated for b in batches]),
         None if discounts[0] is None else np.stack(discounts),
+        None if weights[0] is None else np.stack(weights),
     )
+    slots = [sample[4] for sample in samples]
+    return arrays, None if slots[0] is None else slots
 
 
 def n_step_returns(window: NStepBatch, reward: RewardFn, gamma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -237,7 +252,9 @@ class Session:
         n = config.num_envs
         self.envs = make_env(config.env, n, autoreset_mode="SameStep")
         self.agent = DQN(OBS_DIM, N_ACTIONS, config.dqn)
-        self.replay = ReplayBuffer(config.dqn.buffer_size, OBS_DIM, len(self.objectives))
+        self.replay = ReplayBuffer(
+            config.dqn.buffer_size, OBS_DIM, len(self.objectives), prioritized=config.dqn.prioritized_replay
+        )
         self.learner: WeightLearner | None = None
         self.trajectories: TrajectoryBuffer | None = None
         if config.method == "pmorl":
@@ -276,14 +293,27 @@ class Session:
             result.weight_updates.extend(records)
         self.obs = next_obs
 
-    def sample(self, batch_size: int, reward: RewardFn) -> tuple[ReplayBatch, np.ndarray, np.ndarray | None]:
-        """A replay batch, its rewards under `reward`, and per-transition discounts (None: gamma)."""
+    def sample(
+        self, batch_size: int, reward: RewardFn
+    ) -> tuple[ReplayBatch, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """A replay batch, its rewards under `reward`, per-transition discounts (None: gamma), and
+        for prioritised replay the importance weights and the sampled slots (None, None: uniform)."""
         dqn = self.config.dqn
+        if dqn.prioritized_replay:  # validate() allows one-step targets only
+            batch, slots, weights = self.replay.sample_prioritized(
+                batch_size, self.replay_rng, dqn.priority_alpha, self.priority_beta()
+            )
+            return batch, reward(batch.obs, batch.actions, batch.objectives), None, weights, slots
         if dqn.n_step == 1:
             batch = self.replay.sample(batch_size, self.replay_rng)
-            return batch, reward(batch.obs, batch.actions, batch.objectives), None
+            return batch, reward(batch.obs, batch.actions, batch.objectives), None, None, None
         window = self.replay.sample_n_step(batch_size, self.replay_rng, dqn.n_step, self.config.num_envs)
-        return window.batch, *n_step_returns(window, reward, dqn.gamma)
+        return window.batch, *n_step_returns(window, reward, dqn.gamma), None, None
+
+    def priority_beta(self) -> float:
+        """Prioritised replay's importance-weight exponent now: priority_beta at step 0, 1 at the end."""
+        start = self.config.dqn.priority_beta
+        return min(1.0, start + (1.0 - start) * self.env_steps / self.config.total_steps)
 
     def eval_due(self) -> bool:
         return self.env_steps >= self.next_eval or self.env_steps >= self.config.total_steps

@@ -240,3 +240,160 @@ def test_n_step_windows_cross_the_ring_boundary_but_never_reach_overwritten_rows
         length = min(3, 6 - t + 1)
         assert window.steps[i] == length
         assert window.obs[i, :length, 0].astype(int).tolist() == [10 * (t + k) + env for k in range(length)]
+
+
+# --- prioritised replay ------------------------------------------------------------------------
+
+
+def _prioritized(n: int, capacity: int = 100) -> ReplayBuffer:
+    buffer = ReplayBuffer(capacity, OBS_DIM, N_OBJ, prioritized=True)
+    buffer.add(**_transitions(0, n))
+    return buffer
+
+
+def test_prioritized_sampling_frequencies_follow_priorities_to_the_alpha() -> None:
+    buffer = _prioritized(4)
+    td = np.array([1.0, 2.0, 4.0, 8.0])
+    buffer.update_priorities(np.arange(4), td)
+    alpha = 0.5
+    _, idx, _ = buffer.sample_prioritized(200_000, np.random.default_rng(0), alpha, beta=0.4)
+    frequencies = np.bincount(idx, minlength=4) / len(idx)
+    expected = (td + 1e-6) ** alpha / ((td + 1e-6) ** alpha).sum()  # 0.14, 0.20, 0.28, 0.39
+    # Uniform sampling (0.25 each) misses every expected share by at least 0.025, 5x the tolerance.
+    np.testing.assert_allclose(frequencies, expected, atol=0.005)
+    _, flat, _ = buffer.sample_prioritized(200_000, np.random.default_rng(0), alpha=0.0, beta=0.4)
+    np.testing.assert_allclose(np.bincount(flat, minlength=4) / len(flat), 0.25, atol=0.005)
+
+
+def test_prioritized_sampling_returns_the_rows_of_its_slots_and_only_filled_slots() -> None:
+    buffer = _prioritized(3, capacity=1000)
+    batch, idx, _ = buffer.sample_prioritized(500, np.random.default_rng(1), alpha=0.6, beta=0.4)
+    assert set(idx.tolist()) == {0, 1, 2}
+    np.testing.assert_array_equal(batch.obs[:, 0], idx)  # slot i holds transition i
+    np.testing.assert_array_equal(batch.next_obs[:, 0], idx + 1)
+
+
+def test_prioritized_sampling_uses_one_uniform_draw_per_transition() -> None:
+    buffer = _prioritized(10)
+    rng = np.random.default_rng(2)
+    buffer.sample_prioritized(32, rng, alpha=0.6, beta=0.4)
+    reference = np.random.default_rng(2)
+    reference.random(32)
+    assert rng.random() == reference.random()
+
+
+class _TopDraw:
+    """A generator stand-in whose draws are all 1.0, the value `random` excludes but rounding can reach."""
+
+    def random(self, size: int) -> np.ndarray:
+        return np.ones(size)
+
+
+def test_a_draw_at_the_top_of_the_range_stays_in_the_filled_slots() -> None:
+    buffer = _prioritized(5)
+    _, idx, _ = buffer.sample_prioritized(3, _TopDraw(), alpha=0.6, beta=0.4)  # type: ignore[arg-type]
+    assert idx.tolist() == [4, 4, 4]
+
+
+def test_new_transitions_get_the_largest_priority_seen_so_far() -> None:
+    buffer = _prioritized(4, capacity=8)
+    np.testing.assert_array_equal(buffer.priorities[:4], 1.0)  # before any TD error: 1
+    buffer.update_priorities(np.array([0, 1]), np.array([3.0, -0.5], dtype=np.float32))
+    np.testing.assert_allclose(buffer.priorities[:4], [3.0 + 1e-6, 0.5 + 1e-6, 1.0, 1.0])
+    buffer.add(**_transitions(4, 2))
+    np.testing.assert_allclose(buffer.priorities[4:6], 3.0 + 1e-6)
+    buffer.update_priorities(np.array([0]), np.array([0.1]))  # the max seen so far stays
+    buffer.add(**_transitions(6, 4))  # wraps into slots 6, 7, 0, 1
+    np.testing.assert_allclose(buffer.priorities[[6, 7, 0, 1]], 3.0 + 1e-6)
+    np.testing.assert_allclose(buffer.priorities[[2, 3]], 1.0)
+
+
+def test_importance_weights_are_n_p_to_the_minus_beta_over_the_batch_max() -> None:
+    buffer = _prioritized(6)
+    priorities = np.array([0.5, 1.0, 2.0, 3.0, 0.1, 5.0])
+    buffer.update_priorities(np.arange(6), priorities)
+    alpha, beta = 0.7, 0.5
+    _, idx, weights = buffer.sample_prioritized(64, np.random.default_rng(3), alpha, beta)
+    p = (priorities + 1e-6) ** alpha
+    w = (6 * p[idx] / p.sum()) ** -beta
+    assert weights.dtype == np.float32
+    np.testing.assert_allclose(weights, w / w.max(), rtol=1e-6)
+    assert weights.max() == 1.0 and len(set(weights.tolist())) > 1
+    _, _, ones = buffer.sample_prioritized(64, np.random.default_rng(3), alpha, beta=0.0)
+    np.testing.assert_array_equal(ones, 1.0)
+
+
+def test_the_uniform_sample_of_a_prioritized_buffer_draws_what_a_uniform_buffer_draws() -> None:
+    uniform = ReplayBuffer(100, OBS_DIM, N_OBJ)
+    uniform.add(**_transitions(0, 100))
+    prioritized = _prioritized(100)
+    prioritized.update_priorities(np.arange(10), np.arange(10.0))
+    a = uniform.sample(64, np.random.default_rng(7))
+    b = prioritized.sample(64, np.random.default_rng(7))
+    np.testing.assert_array_equal(a.obs, b.obs)
+
+
+def test_priority_methods_of_a_uniform_buffer_are_an_error() -> None:
+    buffer = ReplayBuffer(10, OBS_DIM, N_OBJ)
+    buffer.add(**_transitions(0, 4))
+    with pytest.raises(ValueError, match="prioritized=True"):
+        buffer.sample_prioritized(4, np.random.default_rng(0), 0.6, 0.4)
+    with pytest.raises(ValueError, match="prioritized=True"):
+        buffer.update_priorities(np.arange(2), np.ones(2))
+    assert "priorities" not in buffer.state_dict()  # a uniform buffer's state is what it always was
+
+
+def test_prioritized_state_round_trips_through_a_weights_only_checkpoint() -> None:
+    buffer = _prioritized(13, capacity=10)  # wrapped, write position mid-ring
+    buffer.update_priorities(np.array([0, 4, 9]), np.array([7.0, 0.25, 2.0]))
+    file = io.BytesIO()
+    torch.save({"buffer": buffer.state_dict()}, file)
+    file.seek(0)
+    state = torch.load(file, weights_only=True)["buffer"]
+
+    restored = ReplayBuffer(10, OBS_DIM, N_OBJ, prioritized=True)
+    restored.load_state_dict(state)
+    np.testing.assert_array_equal(restored.priorities, buffer.priorities)
+    # Same future: new transitions get the same (max) priority and the draws match.
+    buffer.add(**_transitions(13, 1))
+    restored.add(**_transitions(13, 1))
+    np.testing.assert_array_equal(restored.priorities, buffer.priorities)
+    assert buffer.priorities[3] == 7.0 + 1e-6
+    a = buffer.sample_prioritized(16, np.random.default_rng(3), 0.6, 0.4)
+    b = restored.sample_prioritized(16, np.random.default_rng(3), 0.6, 0.4)
+    for x, y in zip(a[1:], b[1:], strict=True):
+        np.testing.assert_array_equal(x, y)
+    np.testing.assert_array_equal(a[0].obs, b[0].obs)
+
+
+def test_an_old_state_without_priorities_loads_into_a_uniform_buffer_only() -> None:
+    old = ReplayBuffer(10, OBS_DIM, N_OBJ)
+    old.add(**_transitions(0, 6))
+    state = old.state_dict()
+    assert "priorities" not in state
+    uniform = ReplayBuffer(10, OBS_DIM, N_OBJ)
+    uniform.load_state_dict(state)
+    assert _stored_ids(uniform) == set(range(6))
+    # Made-up priorities would give a resumed prioritised run other draws: refused both ways.
+    with pytest.raises(ValueError, match="priorities"):
+        ReplayBuffer(10, OBS_DIM, N_OBJ, prioritized=True).load_state_dict(state)
+    with pytest.raises(ValueError, match="priorities"):
+        ReplayBuffer(10, OBS_DIM, N_OBJ).load_state_dict(_prioritized(6, capacity=10).state_dict())
+
+
+def test_sampling_draws_what_powers_of_the_current_priorities_give_after_adds_and_updates() -> None:
+    # The buffer keeps priorities ** alpha up to date slot by slot; a buffer restored from its state
+    # raises every priority afresh, and both must draw the same slots with the same weights.
+    rng = np.random.default_rng(5)
+    buffer = _prioritized(7, capacity=12)
+    for step in range(6):
+        alpha = 0.6 if step != 3 else 0.3  # a change of alpha in between as well
+        buffer.sample_prioritized(8, rng, alpha, 0.4)
+        buffer.update_priorities(rng.integers(0, len(buffer), 5), rng.normal(size=5))
+        buffer.add(**_transitions(7 + step, 2))
+        fresh = ReplayBuffer(12, OBS_DIM, N_OBJ, prioritized=True)
+        fresh.load_state_dict(buffer.state_dict())
+        a = buffer.sample_prioritized(32, np.random.default_rng(step), 0.6, 0.4)
+        b = fresh.sample_prioritized(32, np.random.default_rng(step), 0.6, 0.4)
+        np.testing.assert_array_equal(a[1], b[1])
+        np.testing.assert_array_equal(a[2], b[2])

@@ -204,8 +204,75 @@ def test_update_reports_finite_loss_and_mean_q_and_counts_steps() -> None:
     info = agent.update(_batch([False] * 8, [False] * 8), np.ones(8, dtype=np.float32))
     assert set(info) == {"loss", "q_mean"}
     assert all(np.isfinite(v) for v in info.values())
+    assert agent.last_td().shape == (8,) and agent.last_td().dtype == np.float32
     assert agent.steps == 1
     assert not _same(before, _params(agent.online))
+
+
+def test_update_returns_the_td_errors_of_the_batch_before_the_step() -> None:
+    agent = _dqn()
+    batch, rewards = _batch([False, True] * 4, [False] * 8), np.ones(8, dtype=np.float32)
+    with torch.no_grad():
+        q = agent.online(torch.from_numpy(batch.obs)).gather(1, torch.from_numpy(batch.actions)[:, None])
+        expected = (q.squeeze(1) - agent.td_targets(batch, rewards)).numpy()
+    with pytest.raises(ValueError, match="no update"):
+        agent.last_td()
+    agent.update(batch, rewards)
+    np.testing.assert_array_equal(agent.last_td(), expected)
+
+
+# --- importance weights (prioritised replay) ------------------------------------------------
+
+
+def _weighted_batches(n: int, seed: int = 5) -> list[tuple[ReplayBatch, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for i in range(n):
+        batch = _batch(list(rng.random(32) < 0.1), list(rng.random(32) < 0.1), seed=seed + i)
+        out.append((batch, (3 * rng.normal(size=32)).astype(np.float32)))
+    return out
+
+
+def test_all_ones_weights_give_bit_identical_updates_to_no_weights() -> None:
+    plain, weighted = _dqn(), _dqn()
+    for batch, rewards in _weighted_batches(30):
+        a = plain.update(batch, rewards)
+        b = weighted.update(batch, rewards, weights=np.ones(len(batch), dtype=np.float32))
+        assert a["loss"] == b["loss"] and a["q_mean"] == b["q_mean"]
+        np.testing.assert_array_equal(plain.last_td(), weighted.last_td())
+    assert _same(_params(plain.online), _params(weighted.online))
+    assert _same(_params(plain.target), _params(weighted.target))
+
+
+def test_weighted_loss_is_the_mean_of_weights_times_elementwise_huber() -> None:
+    agent = _dqn()
+    (batch, rewards), *_ = _weighted_batches(1)
+    weights = np.random.default_rng(0).random(len(batch)).astype(np.float32)
+    info = agent.update(batch, rewards, weights=weights)
+    td = np.abs(agent.last_td().astype(np.float64))
+    huber = np.where(td < 1.0, 0.5 * td * td, td - 0.5)
+    assert info["loss"] == pytest.approx(float((weights * huber).mean()), rel=1e-6)
+    assert info["loss"] != pytest.approx(float(huber.mean()), rel=1e-3)
+
+
+def test_a_zero_weight_removes_a_transition_from_the_gradient() -> None:
+    # Whatever transition 3's target is, with weight 0 the step is the same.
+    (batch, rewards), *_ = _weighted_batches(1)
+    weights = np.ones(len(batch), dtype=np.float32)
+    weights[3] = 0.0
+    changed = rewards.copy()
+    changed[3] += 100.0  # what transition 3 would pull toward, had it any weight
+    a, b = _dqn(), _dqn()
+    a.update(batch, rewards, weights=weights)
+    b.update(batch, changed, weights=weights)
+    assert _same(_params(a.online), _params(b.online))
+
+
+def test_update_rejects_weights_that_would_broadcast() -> None:
+    with pytest.raises(ValueError, match="weights"):
+        _dqn().update(
+            _batch([False] * 8, [False] * 8), np.ones(8, np.float32), weights=np.ones((8, 1), np.float32)
+        )
 
 
 # --- target network updates ----------------------------------------------------------------

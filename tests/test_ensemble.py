@@ -348,3 +348,61 @@ def test_per_transition_discounts_match_the_torch_dqn_and_replace_gamma() -> Non
     assert _max_difference(agent, ensemble) < 2e-6
     pairs = zip(agent.online.parameters(), plain.online.parameters(), strict=True)
     assert max(float((a - b).detach().abs().max()) for a, b in pairs) > 1e-3
+
+
+# --- importance weights (prioritised replay) --------------------------------------------------
+
+
+def test_all_ones_sample_weights_give_bit_identical_updates_to_no_weights() -> None:
+    config, batch_size = BIT_CASES["odd-sizes-clipped-polyak"]
+    plain = QEnsemble.from_agents([_agent(config, seed) for seed in range(2)])
+    weighted = QEnsemble.from_agents([_agent(config, seed) for seed in range(2)])
+    ones = np.ones((2, batch_size), dtype=np.float32)
+    for batch in _batches(2, 25, (2, batch_size)):
+        _update(plain, batch)
+        weighted.update(*(batch[name] for name in FIELDS), sample_weights=ones)
+        np.testing.assert_array_equal(plain.last_td(), weighted.last_td())
+        np.testing.assert_array_equal(plain.last_losses(), weighted.last_losses())
+    for k in range(2):
+        _assert_states_equal(plain.member_state_dict(k), weighted.member_state_dict(k))
+
+
+def test_weighted_updates_match_the_torch_dqn_and_change_the_step() -> None:
+    """Prioritised replay weights each sample's loss; both learners must weight it the same way."""
+    agent, ensemble, plain = _agent(BASE, 0), QEnsemble.from_agents([_agent(BASE, 0)]), _agent(BASE, 0)
+    rng = np.random.default_rng(4)
+    for batch in _batches(1, 60, (BATCH,)):
+        weights = rng.uniform(0.05, 1.0, size=BATCH).astype(np.float32)
+        replay = ReplayBatch(batch["obs"], batch["actions"], np.zeros((BATCH, 3), np.float32),
+                             batch["next_obs"], batch["terminated"], batch["truncated"])  # fmt: skip
+        info = agent.update(replay, batch["rewards"], weights=weights)
+        plain.update(replay, batch["rewards"])
+        ensemble.update(*(batch[name][None] for name in FIELDS), sample_weights=weights[None])
+        np.testing.assert_allclose(ensemble.last_td()[0], agent.last_td(), rtol=1e-5, atol=1e-5)
+    assert ensemble.last_losses()[0] == pytest.approx(info["loss"], rel=1e-5)
+    state = ensemble.member_state_dict(0)
+    for net in ("online", "target"):
+        for key, tensor in getattr(agent, net).state_dict().items():
+            np.testing.assert_allclose(
+                state[net][key].numpy(), tensor.numpy(), rtol=1e-5, atol=2e-6, err_msg=key
+            )
+    pairs = zip(agent.online.parameters(), plain.online.parameters(), strict=True)
+    assert max(float((a - b).detach().abs().max()) for a, b in pairs) > 1e-3
+
+
+def test_last_td_is_each_members_q_minus_target_before_the_step() -> None:
+    agents = [_agent(BASE, seed) for seed in range(2)]
+    ensemble = QEnsemble.from_agents(agents)
+    batch = _batches(3, 1, (2, 16))[0]
+    _update(ensemble, batch)
+    for k, agent in enumerate(agents):
+        _torch_update(agent, {name: value[k] for name, value in batch.items()})
+        np.testing.assert_allclose(ensemble.last_td()[k], agent.last_td(), rtol=1e-5, atol=1e-6)
+
+
+def test_update_rejects_sample_weights_that_would_broadcast() -> None:
+    ensemble = QEnsemble.from_agents([_agent(SMALL_CONFIG, seed) for seed in range(2)])
+    batch = _good_batch()
+    with pytest.raises(ValueError, match="sample_weights: expected shape"):
+        ensemble.update(*(batch[name] for name in FIELDS), sample_weights=np.ones((2, 8, 1), np.float32))
+    assert list(ensemble.steps) == [0, 0]

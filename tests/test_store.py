@@ -139,6 +139,9 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
     assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
     changed = {
         ("dqn", "n_step"): TrainConfig(dqn=DQNConfig(n_step=3)),
+        ("dqn", "prioritized_replay"): TrainConfig(dqn=DQNConfig(prioritized_replay=True)),
+        ("dqn", "priority_alpha"): TrainConfig(dqn=DQNConfig(prioritized_replay=True, priority_alpha=0.5)),
+        ("dqn", "priority_beta"): TrainConfig(dqn=DQNConfig(prioritized_replay=True, priority_beta=0.6)),
         ("learner", "weight_decay"): TrainConfig(learner=LearnerConfig(weight_decay=1e-4)),
         ("learner", "label_smoothing"): TrainConfig(learner=LearnerConfig(label_smoothing=0.1)),
         ("learner", "helper_weight_max"): TrainConfig(learner=LearnerConfig(helper_weight_max=2.0)),
@@ -149,6 +152,10 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():
         assert run_id_for(config) != run_id_for(TrainConfig())
+    prioritized = TrainConfig(dqn=DQNConfig(prioritized_replay=True))
+    assert run_id_for(changed[("dqn", "priority_alpha")]) != run_id_for(prioritized)
+    # Uniform replay never reads the priority exponents: they do not rename its runs.
+    assert run_id_for(TrainConfig(dqn=DQNConfig(priority_alpha=0.1))) == run_id_for(TrainConfig())
     section = dataclasses.replace(TrainConfig().dqn, n_step=1)
     assert run_id_for(TrainConfig(dqn=section)) == run_id_for(TrainConfig())
 

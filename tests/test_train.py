@@ -250,3 +250,66 @@ def test_n_step_training_changes_the_run_and_both_backends_agree(method):
     # the targets), so after 4k steps the parameters agree closely, not bit for bit.
     for x, y in zip(torch_run.agent.online.parameters(), numpy_run.agent.online.parameters(), strict=True):
         assert torch.allclose(x, y, atol=5e-2)
+
+
+# --- prioritised replay ------------------------------------------------------------------------
+
+
+def prioritized_tiny(backend: str = "numpy", **overrides) -> TrainConfig:
+    config = tiny("pmorl", **overrides)
+    dqn = dataclasses.replace(config.dqn, backend=backend, prioritized_replay=True)
+    return dataclasses.replace(config, dqn=dqn, checkpoint_every=1_000)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_a_prioritized_run_resumes_bit_exactly_from_a_checkpoint(backend):
+    config = prioritized_tiny(backend)
+    states = {}
+    full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
+    # The checkpoint holds priorities set from TD errors, not only the 1.0 of new transitions.
+    priorities = states[2_000]["replay"]["priorities"].numpy()
+    assert len(np.unique(priorities)) > 100
+    resumed = train(config, resume=states[2_000])
+    for name, frame in full.frames().items():
+        pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
+    for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
+        assert torch.equal(x, y)
+    uniform_dqn = dataclasses.replace(config.dqn, prioritized_replay=False)
+    uniform = train(dataclasses.replace(config, dqn=uniform_dqn))
+    assert not full.frames()["episodes"].equals(uniform.frames()["episodes"])
+
+
+def test_prioritized_seeds_trained_together_give_exactly_what_each_gives_alone():
+    configs = [prioritized_tiny(seed=seed) for seed in (3, 4)]
+    together = train_together(configs)
+    for config, member in zip(configs, together, strict=True):
+        alone = train(config)
+        for name, frame in alone.frames().items():
+            pd.testing.assert_frame_equal(frame, member.frames()[name], check_exact=True)
+        for x, y in zip(alone.agent.online.parameters(), member.agent.online.parameters(), strict=True):
+            assert torch.equal(x, y)
+
+
+def test_the_importance_weight_exponent_anneals_from_priority_beta_to_one():
+    from prefmorl_cli.train import Session
+
+    session = Session(prioritized_tiny())
+    assert session.priority_beta() == 0.4
+    session.env_steps = 2_000
+    assert session.priority_beta() == pytest.approx(0.7)
+    session.env_steps = 4_000
+    assert session.priority_beta() == 1.0
+
+
+def test_prioritized_replay_settings_out_of_range_are_refused():
+    from prefmorl_cli.config import validate
+
+    base = DQNConfig(prioritized_replay=True)
+    with pytest.raises(ValueError, match="prioritized_replay needs one-step targets, got n_step 3"):
+        validate(TrainConfig(dqn=dataclasses.replace(base, n_step=3)))
+    with pytest.raises(ValueError, match="priority_alpha"):
+        validate(TrainConfig(dqn=dataclasses.replace(base, priority_alpha=-0.1)))
+    for beta in (-0.1, 1.5):
+        with pytest.raises(ValueError, match="priority_beta"):
+            validate(TrainConfig(dqn=dataclasses.replace(base, priority_beta=beta)))
+    validate(TrainConfig(dqn=dataclasses.replace(base, priority_alpha=0.0, priority_beta=1.0)))
