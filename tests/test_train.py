@@ -95,6 +95,14 @@ def test_bad_settings_are_refused_before_training():
         train(TrainConfig(dqn=DQNConfig(gamma=1.5)))
 
 
+def assert_identical_results(a, b) -> None:
+    """Every metrics table and every Q-network parameter of two training results, bit for bit."""
+    for name, frame in a.frames().items():
+        pd.testing.assert_frame_equal(frame, b.frames()[name], check_exact=True)
+    for x, y in zip(a.agent.online.parameters(), b.agent.online.parameters(), strict=True):
+        assert torch.equal(x, y)
+
+
 def numpy_tiny(method: str, **overrides) -> TrainConfig:
     config = tiny(method, **overrides)
     return dataclasses.replace(config, dqn=dataclasses.replace(config.dqn, backend="numpy"))
@@ -106,10 +114,7 @@ def test_seeds_trained_together_give_exactly_what_each_gives_alone(method):
     together = train_together(configs)
     for config, member in zip(configs, together, strict=True):
         alone = train(config)
-        for name, frame in alone.frames().items():
-            pd.testing.assert_frame_equal(frame, member.frames()[name], check_exact=True)
-        for x, y in zip(alone.agent.online.parameters(), member.agent.online.parameters(), strict=True):
-            assert torch.equal(x, y)
+        assert_identical_results(alone, member)
     assert not together[0].frames()["episodes"].equals(together[1].frames()["episodes"])
 
 
@@ -123,10 +128,7 @@ def test_the_numpy_backend_resumes_bit_exactly_from_a_checkpoint():
     states = {}
     full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
     resumed = train(config, resume=states[2_000])
-    for name, frame in full.frames().items():
-        pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
-    for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
-        assert torch.equal(x, y)
+    assert_identical_results(full, resumed)
 
 
 def numpy_w_tiny(**overrides) -> TrainConfig:
@@ -270,10 +272,7 @@ def test_a_prioritized_run_resumes_bit_exactly_from_a_checkpoint(backend):
     priorities = states[2_000]["replay"]["priorities"].numpy()
     assert len(np.unique(priorities)) > 100
     resumed = train(config, resume=states[2_000])
-    for name, frame in full.frames().items():
-        pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
-    for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
-        assert torch.equal(x, y)
+    assert_identical_results(full, resumed)
     uniform_dqn = dataclasses.replace(config.dqn, prioritized_replay=False)
     uniform = train(dataclasses.replace(config, dqn=uniform_dqn))
     assert not full.frames()["episodes"].equals(uniform.frames()["episodes"])
@@ -284,10 +283,7 @@ def test_prioritized_seeds_trained_together_give_exactly_what_each_gives_alone()
     together = train_together(configs)
     for config, member in zip(configs, together, strict=True):
         alone = train(config)
-        for name, frame in alone.frames().items():
-            pd.testing.assert_frame_equal(frame, member.frames()[name], check_exact=True)
-        for x, y in zip(alone.agent.online.parameters(), member.agent.online.parameters(), strict=True):
-            assert torch.equal(x, y)
+        assert_identical_results(alone, member)
 
 
 def test_the_importance_weight_exponent_anneals_from_priority_beta_to_one():
