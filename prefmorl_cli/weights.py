@@ -251,7 +251,9 @@ class _Pairs:
 class _EventSteps:
     """The event steps of a list of trajectories, concatenated once so a fit never loops over them."""
 
-    def __init__(self, trajectories: Sequence[Trajectory], obs_dim: int, n_objectives: int) -> None:
+    def __init__(
+        self, trajectories: Sequence[Trajectory], obs_dim: int, n_objectives: int, times: bool = False
+    ) -> None:
         lengths = np.array([len(t.actions) for t in trajectories], dtype=np.int64)
         self.lengths = lengths
         self.starts = np.concatenate([[0], np.cumsum(lengths)[:-1]]).astype(np.int64)
@@ -262,7 +264,8 @@ class _EventSteps:
             [np.asarray(t.objectives, np.float32).reshape(-1, n_objectives) for t in trajectories]
         )
         self.evaluations = np.stack([np.asarray(t.evaluation, np.float64) for t in trajectories])
-        known = all(t.times is not None for t in trajectories)
+        # Only window pairs read the event times; None when not asked for or not known for every one.
+        known = times and all(t.times is not None for t in trajectories)
         self.times = (
             np.concatenate([np.asarray(t.times, np.int64).reshape(-1) for t in trajectories])
             if known
@@ -386,9 +389,9 @@ class WeightLearner:
         # `cfg.comparison` changes only these labels, never the buffer's TPD ranking: the ablation asks
         # what the Pareto tie-break in the labels is worth to W, and keeping the same trajectories
         # (retention has its own switch) keeps that the one difference between the two runs.
-        steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives)
-        n_pairs = min(cfg.pairs_per_update, n * (n - 1) // 2)
         windows = cfg.segment_length > 0
+        steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives, times=windows)
+        n_pairs = min(cfg.pairs_per_update, n * (n - 1) // 2)
         if windows and steps.times is None:
             raise ValueError("window pairs need the event times of every trajectory")
         # Windows start anywhere an event could still happen, so late-episode decisions are scored too.
