@@ -412,7 +412,7 @@ class QEnsemble:
     def last_td(self) -> np.ndarray:
         """TD errors Q(s, a) - y (K, B) float32 of the last update's batches, before the step (a copy).
 
-        What prioritised replay sets each member's priorities from, as `DQN.update`'s "td".
+        What prioritised replay sets each member's priorities from, as `DQN.last_td` is for one agent.
         """
         return self._last_step()[0].copy()
 
