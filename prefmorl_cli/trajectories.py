@@ -10,7 +10,7 @@ and the remaining slots are first in, first out.
 
 from __future__ import annotations
 
-from collections.abc import Iterable
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -100,6 +100,13 @@ class Trajectory:
     @property
     def num_objectives(self) -> int:
         return int(self.evaluation.shape[0])
+
+
+def event_times(trajectories: Sequence[Trajectory]) -> np.ndarray | None:
+    """The event times of `trajectories` concatenated in order, or None unless every one knows them."""
+    if not all(t.times is not None for t in trajectories):
+        return None
+    return np.concatenate([np.zeros(0, np.int64), *(t.times for t in trajectories)])  # type: ignore[misc]
 
 
 class TrajectoryBuffer:
@@ -203,8 +210,7 @@ class TrajectoryBuffer:
             obs = np.concatenate([t.obs for t in items])
             actions = np.concatenate([t.actions for t in items])
             objectives = np.concatenate([t.objectives for t in items])
-            known = all(t.times is not None for t in items)
-            times = np.concatenate([t.times for t in items]) if known else None  # type: ignore[misc]
+            times = event_times(items)
         else:
             evaluations = np.zeros((0, 0), dtype=np.float64)
             obs = np.zeros((0, 0), dtype=np.float32)

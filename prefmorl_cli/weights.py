@@ -35,7 +35,7 @@ from torch import nn
 
 from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig
-from prefmorl_cli.trajectories import Trajectory
+from prefmorl_cli.trajectories import Trajectory, event_times
 
 __all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "numpy_weights", "pearson"]
 
@@ -265,12 +265,7 @@ class _EventSteps:
         )
         self.evaluations = np.stack([np.asarray(t.evaluation, np.float64) for t in trajectories])
         # Only window pairs read the event times; None when not asked for or not known for every one.
-        known = times and all(t.times is not None for t in trajectories)
-        self.times = (
-            np.concatenate([np.asarray(t.times, np.int64).reshape(-1) for t in trajectories])
-            if known
-            else None
-        )
+        self.times = event_times(trajectories) if times else None
 
     def tensors(self) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
         """obs, actions and objectives as torch tensors sharing the arrays' memory."""
