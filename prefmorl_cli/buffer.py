@@ -18,7 +18,8 @@ from typing import Any
 import numpy as np
 import torch
 
-_ARRAY_FIELDS: tuple[str, ...] = ("obs", "actions", "objectives", "next_obs", "terminated", "truncated")
+#: The stored arrays, named as the fields of `ReplayBatch`.
+BATCH_FIELDS: tuple[str, ...] = ("obs", "actions", "objectives", "next_obs", "terminated", "truncated")
 #: Added to every |TD error| so that a transition learned perfectly can still be drawn again.
 PRIORITY_EPS = 1e-6
 
@@ -155,19 +156,37 @@ class ReplayBuffer:
         self._pos = (self._pos + n) % self.capacity
         self._size = min(self._size + n, self.capacity)
 
-    def sample(self, batch_size: int, rng: np.random.Generator) -> ReplayBatch:
-        """Draw `batch_size` stored transitions uniformly with replacement."""
+    def _gather(self, idx: np.ndarray, out: ReplayBatch | None) -> ReplayBatch:
+        if out is None:
+            return ReplayBatch(**{name: getattr(self, name)[idx] for name in BATCH_FIELDS})
+        # Into the caller's arrays: a trainer of several members gathers straight into its stacked
+        # (K, B, ...) batch instead of stacking K fresh batches afterwards.
+        for name in BATCH_FIELDS:
+            np.take(getattr(self, name), idx, axis=0, out=getattr(out, name))
+        return out
+
+    def sample(
+        self, batch_size: int, rng: np.random.Generator, out: ReplayBatch | None = None
+    ) -> ReplayBatch:
+        """Draw `batch_size` stored transitions uniformly with replacement; into `out` if given
+        (`batch_size` rows of each stored array's row shape and dtype)."""
         if self._size == 0:
             raise ValueError("cannot sample from an empty replay buffer")
         idx = rng.integers(0, self._size, size=batch_size)
-        return ReplayBatch(**{name: getattr(self, name)[idx] for name in _ARRAY_FIELDS})
+        return self._gather(idx, out)
 
     def sample_prioritized(
-        self, batch_size: int, rng: np.random.Generator, alpha: float, beta: float
+        self,
+        batch_size: int,
+        rng: np.random.Generator,
+        alpha: float,
+        beta: float,
+        out: ReplayBatch | None = None,
     ) -> tuple[ReplayBatch, np.ndarray, np.ndarray]:
         """Draw `batch_size` transitions with replacement, slot i with probability p_i^alpha / sum p^alpha.
 
-        Returns the batch, its slot indices (for `update_priorities`) and float32 importance weights
+        Returns the batch (in `out` if given, as for `sample`), its slot indices (for
+        `update_priorities`) and float32 importance weights
         w_i = (N P(i))^-beta / max_j w_j, the max over the batch, so that no weight scales a gradient
         up. One `rng.random(batch_size)` draw: the sampling stream does not depend on the priorities.
         """
@@ -187,8 +206,7 @@ class ReplayBuffer:
         np.minimum(idx, self._size - 1, out=idx)
         weights = (self._size * (scaled[idx] / total)) ** -beta
         weights /= weights.max()
-        batch = ReplayBatch(**{name: getattr(self, name)[idx] for name in _ARRAY_FIELDS})
-        return batch, idx, weights.astype(np.float32)
+        return self._gather(idx, out), idx, weights.astype(np.float32)
 
     def update_priorities(self, indices: np.ndarray, td_errors: np.ndarray) -> None:
         """Set the priorities of slots `indices` to |td_errors| + 1e-6 (a repeated slot keeps one of them)."""
@@ -252,7 +270,7 @@ class ReplayBuffer:
             "pos": self._pos,
             "size": self._size,
         }
-        for name in _ARRAY_FIELDS:
+        for name in BATCH_FIELDS:
             state[name] = torch.from_numpy(getattr(self, name)[: self._size].copy())
         if self.priorities is not None:
             state["priorities"] = torch.from_numpy(self.priorities[: self._size].copy())
@@ -282,7 +300,7 @@ class ReplayBuffer:
             priorities = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
             if priorities.shape != (size,):
                 raise ValueError(f"priorities: expected shape {(size,)}, got {priorities.shape}")
-        for name in _ARRAY_FIELDS:
+        for name in BATCH_FIELDS:
             value = state[name]
             array = value.numpy() if isinstance(value, torch.Tensor) else np.asarray(value)
             expected = self._shapes(size)[name]

@@ -11,7 +11,7 @@ import numpy as np
 import pandas as pd
 import torch
 
-from prefmorl_cli.buffer import NStepBatch, ReplayBatch, ReplayBuffer
+from prefmorl_cli.buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, identity, validate
 from prefmorl_cli.dqn import DQN, linear_epsilon
 from prefmorl_cli.envs.delivery import OBS_DIM
@@ -184,22 +184,40 @@ def sample_together(
     Returns the arguments of `QEnsemble.update` and, for prioritised replay, each member's sampled
     slots (None for uniform replay), to which the members' TD errors go back after the step.
     """
-    samples = [s.sample(batch_size, fn) for s, fn in zip(sessions, rewards, strict=True)]
-    batches = [batch for batch, *_ in samples]
-    discounts = [sample[2] for sample in samples]
-    weights = [sample[3] for sample in samples]
+    count = len(sessions)
+    # Members sample straight into one stacked batch: stacking K batches afterwards would copy
+    # every array twice and cost a call per field.
+    replay = sessions[0].replay
+    stacked = {
+        name: np.empty((count, batch_size, *getattr(replay, name).shape[1:]), getattr(replay, name).dtype)
+        for name in BATCH_FIELDS
+    }
+    step_rewards = np.empty((count, batch_size), dtype=np.float32)
+    discounts: list[np.ndarray | None] = []
+    weights: list[np.ndarray | None] = []
+    slots: list[np.ndarray | None] = []
+    for k, (session, fn) in enumerate(zip(sessions, rewards, strict=True)):
+        out = ReplayBatch(**{name: array[k] for name, array in stacked.items()})
+        batch, step_rewards[k], member_discounts, member_weights, member_slots = session.sample(
+            batch_size, fn, out=out
+        )
+        if batch is not out:  # n-step windows are gathered by their own sampler
+            for name, array in stacked.items():
+                array[k] = getattr(batch, name)
+        discounts.append(member_discounts)
+        weights.append(member_weights)
+        slots.append(member_slots)
     arrays = (
-        np.stack([b.obs for b in batches]),
-        np.stack([b.actions for b in batches]),
-        np.stack([sample[1] for sample in samples]),
-        np.stack([b.next_obs for b in batches]),
-        np.stack([b.terminated for b in batches]),
-        np.stack([b.truncated for b in batches]),
+        stacked["obs"],
+        stacked["actions"],
+        step_rewards,
+        stacked["next_obs"],
+        stacked["terminated"],
+        stacked["truncated"],
         None if discounts[0] is None else np.stack(discounts),
         None if weights[0] is None else np.stack(weights),
     )
-    slots = [sample[4] for sample in samples]
-    return arrays, None if slots[0] is None else slots
+    return arrays, None if slots[0] is None else slots  # type: ignore[return-value]
 
 
 def n_step_returns(window: NStepBatch, reward: RewardFn, gamma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -294,18 +312,22 @@ class Session:
         self.obs = next_obs
 
     def sample(
-        self, batch_size: int, reward: RewardFn
+        self, batch_size: int, reward: RewardFn, out: ReplayBatch | None = None
     ) -> tuple[ReplayBatch, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
         """A replay batch, its rewards under `reward`, per-transition discounts (None: gamma), and
-        for prioritised replay the importance weights and the sampled slots (None, None: uniform)."""
+        for prioritised replay the importance weights and the sampled slots (None, None: uniform).
+
+        One-step batches are gathered into `out` when it is given (`ReplayBuffer.sample`); n-step
+        windows are not.
+        """
         dqn = self.config.dqn
         if dqn.prioritized_replay:  # validate() allows one-step targets only
             batch, slots, weights = self.replay.sample_prioritized(
-                batch_size, self.replay_rng, dqn.priority_alpha, self.priority_beta()
+                batch_size, self.replay_rng, dqn.priority_alpha, self.priority_beta(), out=out
             )
             return batch, reward(batch.obs, batch.actions, batch.objectives), None, weights, slots
         if dqn.n_step == 1:
-            batch = self.replay.sample(batch_size, self.replay_rng)
+            batch = self.replay.sample(batch_size, self.replay_rng, out=out)
             return batch, reward(batch.obs, batch.actions, batch.objectives), None, None, None
         window = self.replay.sample_n_step(batch_size, self.replay_rng, dqn.n_step, self.config.num_envs)
         return window.batch, *n_step_returns(window, reward, dqn.gamma), None, None

@@ -144,6 +144,15 @@ def _numpy_layers(network: WeightNetwork) -> list[tuple[np.ndarray, np.ndarray]]
     return layers
 
 
+def _head_offsets(network: WeightNetwork) -> np.ndarray:
+    """(n_objectives,) column of objective i's first head output: i * n_actions for W(s, a), else i."""
+    offsets = network.__dict__.get("_head_offsets")
+    if offsets is None:
+        step = network.n_actions if network.inputs == "state-action" else 1
+        offsets = network.__dict__["_head_offsets"] = np.arange(network.n_objectives) * step
+    return offsets
+
+
 class _Forward:
     """W's forward pass in NumPy on views of the torch parameters, kept for the backward pass."""
 
@@ -158,26 +167,32 @@ class _Forward:
             self.layers = _numpy_layers(network)
             h = obs
             self.activations = [h]
+            # In place where it changes nothing: this runs on every replay batch, where each
+            # temporary array costs about as much as the arithmetic.
             for weight, bias in self.layers[:-1]:
-                h = h @ weight.T + bias
-                h = np.maximum(h, 0.0)
+                h = h @ weight.T
+                h += bias
+                np.maximum(h, 0.0, out=h)
                 self.activations.append(h)
             weight, bias = self.layers[-1]
-            head = h @ weight.T + bias
+            head = h @ weight.T
+            head += bias
             self.head_shape = head.shape
             # Flat index of head output (row, objective i, action a): i * n_actions + a for W(s, a).
+            width = head.shape[1]
+            self.columns = np.arange(0, rows * width, width)[:, None] + _head_offsets(network)
             if network.inputs == "state-action":
-                width = head.shape[1]
-                self.columns = (np.arange(rows) * width)[:, None] + (
-                    np.arange(n)[None, :] * network.n_actions + np.asarray(actions)[:, None]
-                )
+                self.columns += np.asarray(actions)[:, None]
                 logits = head.reshape(-1)[self.columns]
             else:
-                self.columns = (np.arange(rows) * n)[:, None] + np.arange(n)[None, :]
                 logits = head
-        # This formula (not scipy's expit) is the one every stored run's reward was computed with.
+        # This formula (not scipy's expit) is the one every stored run's reward was computed with:
+        # 1 / (1 + exp(-x)) in float32, each operation as it was, written into one array.
+        sigmoid = np.negative(logits, dtype=np.float32)
         with np.errstate(over="ignore"):
-            self.sigmoid = (1.0 / (1.0 + np.exp(-logits))).astype(np.float32)
+            np.exp(sigmoid, out=sigmoid)
+        sigmoid += 1.0
+        self.sigmoid = np.divide(1.0, sigmoid, out=sigmoid)
         scale = network.scale
         self.weights = self.sigmoid if scale is None else self.sigmoid * scale
 
@@ -299,8 +314,9 @@ class WeightLearner:
         self.network = WeightNetwork(
             obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs, config.helper_weight_max
         )
+        # The multi-tensor form does the single-tensor form's arithmetic, op for op, in fewer calls.
         self.optimizer = torch.optim.Adam(
-            self.network.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay
+            self.network.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay, foreach=True
         )
 
     # -- inference -------------------------------------------------------------------------------
@@ -518,6 +534,9 @@ class WeightLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.network.load_state_dict(state["network"])
         self.optimizer.load_state_dict(state["optimizer"])
+        # Checkpoints written before the multi-tensor form was chosen say foreach=None.
+        for group in self.optimizer.param_groups:
+            group["foreach"] = True
 
 
 def pearson(x: np.ndarray, y: np.ndarray) -> float:

@@ -10,7 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prefmorl_cli.buffer import ReplayBatch, ReplayBuffer
+from prefmorl_cli.buffer import BATCH_FIELDS, ReplayBatch, ReplayBuffer
 
 OBS_DIM = 10
 N_OBJ = 3
@@ -132,6 +132,36 @@ def test_sampling_is_reproducible_for_the_same_seed() -> None:
     np.testing.assert_array_equal(a.obs, b.obs)
     np.testing.assert_array_equal(a.actions, b.actions)
     assert not np.array_equal(a.obs, c.obs)
+
+
+def _empty_batch(buffer: ReplayBuffer, rows: int) -> ReplayBatch:
+    """Rows of the stored arrays' shapes and dtypes, filled with a value no transition holds."""
+    return ReplayBatch(
+        **{
+            name: np.full((rows, *getattr(buffer, name).shape[1:]), -7, getattr(buffer, name).dtype)
+            for name in BATCH_FIELDS
+        }
+    )
+
+
+@pytest.mark.parametrize("prioritized", [False, True])
+def test_sampling_into_given_arrays_draws_what_a_fresh_sample_draws(prioritized: bool) -> None:
+    buffer = ReplayBuffer(capacity=100, obs_dim=OBS_DIM, n_objectives=N_OBJ, prioritized=prioritized)
+    buffer.add(**_transitions(0, 80))
+    if prioritized:
+        buffer.update_priorities(np.arange(80), np.linspace(0.1, 3.0, 80))
+        fresh, fresh_slots, fresh_weights = buffer.sample_prioritized(64, np.random.default_rng(3), 0.6, 0.4)
+        out = _empty_batch(buffer, 64)
+        into, slots, weights = buffer.sample_prioritized(64, np.random.default_rng(3), 0.6, 0.4, out=out)
+        np.testing.assert_array_equal(slots, fresh_slots)
+        np.testing.assert_array_equal(weights, fresh_weights)
+    else:
+        fresh = buffer.sample(64, np.random.default_rng(3))
+        out = _empty_batch(buffer, 64)
+        into = buffer.sample(64, np.random.default_rng(3), out=out)
+    assert into is out
+    for name in BATCH_FIELDS:
+        np.testing.assert_array_equal(getattr(into, name), getattr(fresh, name))
 
 
 def test_sampling_an_empty_buffer_is_an_error() -> None:

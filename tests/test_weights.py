@@ -369,6 +369,31 @@ def test_state_dict_round_trips_through_torch_load_with_weights_only() -> None:
         assert torch.equal(a, b)
 
 
+@pytest.mark.parametrize("weight_decay", [0.0, 0.01])
+def test_fit_steps_exactly_as_single_tensor_adam_also_after_loading_its_state(weight_decay: float) -> None:
+    # Every stored pmorl run was fitted with torch's single-tensor Adam; the multi-tensor form the
+    # learner uses must take the same steps bit for bit, also when resumed from such a checkpoint.
+    trajs = random_trajectories(np.random.default_rng(12), 40)
+    fast = make_learner(seed=4, updates_per_round=6, pairs_per_update=32, weight_decay=weight_decay)
+    single = make_learner(seed=4, updates_per_round=6, pairs_per_update=32, weight_decay=weight_decay)
+    single.optimizer = torch.optim.Adam(
+        single.network.parameters(), lr=single.config.learning_rate, weight_decay=weight_decay, foreach=False
+    )
+    assert fast.fit(trajs, np.random.default_rng(1)) == single.fit(trajs, np.random.default_rng(1))
+    resumed = make_learner(seed=9, updates_per_round=6, pairs_per_update=32, weight_decay=weight_decay)
+    buffer = io.BytesIO()
+    torch.save(single.state_dict(), buffer)  # a copy, as a checkpoint is: the moments are not shared
+    buffer.seek(0)
+    state = torch.load(buffer, weights_only=True)
+    state["optimizer"]["param_groups"][0]["foreach"] = None  # as checkpoints before it say
+    resumed.load_state_dict(state)
+    assert resumed.optimizer.param_groups[0]["foreach"] is True
+    assert resumed.fit(trajs, np.random.default_rng(2)) == single.fit(trajs, np.random.default_rng(2))
+    for a, b, c in zip(parameters(fast), parameters(single), parameters(resumed), strict=True):
+        assert torch.equal(b, c)
+        assert not torch.equal(a, b)  # fast stopped a round earlier: the check above is not vacuous
+
+
 # -- a synthetic problem with a known answer -----------------------------------------------------------
 #
 # Observations are (battery, x, y, noise), uniform in [0, 1]. Each event step fires exactly one
