@@ -110,7 +110,9 @@ def best(evaluations: np.ndarray, k: int, ages: np.ndarray | None = None, primar
     ties = np.flatnonzero(main == threshold)
     wanted = k - int(chosen.sum())
     ages = np.arange(count) if ages is None else np.asarray(ages)
-    chosen[ties[rank(evaluations[ties], ages[ties], primary)[:wanted]]] = True
+    # `rank` within one tie group, its fronts peeled only as deep as the places left need.
+    fronts = _peel_fronts(_pareto_matrix(np.delete(evaluations[ties], primary, axis=1)), wanted)
+    chosen[ties[np.lexsort((-ages[ties], fronts))[:wanted]]] = True
     return chosen
 
 
@@ -126,17 +128,24 @@ def _pareto_matrix(points: np.ndarray) -> np.ndarray:
     return no_worse & better
 
 
-def _peel_fronts(dominance: np.ndarray) -> np.ndarray:
-    """Front index of each node of a dominance relation, by repeatedly removing undominated nodes."""
+def _peel_fronts(dominance: np.ndarray, enough: int | None = None) -> np.ndarray:
+    """Front index of each node of a dominance relation, by repeatedly removing undominated nodes.
+
+    With `enough`, peeling stops once the fronts found hold at least that many nodes, and the rest
+    get front `count` (behind every real front): all a caller wanting the best `enough` needs.
+    """
     count = dominance.shape[0]
-    fronts = np.zeros(count, dtype=np.int64)
+    fronts = np.full(count, count, dtype=np.int64)
     dominators = np.count_nonzero(dominance, axis=0)
     remaining = np.ones(count, dtype=bool)
+    left = count if enough is None else min(enough, count)
     front = 0
-    while remaining.any():
+    while left > 0:
         current = remaining & (dominators == 0)
         fronts[current] = front
         remaining &= ~current
-        dominators -= np.count_nonzero(dominance[current], axis=0)
+        left -= int(np.count_nonzero(current))
+        if left > 0:
+            dominators -= np.count_nonzero(dominance[current], axis=0)
         front += 1
     return fronts
