@@ -162,7 +162,7 @@ class ReplayBuffer:
         # Into the caller's arrays: a trainer of several members gathers straight into its stacked
         # (K, B, ...) batch instead of stacking K fresh batches afterwards.
         for name in BATCH_FIELDS:
-            np.take(getattr(self, name), idx, axis=0, out=getattr(out, name))
+            getattr(self, name).take(idx, axis=0, out=getattr(out, name))
         return out
 
     def sample(
