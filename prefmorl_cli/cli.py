@@ -485,29 +485,57 @@ def horizon_command(
     console.print(table)
 
 
+BENCH_FORMAT = typer.Option(
+    "table", "--format", help="table, or markdown (a pipe table that no terminal width wraps)."
+)
+
+
+def check_bench_format(fmt: str) -> None:
+    """Refuse a bad --format before a benchmark spends minutes timing, not after."""
+    if fmt not in ("table", "markdown"):
+        raise ValueError(f"--format must be table or markdown, got {fmt!r}")
+
+
+def print_bench(title: str, columns: list[str], rows: list[list[str]], fmt: str) -> None:
+    """A benchmark's figures as a rich table, or as a markdown pipe table with its title above."""
+    if fmt == "markdown":
+        lines = [title, "", "| " + " | ".join(columns) + " |", "|" + "|".join("---" for _ in columns) + "|"]
+        typer.echo("\n".join(lines + ["| " + " | ".join(row) + " |" for row in rows]))
+        return
+    table = Table(title=title)
+    for i, column in enumerate(columns):
+        table.add_column(column, justify="left" if i == 0 else "right")
+    for row in rows:
+        table.add_row(*row)
+    console.print(table)
+
+
 @bench_app.command("env")
 def bench_env_command(
     steps: int = typer.Option(200_000, min=1_000, help="Env steps per configuration."),
     seed: int = typer.Option(0, help="Seed of the random actions and env spawns."),
+    fmt: str = BENCH_FORMAT,
 ) -> None:
     """Env steps per second with random actions: single env (made, unwrapped) and the batched env."""
     from prefmorl_cli.bench import bench_env
 
-    results = bench_env(steps=steps, seed=seed)
-    baseline = results[0].steps_per_second
-    table = Table(title="Efficient Delivery, random actions")
-    for column in ("env", "N", "steps", "seconds", "steps/s", "x gymnasium.make"):
-        table.add_column(column, justify="left" if column == "env" else "right")
-    for r in results:
-        table.add_row(
-            r.name,
-            str(r.num_envs),
-            f"{r.steps:,}",
-            f"{r.seconds:.3f}",
-            f"{r.steps_per_second:,.0f}",
-            f"{r.steps_per_second / baseline:.1f}",
-        )
-    console.print(table)
+    with clear_errors():
+        check_bench_format(fmt)
+        results = bench_env(steps=steps, seed=seed)
+        baseline = results[0].steps_per_second
+        rows = [
+            [
+                r.name,
+                str(r.num_envs),
+                f"{r.steps:,}",
+                f"{r.seconds:.3f}",
+                f"{r.steps_per_second:,.0f}",
+                f"{r.steps_per_second / baseline:.1f}",
+            ]
+            for r in results
+        ]
+        columns = ["env", "N", "steps", "seconds", "steps/s", "x gymnasium.make"]
+        print_bench("Efficient Delivery, random actions", columns, rows, fmt)
 
 
 @bench_app.command("sb3")
@@ -515,27 +543,29 @@ def bench_sb3_command(
     steps: int = typer.Option(50_000, min=1_000, help="Env steps each trainer gets."),
     seed: int = typer.Option(0, help="Seed of both trainers."),
     episodes: int = typer.Option(100, min=1, help="Greedy evaluation episodes (the same seeds for both)."),
+    fmt: str = BENCH_FORMAT,
 ) -> None:
     """Stable-Baselines3's DQN against prefmorl's dqn method on the same budget and evaluation episodes."""
     from prefmorl_cli.bench import bench_sb3
 
     with clear_errors():
+        check_bench_format(fmt)
         try:
             results = bench_sb3(steps=steps, seed=seed, eval_episodes=episodes)
         except ImportError:
             raise ValueError("bench sb3 needs Stable-Baselines3: pip install 'prefmorl[sb3]'") from None
-    table = Table(title=f"DQN on the delivery reward, {steps:,} env steps, seed {seed}")
-    for column in ("trainer", "seconds", "env steps/s", "deliveries", "crash rate"):
-        table.add_column(column, justify="left" if column == "trainer" else "right")
-    for r in results:
-        table.add_row(
-            r.name,
-            f"{r.seconds:.1f}",
-            f"{r.steps_per_second:,.0f}",
-            f"{r.evaluation.deliveries:.2f}",
-            f"{r.evaluation.crash_rate:.2f}",
-        )
-    console.print(table)
+        rows = [
+            [
+                r.name,
+                f"{r.seconds:.1f}",
+                f"{r.steps_per_second:,.0f}",
+                f"{r.evaluation.deliveries:.2f}",
+                f"{r.evaluation.crash_rate:.2f}",
+            ]
+            for r in results
+        ]
+        columns = ["trainer", "seconds", "env steps/s", "deliveries", "crash rate"]
+        print_bench(f"DQN on the delivery reward, {steps:,} env steps, seed {seed}", columns, rows, fmt)
 
 
 @bench_app.command("train")
@@ -545,21 +575,21 @@ def bench_train_command(
     members: int = typer.Option(
         5, min=1, help="Seeds trained together in the last case, as make reproduce does."
     ),
+    fmt: str = BENCH_FORMAT,
 ) -> None:
     """Training speed: env steps/s per core, wall time, peak memory, and where the time goes."""
     from prefmorl_cli.bench import PHASES, bench_train
 
     with clear_errors():
+        check_bench_format(fmt)
         try:
             results = bench_train(steps=steps, seed=seed, members=members)
         except RuntimeError as error:
             raise ValueError(str(error)) from None
-    table = Table(title=f"training, {steps:,} env steps per run, one process (one core) per row")
-    for column in ("job", "env steps/s/core", "seconds", "peak RSS MB", *PHASES):
-        table.add_column(column, justify="left" if column == "job" else "right")
-    for r in results:
-        shares = [f"{100 * r.shares[p]:.0f}%" for p in PHASES]
-        table.add_row(
-            r.name, f"{r.steps_per_second:,.0f}", f"{r.seconds:.1f}", f"{r.peak_rss_mb:.0f}", *shares
-        )
-    console.print(table)
+        rows = [
+            [r.name, f"{r.steps_per_second:,.0f}", f"{r.seconds:.1f}", f"{r.peak_rss_mb:.0f}"]
+            + [f"{100 * r.shares[p]:.0f}%" for p in PHASES]
+            for r in results
+        ]
+        title = f"training, {steps:,} env steps per run, one process (one core) per row"
+        print_bench(title, ["job", "env steps/s/core", "seconds", "peak RSS MB", *PHASES], rows, fmt)

@@ -32,6 +32,35 @@ def test_bench_env_prints_steps_per_second_for_every_configuration():
     assert "1024" in result.output and "steps/s" in result.output
 
 
+def test_bench_env_prints_a_markdown_table_that_no_terminal_width_wraps():
+    result = runner.invoke(
+        app, ["bench", "env", "--steps", "2048", "--format", "markdown"], env={"COLUMNS": "40"}
+    )
+    assert result.exit_code == 0, result.output
+    lines = result.output.splitlines()
+    table = [line for line in lines if line.startswith("|")]
+    assert table[0] == "| env | N | steps | seconds | steps/s | x gymnasium.make |"
+    assert table[1] == "|---|---|---|---|---|---|"
+    assert len(table) == 2 + 5  # made, unwrapped, and the batched env at N = 1, 64, 1024
+    assert all(line.count("|") == 7 for line in table)
+    assert table[-1].startswith("| DeliveryVectorEnv | 1024 |")
+
+
+@pytest.mark.parametrize("command", [["env"], ["train"], ["sb3"]])
+def test_bench_refuses_an_unknown_format_before_timing_anything(command, monkeypatch):
+    from prefmorl_cli import bench
+
+    def never(*args, **kwargs):
+        raise AssertionError("timed although the format was bad")
+
+    for name in ("bench_env", "bench_train", "bench_sb3"):
+        monkeypatch.setattr(bench, name, never)
+    result = runner.invoke(app, ["bench", *command, "--format", "html"])
+    assert result.exit_code == 1
+    assert "--format must be table or markdown" in result.output
+    assert "Traceback" not in result.output
+
+
 TINY = [
     "--steps",
     "3000",
