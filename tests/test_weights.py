@@ -379,7 +379,10 @@ def test_fit_steps_exactly_as_single_tensor_adam_also_after_loading_its_state(we
     single.optimizer = torch.optim.Adam(
         single.network.parameters(), lr=single.config.learning_rate, weight_decay=weight_decay, foreach=False
     )
-    assert fast.fit(trajs, np.random.default_rng(1)) == single.fit(trajs, np.random.default_rng(1))
+    records = fast.fit(trajs, np.random.default_rng(1))
+    assert len(records) == 6 and records == single.fit(trajs, np.random.default_rng(1))
+    for a, b in zip(parameters(fast), parameters(single), strict=True):
+        assert torch.equal(a, b)
     resumed = make_learner(seed=9, updates_per_round=6, pairs_per_update=32, weight_decay=weight_decay)
     buffer = io.BytesIO()
     torch.save(single.state_dict(), buffer)  # a copy, as a checkpoint is: the moments are not shared
@@ -389,9 +392,8 @@ def test_fit_steps_exactly_as_single_tensor_adam_also_after_loading_its_state(we
     resumed.load_state_dict(state)
     assert resumed.optimizer.param_groups[0]["foreach"] is True
     assert resumed.fit(trajs, np.random.default_rng(2)) == single.fit(trajs, np.random.default_rng(2))
-    for a, b, c in zip(parameters(fast), parameters(single), parameters(resumed), strict=True):
+    for b, c in zip(parameters(single), parameters(resumed), strict=True):
         assert torch.equal(b, c)
-        assert not torch.equal(a, b)  # fast stopped a round earlier: the check above is not vacuous
 
 
 # -- a synthetic problem with a known answer -----------------------------------------------------------
