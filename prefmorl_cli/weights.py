@@ -35,6 +35,7 @@ from torch import nn
 
 from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig
+from prefmorl_cli.flat_adam import FlatAdam
 from prefmorl_cli.trajectories import Trajectory, event_times
 
 __all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "numpy_weights", "pearson"]
@@ -314,10 +315,12 @@ class WeightLearner:
         self.network = WeightNetwork(
             obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs, config.helper_weight_max
         )
-        # The multi-tensor form does the single-tensor form's arithmetic, op for op, in fewer calls.
+        # The multi-tensor form does the single-tensor form's arithmetic, op for op, in fewer calls;
+        # the torch fit steps it on flat buffers (FlatAdam), fewer calls still.
         self.optimizer = torch.optim.Adam(
             self.network.parameters(), lr=config.learning_rate, weight_decay=config.weight_decay, foreach=True
         )
+        self._flat_adam = FlatAdam(self.optimizer)
 
     # -- inference -------------------------------------------------------------------------------
 
@@ -505,7 +508,10 @@ class WeightLearner:
         if loss.requires_grad:
             self.optimizer.zero_grad(set_to_none=True)
             loss.backward()
-            self.optimizer.step()
+            if self._flat_adam.optimizer is self.optimizer:
+                self._flat_adam.step()
+            else:  # an optimiser swapped in from outside steps itself
+                self.optimizer.step()
         return returns.detach().numpy(), float(loss.item())
 
     def _numpy_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
@@ -534,6 +540,7 @@ class WeightLearner:
     def load_state_dict(self, state: dict[str, Any]) -> None:
         self.network.load_state_dict(state["network"])
         self.optimizer.load_state_dict(state["optimizer"])
+        self._flat_adam.adopt_state()
         # Checkpoints written before the multi-tensor form was chosen say foreach=None.
         for group in self.optimizer.param_groups:
             group["foreach"] = True
