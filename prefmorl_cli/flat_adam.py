@@ -41,10 +41,10 @@ class FlatAdam:
         def views(flat: torch.Tensor) -> list[torch.Tensor]:
             return [flat[o : o + p.numel()].view(p.shape) for o, p in zip(offsets, self.params, strict=True)]
 
-        self._param_views, self._grad_views = views(self.flat_params), views(self.flat_grads)
+        self._grad_views = views(self.flat_grads)
         self._exp_avg_views, self._exp_avg_sq_views = views(self.exp_avg), views(self.exp_avg_sq)
-        with torch.no_grad():
-            for param, view in zip(self.params, self._param_views, strict=True):
+        with torch.no_grad():  # the parameters become their views: nothing needs those kept apart
+            for param, view in zip(self.params, views(self.flat_params), strict=True):
                 view.copy_(param)
                 param.data = view
         self.adopt_state()
