@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import time
-from dataclasses import asdict, dataclass, replace
+from collections.abc import Iterator
+from contextlib import contextmanager
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from types import SimpleNamespace
 from typing import Any
@@ -206,6 +208,236 @@ def bench_sb3(
     ]
 
 
+# -- the matrix-product floor ------------------------------------------------------------------------
+
+
+@dataclass
+class JobWork:
+    """How many matrix-product passes a training job made, counted while it ran.
+
+    Keys are "members x rows" (a call of an ensemble of `members` over `rows` rows each), values
+    the number of such calls; W's steps and the replay reward are per member, so they are counted
+    by calls and summed rows.
+    """
+
+    q_updates: dict[str, int] = field(default_factory=dict)
+    """Gradient steps of the Q-network(s), by "members x batch"."""
+    q_forwards: dict[str, int] = field(default_factory=dict)
+    """Q forward passes outside the updates (acting and evaluation), by "members x rows"."""
+    w_steps: int = 0
+    """Bradley-Terry steps of W, over all members."""
+    w_rows: int = 0
+    """Event rows those steps ran W on, summed."""
+    reward_calls: int = 0
+    """Replay batches whose reward ran W."""
+    reward_rows: int = 0
+    """Event rows of those batches, summed."""
+
+
+def _tally(counts: dict[str, int], members: int, rows: int) -> None:
+    key = f"{members}x{rows}"
+    counts[key] = counts.get(key, 0) + 1
+
+
+@contextmanager
+def counting_work() -> Iterator[JobWork]:
+    """Count, inside the block, the passes `job_products` turns into matrix products.
+
+    The counted methods are wrapped for the block only: each wrapper tallies its call's shapes and
+    calls the original, so the numbers trained are those of an uncounted run.
+    """
+    from prefmorl_cli import dqn, ensemble, train, weights
+
+    work = JobWork()
+
+    def q_update(agent: Any, obs: Any, *rest: Any) -> None:
+        members, batch = (agent.members, obs.shape[1]) if obs.ndim == 3 else (1, obs.shape[0])
+        _tally(work.q_updates, members, batch)
+
+    def q_forward(agent: Any, obs: Any, *rest: Any) -> None:
+        obs = np.asarray(obs)
+        members, rows = (obs.shape[0], obs.shape[1]) if obs.ndim == 3 else (1, len(obs))
+        _tally(work.q_forwards, members, rows)
+
+    def w_step(learner: Any, steps: Any, pairs: Any, *rest: Any) -> None:
+        work.w_steps += 1
+        work.w_rows += int(pairs.rows.size)
+
+    def reward(network: Any, obs: Any, *rest: Any) -> None:
+        work.reward_calls += 1
+        work.reward_rows += len(obs)
+
+    counted = [
+        (ensemble.QEnsemble, "update", q_update),
+        (ensemble.QEnsemble, "q_values", q_forward),
+        (dqn.DQN, "update", lambda agent, batch, *rest: q_update(agent, batch.obs)),
+        (dqn.DQN, "q_values_numpy", q_forward),
+        (weights.WeightLearner, "_step", w_step),
+        # The replay reward's W pass: `train.numpy_reward` calls it by this module-level name.
+        (train, "numpy_weights", reward),
+    ]
+    originals = [(owner, name, owner.__dict__[name]) for owner, name, _ in counted]
+    for owner, name, count in counted:
+        setattr(owner, name, _counted(getattr(owner, name), count))
+    try:
+        yield work
+    finally:
+        for owner, name, original in originals:
+            setattr(owner, name, original)
+
+
+def _counted(original: Any, count: Any) -> Any:
+    def counted(*args: Any, **kwargs: Any) -> Any:
+        count(*args)
+        return original(*args, **kwargs)
+
+    return counted
+
+
+@dataclass(frozen=True)
+class Product:
+    """`calls` calls, each `stack` independent (m, k) x (k, n) matrix products (one per member)."""
+
+    name: str
+    stack: int
+    m: int
+    k: int
+    n: int
+    calls: float
+
+    @property
+    def flops(self) -> float:
+        """Multiplies and adds of all the calls."""
+        return 2.0 * self.calls * self.stack * self.m * self.k * self.n
+
+
+@dataclass(frozen=True)
+class TimedProduct:
+    """A `Product` with its time per call on NumPy's BLAS and on torch's CPU kernels."""
+
+    name: str
+    stack: int
+    m: int
+    k: int
+    n: int
+    calls: float
+    numpy_seconds: float
+    torch_seconds: float
+
+    @property
+    def seconds(self) -> float:
+        """All the calls on the faster of the two kernels."""
+        return self.calls * min(self.numpy_seconds, self.torch_seconds)
+
+
+def _layers(widths: list[int]) -> list[tuple[int, int]]:
+    return list(zip(widths[:-1], widths[1:], strict=True))
+
+
+def forward_products(name: str, widths: list[int], stack: int, rows: int, calls: float) -> list[Product]:
+    """One forward pass of an MLP of layer `widths` over `rows` rows: one product per layer."""
+    return [
+        Product(f"{name} forward {i + 1}", stack, rows, w_in, w_out, calls)
+        for i, (w_in, w_out) in enumerate(_layers(widths))
+    ]
+
+
+def backward_products(name: str, widths: list[int], stack: int, rows: int, calls: float) -> list[Product]:
+    """One backward pass over `rows` rows: every layer's weight gradient (in, rows) x (rows, out), and
+    the gradient into every layer's input (rows, out) x (out, in) but the first's (that input is data)."""
+    products: list[Product] = []
+    for i, (w_in, w_out) in reversed(list(enumerate(_layers(widths)))):
+        products.append(Product(f"{name} backward {i + 1} weights", stack, w_in, rows, w_out, calls))
+        if i:
+            products.append(Product(f"{name} backward {i + 1} inputs", stack, rows, w_out, w_in, calls))
+    return products
+
+
+def _split(key: str) -> tuple[int, int]:
+    members, rows = key.split("x")
+    return int(members), int(rows)
+
+
+def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
+    """The matrix products of a job of `config`'s setting that did `work`.
+
+    A Q update is the online pass over s and s' together, the target pass over s' and the backward
+    pass over s; a W step is W's forward and backward pass over its event rows; the replay reward a
+    forward pass of W over the batch's event rows. W's passes are per member, each of the mean
+    number of rows (their row counts vary from step to step). Elementwise work (activations, Adam,
+    the loss) is not a product and is left out: the sum is a floor under the job's time.
+    """
+    from prefmorl_cli.envs.delivery import OBS_DIM
+    from prefmorl_cli.train import N_ACTIONS
+
+    q_widths = [OBS_DIM, *config.dqn.hidden, N_ACTIONS]
+    products: list[Product] = []
+    for key, calls in sorted(work.q_updates.items()):
+        members, batch = _split(key)
+        products += forward_products("Q online (s, s')", q_widths, members, 2 * batch, calls)
+        products += forward_products("Q target (s')", q_widths, members, batch, calls)
+        products += backward_products("Q", q_widths, members, batch, calls)
+    for key, calls in sorted(work.q_forwards.items()):
+        members, rows = _split(key)
+        products += forward_products(f"Q act/eval ({rows} rows)", q_widths, members, rows, calls)
+    inputs = config.learner.weight_inputs
+    if inputs != "constant":
+        n_objectives = len(config.objective_indices)
+        heads = n_objectives * (N_ACTIONS if inputs == "state-action" else 1)
+        w_widths = [OBS_DIM, *config.learner.hidden, heads]
+        if work.w_steps and work.w_rows:
+            rows = round(work.w_rows / work.w_steps)
+            products += forward_products("W fit", w_widths, 1, rows, work.w_steps)
+            products += backward_products("W fit", w_widths, 1, rows, work.w_steps)
+        if work.reward_calls and work.reward_rows:
+            rows = round(work.reward_rows / work.reward_calls)
+            products += forward_products("W reward", w_widths, 1, rows, work.reward_calls)
+    return products
+
+
+def _seconds_per_call(call: Any, budget: float, repeats: int = 3) -> float:
+    """Best of `repeats` mean times of `call` over enough calls to fill about `budget` seconds."""
+    call()
+    start = time.perf_counter()
+    call()
+    calls = max(int(budget / max(time.perf_counter() - start, 1e-7)), 1)
+    best = float("inf")
+    for _ in range(repeats):
+        start = time.perf_counter()
+        for _ in range(calls):
+            call()
+        best = min(best, (time.perf_counter() - start) / calls)
+    return best
+
+
+def _time_product(a: np.ndarray, b: np.ndarray, budget: float) -> tuple[float, float]:
+    """Seconds per call of a @ b on NumPy and on torch, each writing into a preallocated result."""
+    out = np.matmul(a, b)
+    ta, tb, tout = torch.from_numpy(a), torch.from_numpy(b), torch.from_numpy(out)
+    return (
+        _seconds_per_call(lambda: np.matmul(a, b, out=out), budget),
+        _seconds_per_call(lambda: torch.matmul(ta, tb, out=tout), budget),
+    )
+
+
+def time_products(products: list[Product], seed: int = 0, budget: float = 0.02) -> list[TimedProduct]:
+    """Time each product alone on NumPy (`np.matmul`) and on torch (`torch.matmul`) on random float32
+    operands; a shape is timed once however often it occurs."""
+    rng = np.random.default_rng(seed)
+    cache: dict[tuple[int, int, int, int], tuple[float, float]] = {}
+    timed = []
+    for p in products:
+        shape = (p.stack, p.m, p.k, p.n)
+        if shape not in cache:
+            lead = (p.stack,) if p.stack > 1 else ()
+            a = rng.standard_normal((*lead, p.m, p.k), dtype=np.float32)
+            b = rng.standard_normal((*lead, p.k, p.n), dtype=np.float32)
+            cache[shape] = _time_product(a, b, budget)
+        numpy_seconds, torch_seconds = cache[shape]
+        timed.append(TimedProduct(p.name, p.stack, p.m, p.k, p.n, p.calls, numpy_seconds, torch_seconds))
+    return timed
+
+
 # -- training ----------------------------------------------------------------------------------------
 
 #: The phases `bench train` splits a run's wall time into, in the order it prints them.
@@ -222,11 +454,24 @@ class TrainBenchResult:
     seconds: float
     peak_rss_mb: float
     shares: dict[str, float]
+    products: tuple[TimedProduct, ...] = ()
+    """The matrix products the job multiplied, each timed alone on the faster of NumPy and torch."""
 
     @property
     def steps_per_second(self) -> float:
         """Env steps of all members per second of wall time: the job uses one core."""
         return self.members * self.steps / self.seconds
+
+    @property
+    def product_seconds(self) -> float:
+        """Seconds the job's matrix products take with nothing around them, on the faster kernel each."""
+        return sum(p.seconds for p in self.products)
+
+    @property
+    def ceiling(self) -> float:
+        """Env steps/s the job would reach if its matrix products were all it did (inf without any)."""
+        seconds = self.product_seconds
+        return self.members * self.steps / seconds if seconds > 0 else float("inf")
 
 
 class _PhaseTimer:
@@ -310,12 +555,22 @@ def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any
     _instrument(timer)
     for name in ("fixed_reward", "numpy_reward"):  # what they build is the per-batch call to time
         setattr(train, name, _timing_results(getattr(train, name), timer))
-    start = time.perf_counter()
-    runner.train_and_store_many([from_dict(TrainConfig, c) for c in configs], Path(runs_dir))
-    seconds = time.perf_counter() - start
+    train_configs = [from_dict(TrainConfig, c) for c in configs]
+    with counting_work() as work:
+        start = time.perf_counter()
+        runner.train_and_store_many(train_configs, Path(runs_dir))
+        seconds = time.perf_counter() - start
     timer.totals["other"] = seconds - sum(v for k, v in timer.totals.items() if k != "other")
     peak_kb = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss  # KiB on Linux
-    return {"seconds": seconds, "peak_rss_mb": peak_kb / 1024, "totals": timer.totals}
+    # Timed after the job, in the same one-thread process, so the kernels run as the job's did.
+    products = [asdict(p) for p in time_products(job_products(train_configs[0], work))]
+    return {
+        "seconds": seconds,
+        "peak_rss_mb": peak_kb / 1024,
+        "totals": timer.totals,
+        "work": asdict(work),
+        "products": products,
+    }
 
 
 def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[TrainBenchResult]:
@@ -356,7 +611,10 @@ def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[Tr
         timing = json.loads(done.stdout.decode().strip().splitlines()[-1])
         total = timing["seconds"]
         shares = {phase: timing["totals"][phase] / total for phase in PHASES}
-        results.append(TrainBenchResult(name, len(configs), steps, total, timing["peak_rss_mb"], shares))
+        products = tuple(TimedProduct(**p) for p in timing["products"])
+        results.append(
+            TrainBenchResult(name, len(configs), steps, total, timing["peak_rss_mb"], shares, products)
+        )
     return results
 
 

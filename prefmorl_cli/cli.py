@@ -589,7 +589,32 @@ def bench_train_command(
         rows = [
             [r.name, f"{r.steps_per_second:,.0f}", f"{r.seconds:.1f}", f"{r.peak_rss_mb:.0f}"]
             + [f"{100 * r.shares[p]:.0f}%" for p in PHASES]
+            + [f"{r.ceiling:,.0f}", f"{100 * r.product_seconds / r.seconds:.0f}%"]
             for r in results
         ]
         title = f"training, {steps:,} env steps per run, one process (one core) per row"
-        print_bench(title, ["job", "env steps/s/core", "seconds", "peak RSS MB", *PHASES], rows, fmt)
+        columns = ["job", "env steps/s/core", "seconds", "peak RSS MB", *PHASES, "products-only", "products"]
+        print_bench(title, columns, rows, fmt)
+        typer.echo(
+            "products-only: the env steps/s the job would reach if its matrix products, each timed alone"
+            " on the faster of NumPy and torch, were all it did; products: their share of the wall time."
+        )
+        # The default configuration's seeds trained together, as make reproduce trains them.
+        job = next(r for r in results if r.name == f"pmorl, {members} seeds together")
+        per_step = 1e6 / (job.members * job.steps)
+        rows = [
+            [
+                p.name,
+                f"{p.stack} x ({p.m}, {p.k}) x ({p.k}, {p.n})"
+                if p.stack > 1
+                else f"({p.m}, {p.k}) x ({p.k}, {p.n})",
+                f"{p.calls:,.0f}",
+                f"{1e6 * p.numpy_seconds:.1f}",
+                f"{1e6 * p.torch_seconds:.1f}",
+                f"{per_step * p.seconds:.2f}",
+            ]
+            for p in job.products
+        ]
+        rows.append(["all", "", "", "", "", f"{per_step * job.product_seconds:.2f}"])
+        columns = ["product", "shape", "calls", "numpy us", "torch us", "us per env step"]
+        print_bench(f"matrix products of {job.name!r}, each timed alone", columns, rows, fmt)

@@ -1,21 +1,40 @@
-"""`bench_sb3`: SB3's DQN and prefmorl's on one budget, scored on the same seeds (needs prefmorl[sb3])."""
+"""`bench_sb3` (SB3's DQN and prefmorl's on one budget, scored on the same seeds; needs prefmorl[sb3])
+and the matrix-product floor under `bench train`."""
 
 from __future__ import annotations
 
 import dataclasses
 
 import gymnasium as gym
+import pandas as pd
 import pytest
 import torch
 
-from prefmorl_cli.bench import LibraryBenchResult, bench_sb3, sb3_dqn_kwargs
-from prefmorl_cli.config import DQNConfig
+from prefmorl_cli.bench import (
+    JobWork,
+    LibraryBenchResult,
+    Product,
+    backward_products,
+    bench_sb3,
+    counting_work,
+    job_products,
+    sb3_dqn_kwargs,
+    time_products,
+)
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
+from prefmorl_cli.ensemble import QEnsemble
 from prefmorl_cli.envs import SCALAR_ENV_ID
+from prefmorl_cli.train import train_together
 
-sb3 = pytest.importorskip("stable_baselines3", reason="stable-baselines3 is the optional extra prefmorl[sb3]")
+
+@pytest.fixture
+def sb3():
+    return pytest.importorskip(
+        "stable_baselines3", reason="stable-baselines3 is the optional extra prefmorl[sb3]"
+    )
 
 
-def test_sb3_is_configured_with_prefmorls_dqn_hyper_parameters() -> None:
+def test_sb3_is_configured_with_prefmorls_dqn_hyper_parameters(sb3) -> None:
     config = DQNConfig()
     model = sb3.DQN("MlpPolicy", gym.make(SCALAR_ENV_ID), seed=0, device="cpu", **sb3_dqn_kwargs(config))
     assert (model.gamma, model.batch_size, model.buffer_size) == (0.9, 128, 100_000)
@@ -34,7 +53,7 @@ def test_sb3_is_configured_with_prefmorls_dqn_hyper_parameters() -> None:
     )
 
 
-def test_bench_sb3_reports_both_trainers_on_the_same_budget_and_evaluation_episodes() -> None:
+def test_bench_sb3_reports_both_trainers_on_the_same_budget_and_evaluation_episodes(sb3) -> None:
     threads = torch.get_num_threads()
     results = bench_sb3(steps=800, seed=0, eval_episodes=5, eval_seed=7, threads=1)
     assert torch.get_num_threads() == threads
@@ -47,3 +66,89 @@ def test_bench_sb3_reports_both_trainers_on_the_same_budget_and_evaluation_episo
         assert 0.0 <= result.deliveries == result.evaluation.deliveries
         row = result.to_dict()
         assert row["name"] == result.name and row["deliveries"] == result.deliveries
+
+
+# -- the matrix-product floor ------------------------------------------------------------------------
+
+Q_WIDTHS = [10, 64, 64, 4]
+
+
+def layer_sum(widths: list[int], skip_first: bool = False) -> int:
+    """Sum of in x out over the layers (optionally without the first)."""
+    pairs = list(zip(widths[:-1], widths[1:], strict=True))
+    return sum(i * o for i, o in pairs[1 if skip_first else 0 :])
+
+
+def test_backward_products_give_every_weight_gradient_and_no_gradient_into_the_data() -> None:
+    products = backward_products("Q", Q_WIDTHS, stack=5, rows=128, calls=1)
+    shapes = [(p.m, p.k, p.n) for p in products]
+    # (in, rows) x (rows, out) per layer, last layer first; inputs (rows, out) x (out, in) but the first's.
+    assert shapes == [(64, 128, 4), (128, 4, 64), (64, 128, 64), (128, 64, 64), (10, 128, 64)]
+    assert all(p.stack == 5 for p in products)
+
+
+def test_job_products_count_every_flop_of_the_q_updates_and_the_acting() -> None:
+    work = JobWork(q_updates={"5x128": 7}, q_forwards={"5x8": 3})
+    products = job_products(TrainConfig(method="dqn"), work)
+    b, full, inner = 128, layer_sum(Q_WIDTHS), layer_sum(Q_WIDTHS, skip_first=True)
+    # Online pass over 2B rows (s and s'), target over B, weight and input gradients over B.
+    update = 2 * 5 * (2 * b * full + b * full + b * full + b * inner)
+    acting = 2 * 5 * 8 * full
+    assert sum(p.flops for p in products) == 7 * update + 3 * acting
+
+
+@pytest.mark.parametrize(("inputs", "heads"), [("state-action", 12), ("state", 3), ("constant", None)])
+def test_w_products_use_the_mean_rows_and_the_heads_the_weight_inputs_give(inputs, heads) -> None:
+    config = TrainConfig(learner=LearnerConfig(weight_inputs=inputs))
+    work = JobWork(w_steps=4, w_rows=4 * 300 + 2, reward_calls=10, reward_rows=200)
+    products = [p for p in job_products(config, work) if p.name.startswith("W")]
+    if heads is None:
+        assert products == []  # one free vector: nothing to multiply
+        return
+    widths = [10, 64, 64, heads]
+    fit = sum(p.flops for p in products if p.name.startswith("W fit"))
+    reward = sum(p.flops for p in products if p.name.startswith("W reward"))
+    assert fit == 4 * 2 * 300 * (2 * layer_sum(widths) + layer_sum(widths, skip_first=True))
+    assert reward == 10 * 2 * 20 * layer_sum(widths)
+
+
+def test_a_job_without_w_work_multiplies_nothing_for_w() -> None:
+    products = job_products(TrainConfig(), JobWork(q_updates={"1x128": 2}))
+    assert products and not [p for p in products if p.name.startswith("W")]
+
+
+def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() -> None:
+    config = TrainConfig(total_steps=6_000, eval_every=6_000, eval_episodes=3, seed=4)
+    configs = [config, dataclasses.replace(config, seed=5)]
+    with counting_work() as work:
+        counted = train_together(configs)
+    plain = train_together(configs)
+    for a, b in zip(counted, plain, strict=True):
+        for name, frame in a.frames().items():
+            pd.testing.assert_frame_equal(frame, b.frames()[name], check_exact=True)
+    # Every gradient step of the ensemble is one call for both members; Adam counts them per member.
+    adam_steps = {int(s["step"]) for s in counted[0].agent.optimizer.state.values()}
+    assert work.q_updates == {"2x128": adam_steps.pop()}
+    assert work.w_steps == sum(len(r.weight_updates) for r in counted) > 0
+    assert 0 < work.w_rows and 0 < work.reward_rows <= 128 * work.reward_calls
+    assert "2x8" in work.q_forwards  # acting: both members' 8 envs in one pass
+    # The wrappers are gone after the block.
+    assert QEnsemble.update.__qualname__ == "QEnsemble.update"
+
+
+def test_timed_products_keep_the_calls_and_take_the_faster_kernel() -> None:
+    products = [
+        Product("a", 2, 16, 8, 4, calls=10),
+        Product("b", 1, 16, 8, 4, calls=3),
+        Product("c", 2, 16, 8, 4, 1),
+    ]
+    timed = time_products(products, budget=0.001)
+    assert [(t.name, t.calls) for t in timed] == [("a", 10), ("b", 3), ("c", 1)]
+    for t in timed:
+        assert t.numpy_seconds > 0 and t.torch_seconds > 0
+        assert t.seconds == t.calls * min(t.numpy_seconds, t.torch_seconds)
+    # One shape is timed once.
+    assert (timed[0].numpy_seconds, timed[0].torch_seconds) == (
+        timed[2].numpy_seconds,
+        timed[2].torch_seconds,
+    )
