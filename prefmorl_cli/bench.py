@@ -232,6 +232,11 @@ class JobWork:
     """Replay batches whose reward ran W."""
     reward_rows: int = 0
     """Event rows of those batches, summed."""
+    w_passes: int = 0
+    """Other forward passes of W (`WeightLearner.weights`: each round's mean weights, and the
+    replay reward of the torch backend)."""
+    w_pass_rows: int = 0
+    """Rows of those passes, summed."""
 
 
 def _tally(counts: dict[str, int], members: int, rows: int) -> None:
@@ -267,12 +272,17 @@ def counting_work() -> Iterator[JobWork]:
         work.reward_calls += 1
         work.reward_rows += len(obs)
 
+    def w_pass(learner: Any, obs: Any, *rest: Any) -> None:
+        work.w_passes += 1
+        work.w_pass_rows += len(obs)
+
     counted = [
         (ensemble.QEnsemble, "update", q_update),
         (ensemble.QEnsemble, "q_values", q_forward),
         (dqn.DQN, "update", lambda agent, batch, *rest: q_update(agent, batch.obs)),
         (dqn.DQN, "q_values_numpy", q_forward),
         (weights.WeightLearner, "_step", w_step),
+        (weights.WeightLearner, "weights", w_pass),
         # The replay reward's W pass: `train.numpy_reward` calls it by this module-level name.
         (train, "numpy_weights", reward),
     ]
@@ -362,10 +372,10 @@ def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
     """The matrix products of a job of `config`'s setting that did `work`.
 
     A Q update is the online pass over s and s' together, the target pass over s' and the backward
-    pass over s; a W step is W's forward and backward pass over its event rows; the replay reward a
-    forward pass of W over the batch's event rows. W's passes are per member, each of the mean
-    number of rows (their row counts vary from step to step). Elementwise work (activations, Adam,
-    the loss) is not a product and is left out: the sum is a floor under the job's time.
+    pass over s; a W step is W's forward and backward pass over its event rows; the replay reward and
+    W's other passes (a round's mean weights) are forward passes. W's passes are per member, each of
+    the mean number of rows (their row counts vary from step to step). Elementwise work (activations,
+    Adam, the loss) is not a product and is left out: the sum is a floor under the job's time.
     """
     from prefmorl_cli.envs.delivery import OBS_DIM
     from prefmorl_cli.train import N_ACTIONS
@@ -392,6 +402,9 @@ def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
         if work.reward_calls and work.reward_rows:
             rows = round(work.reward_rows / work.reward_calls)
             products += forward_products("W reward", w_widths, 1, rows, work.reward_calls)
+        if work.w_passes and work.w_pass_rows:
+            rows = round(work.w_pass_rows / work.w_passes)
+            products += forward_products("W other passes", w_widths, 1, rows, work.w_passes)
     return products
 
 

@@ -100,7 +100,9 @@ def test_job_products_count_every_flop_of_the_q_updates_and_the_acting() -> None
 @pytest.mark.parametrize(("inputs", "heads"), [("state-action", 12), ("state", 3), ("constant", None)])
 def test_w_products_use_the_mean_rows_and_the_heads_the_weight_inputs_give(inputs, heads) -> None:
     config = TrainConfig(learner=LearnerConfig(weight_inputs=inputs))
-    work = JobWork(w_steps=4, w_rows=4 * 300 + 2, reward_calls=10, reward_rows=200)
+    work = JobWork(
+        w_steps=4, w_rows=4 * 300 + 2, reward_calls=10, reward_rows=200, w_passes=2, w_pass_rows=900
+    )
     products = [p for p in job_products(config, work) if p.name.startswith("W")]
     if heads is None:
         assert products == []  # one free vector: nothing to multiply
@@ -108,8 +110,10 @@ def test_w_products_use_the_mean_rows_and_the_heads_the_weight_inputs_give(input
     widths = [10, 64, 64, heads]
     fit = sum(p.flops for p in products if p.name.startswith("W fit"))
     reward = sum(p.flops for p in products if p.name.startswith("W reward"))
+    other = sum(p.flops for p in products if p.name.startswith("W other"))
     assert fit == 4 * 2 * 300 * (2 * layer_sum(widths) + layer_sum(widths, skip_first=True))
     assert reward == 10 * 2 * 20 * layer_sum(widths)
+    assert other == 2 * 2 * 450 * layer_sum(widths)
 
 
 def test_a_job_without_w_work_multiplies_nothing_for_w() -> None:
@@ -130,6 +134,9 @@ def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() ->
     adam_steps = {int(s["step"]) for s in counted[0].agent.optimizer.state.values()}
     assert work.q_updates == {"2x128": adam_steps.pop()}
     assert work.w_steps == sum(len(r.weight_updates) for r in counted) > 0
+    # One pass of W over the buffer's event steps per round, for the round's mean weights.
+    rounds = sum(len({u["env_step"] for u in r.weight_updates}) for r in counted)
+    assert work.w_passes == rounds
     assert 0 < work.w_rows and 0 < work.reward_rows <= 128 * work.reward_calls
     assert "2x8" in work.q_forwards  # acting: both members' 8 envs in one pass
     # The wrappers are gone after the block.

@@ -312,6 +312,14 @@ def test_bench_train_prints_speed_memory_and_where_the_time_goes():
     assert result.exit_code == 0, result.output
     for text in ("pmorl, 1 seed", "dqn, 1 seed", "pmorl, 2 seeds together", "env steps/s/core", "w_fit"):
         assert text in result.output, text
+    # The floor under each job, and the make-reproduce job's products one by one.
+    for text in (
+        "products-only",
+        "matrix products of 'pmorl, 2 seeds together'",
+        "W fit forward 1",
+        "us per env step",
+    ):
+        assert text in result.output, text
 
 
 def test_bench_train_shares_cover_the_wall_time():
@@ -332,6 +340,14 @@ def test_bench_train_shares_cover_the_wall_time():
         assert sum(r.shares.values()) == pytest.approx(1.0)
     assert all(results[i].shares["w_fit"] > 0 for i in (0, 2, 4))
     assert results[1].shares["w_fit"] == results[3].shares["w_fit"] == 0  # dqn fits no W
+    for r in results:
+        assert r.products and 0 < r.product_seconds < r.seconds
+        assert r.ceiling == pytest.approx(r.members * r.steps / r.product_seconds)
+        fits_w = any(p.name.startswith("W fit") for p in r.products)
+        assert fits_w == r.name.startswith("pmorl")
+        # Acting stacks the members; 2,000 steps end before learning starts, so there is no Q update.
+        assert {p.stack for p in r.products if p.name.startswith("Q act")} >= {r.members}
+        assert not any(p.name.startswith("Q online") for p in r.products)
 
 
 def test_a_preset_sets_the_flags_not_given_and_a_given_flag_overrides_it(tmp_path, monkeypatch):
