@@ -322,15 +322,9 @@ class Product:
 
 
 @dataclass(frozen=True)
-class TimedProduct:
+class TimedProduct(Product):
     """A `Product` with its time per call on NumPy's BLAS and on torch's CPU kernels."""
 
-    name: str
-    stack: int
-    m: int
-    k: int
-    n: int
-    calls: float
     numpy_seconds: float
     torch_seconds: float
 
@@ -447,7 +441,7 @@ def time_products(products: list[Product], seed: int = 0, budget: float = 0.02) 
             b = rng.standard_normal((*lead, p.k, p.n), dtype=np.float32)
             cache[shape] = _time_product(a, b, budget)
         numpy_seconds, torch_seconds = cache[shape]
-        timed.append(TimedProduct(p.name, p.stack, p.m, p.k, p.n, p.calls, numpy_seconds, torch_seconds))
+        timed.append(TimedProduct(**asdict(p), numpy_seconds=numpy_seconds, torch_seconds=torch_seconds))
     return timed
 
 
