@@ -215,15 +215,14 @@ def bench_sb3(
 class JobWork:
     """How many matrix-product passes a training job made, counted while it ran.
 
-    Keys are "members x rows" (a call of an ensemble of `members` over `rows` rows each), values
-    the number of such calls; W's steps and the replay reward are per member, so they are counted
-    by calls and summed rows.
+    The Q passes are counted by (members, rows): a call of an ensemble of `members` over `rows` rows
+    each. W's passes are per member and their rows vary, so they are counted by calls and summed rows.
     """
 
-    q_updates: dict[str, int] = field(default_factory=dict)
-    """Gradient steps of the Q-network(s), by "members x batch"."""
-    q_forwards: dict[str, int] = field(default_factory=dict)
-    """Q forward passes outside the updates (acting and evaluation), by "members x rows"."""
+    q_updates: dict[tuple[int, int], int] = field(default_factory=dict)
+    """Gradient steps of the Q-network(s), by (members, batch)."""
+    q_forwards: dict[tuple[int, int], int] = field(default_factory=dict)
+    """Q forward passes outside the updates (acting and evaluation), by (members, rows)."""
     w_steps: int = 0
     """Bradley-Terry steps of W, over all members."""
     w_rows: int = 0
@@ -239,9 +238,8 @@ class JobWork:
     """Rows of those passes, summed."""
 
 
-def _tally(counts: dict[str, int], members: int, rows: int) -> None:
-    key = f"{members}x{rows}"
-    counts[key] = counts.get(key, 0) + 1
+def _tally(counts: dict[tuple[int, int], int], members: int, rows: int) -> None:
+    counts[members, rows] = counts.get((members, rows), 0) + 1
 
 
 @contextmanager
@@ -357,11 +355,6 @@ def backward_products(name: str, widths: list[int], stack: int, rows: int, calls
     return products
 
 
-def _split(key: str) -> tuple[int, int]:
-    members, rows = key.split("x")
-    return int(members), int(rows)
-
-
 def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
     """The matrix products of a job of `config`'s setting that did `work`.
 
@@ -376,13 +369,11 @@ def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
 
     q_widths = [OBS_DIM, *config.dqn.hidden, N_ACTIONS]
     products: list[Product] = []
-    for key, calls in sorted(work.q_updates.items()):
-        members, batch = _split(key)
+    for (members, batch), calls in sorted(work.q_updates.items()):
         products += forward_products("Q online (s, s')", q_widths, members, 2 * batch, calls)
         products += forward_products("Q target (s')", q_widths, members, batch, calls)
         products += backward_products("Q", q_widths, members, batch, calls)
-    for key, calls in sorted(work.q_forwards.items()):
-        members, rows = _split(key)
+    for (members, rows), calls in sorted(work.q_forwards.items()):
         products += forward_products(f"Q act/eval ({rows} rows)", q_widths, members, rows, calls)
     inputs = config.learner.weight_inputs
     if inputs != "constant":
@@ -575,7 +566,6 @@ def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any
         "seconds": seconds,
         "peak_rss_mb": peak_kb / 1024,
         "totals": timer.totals,
-        "work": asdict(work),
         "products": products,
     }
 

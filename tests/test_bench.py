@@ -88,7 +88,7 @@ def test_backward_products_give_every_weight_gradient_and_no_gradient_into_the_d
 
 
 def test_job_products_count_every_flop_of_the_q_updates_and_the_acting() -> None:
-    work = JobWork(q_updates={"5x128": 7}, q_forwards={"5x8": 3})
+    work = JobWork(q_updates={(5, 128): 7}, q_forwards={(5, 8): 3})
     products = job_products(TrainConfig(method="dqn"), work)
     b, full, inner = 128, layer_sum(Q_WIDTHS), layer_sum(Q_WIDTHS, skip_first=True)
     # Online pass over 2B rows (s and s'), target over B, weight and input gradients over B.
@@ -117,7 +117,7 @@ def test_w_products_use_the_mean_rows_and_the_heads_the_weight_inputs_give(input
 
 
 def test_a_job_without_w_work_multiplies_nothing_for_w() -> None:
-    products = job_products(TrainConfig(), JobWork(q_updates={"1x128": 2}))
+    products = job_products(TrainConfig(), JobWork(q_updates={(1, 128): 2}))
     assert products and not [p for p in products if p.name.startswith("W")]
 
 
@@ -132,13 +132,13 @@ def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() ->
             pd.testing.assert_frame_equal(frame, b.frames()[name], check_exact=True)
     # Every gradient step of the ensemble is one call for both members; Adam counts them per member.
     adam_steps = {int(s["step"]) for s in counted[0].agent.optimizer.state.values()}
-    assert work.q_updates == {"2x128": adam_steps.pop()}
+    assert work.q_updates == {(2, 128): adam_steps.pop()}
     assert work.w_steps == sum(len(r.weight_updates) for r in counted) > 0
     # One pass of W over the buffer's event steps per round, for the round's mean weights.
     rounds = sum(len({u["env_step"] for u in r.weight_updates}) for r in counted)
     assert work.w_passes == rounds
     assert 0 < work.w_rows and 0 < work.reward_rows <= 128 * work.reward_calls
-    assert "2x8" in work.q_forwards  # acting: both members' 8 envs in one pass
+    assert (2, 8) in work.q_forwards  # acting: both members' 8 envs in one pass
     # The wrappers are gone after the block.
     assert QEnsemble.update.__qualname__ == "QEnsemble.update"
 
