@@ -10,6 +10,7 @@ import pandas as pd
 import pytest
 import torch
 
+from prefmorl_cli import train, weights
 from prefmorl_cli.bench import (
     JobWork,
     LibraryBenchResult,
@@ -131,8 +132,8 @@ def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() ->
         for name, frame in a.frames().items():
             pd.testing.assert_frame_equal(frame, b.frames()[name], check_exact=True)
     # Every gradient step of the ensemble is one call for both members; Adam counts them per member.
-    adam_steps = {int(s["step"]) for s in counted[0].agent.optimizer.state.values()}
-    assert work.q_updates == {(2, 128): adam_steps.pop()}
+    (adam_steps,) = {int(s["step"]) for r in counted for s in r.agent.optimizer.state.values()}
+    assert work.q_updates == {(2, 128): adam_steps}
     assert work.w_steps == sum(len(r.weight_updates) for r in counted) > 0
     # One pass of W over the buffer's event steps per round, for the round's mean weights.
     rounds = sum(len({u["env_step"] for u in r.weight_updates}) for r in counted)
@@ -141,6 +142,7 @@ def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() ->
     assert (2, 8) in work.q_forwards  # acting: both members' 8 envs in one pass
     # The wrappers are gone after the block.
     assert QEnsemble.update.__qualname__ == "QEnsemble.update"
+    assert train.numpy_weights is weights.numpy_weights
 
 
 def test_timed_products_keep_the_calls_and_take_the_faster_kernel() -> None:
