@@ -570,6 +570,12 @@ def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any
     }
 
 
+def reproduce_job(members: int) -> str:
+    """Name of the `bench_train` job that trains as `make reproduce` does: the default pmorl
+    configuration's seeds together."""
+    return f"pmorl, {members} seeds together"
+
+
 def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[TrainBenchResult]:
     """A pmorl run and a dqn run of `steps` env steps, and `members` pmorl seeds trained together
     as `make reproduce` trains them; each in a fresh process so its peak memory is its own."""
@@ -584,10 +590,10 @@ def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[Tr
     cases = [
         ("pmorl, 1 seed", [base]),
         ("dqn, 1 seed", [replace(base, method="dqn")]),
-        (f"pmorl, {members} seeds together", seeds),
+        (reproduce_job(members), seeds),
         (f"dqn, {members} seeds together", [replace(c, method="dqn") for c in seeds]),
         (
-            f"pmorl, {members} seeds together, --w-backend numpy",
+            f"{reproduce_job(members)}, --w-backend numpy",
             [replace(c, learner=numpy_fit) for c in seeds],
         ),
     ]

@@ -578,7 +578,7 @@ def bench_train_command(
     fmt: str = BENCH_FORMAT,
 ) -> None:
     """Training speed: env steps/s per core, wall time, peak memory, and where the time goes."""
-    from prefmorl_cli.bench import PHASES, bench_train
+    from prefmorl_cli.bench import PHASES, bench_train, reproduce_job
 
     with clear_errors():
         check_bench_format(fmt)
@@ -599,8 +599,7 @@ def bench_train_command(
             "products-only: the env steps/s the job would reach if its matrix products, each timed alone"
             " on the faster of NumPy and torch, were all it did; products: their share of the wall time."
         )
-        # The default configuration's seeds trained together, as make reproduce trains them.
-        job = next(r for r in results if r.name == f"pmorl, {members} seeds together")
+        job = next(r for r in results if r.name == reproduce_job(members))
         per_step = 1e6 / (job.members * job.steps)
         rows = [
             [
