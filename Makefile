@@ -63,5 +63,5 @@ bench: install
 	$(BIN)/prefmorl bench train
 
 lint: install
-	$(BIN)/ruff check prefmorl_cli tests
-	$(BIN)/ruff format --check prefmorl_cli tests
+	$(BIN)/ruff check prefmorl_cli tests experiments
+	$(BIN)/ruff format --check prefmorl_cli tests experiments

@@ -1,0 +1,386 @@
+"""How much compiled code would save on the two largest parts of a pmorl run.
+
+The Q ensemble's Double-DQN update and W's Bradley-Terry step, written once more as numba kernels:
+the matrix products through BLAS (`np.dot`), every elementwise step (bias, ReLU, sigmoid, the Huber
+and BCE gradients, the gradient-norm clip, Adam) fused into loops. Each kernel is first checked
+against the package's own step on the same inputs (same arithmetic up to float32 rounding), then
+timed against it, one thread, best of three. The W kernel covers the default W (state-action
+inputs, no helper cap, return scale 1), and its pairs are drawn and labelled by the learner's own
+helpers, so that they are exactly what `WeightLearner.fit` would train on.
+
+    pip install numba
+    python experiments/compiled_kernels.py
+
+Not part of the package (numba is not a dependency): the README's Speed section cites its figures.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import os
+import time
+from collections.abc import Callable
+
+# One BLAS thread for every BLAS loaded later too (numba's comes with SciPy), as in a training run.
+for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+    os.environ.setdefault(_name, "1")
+
+import numpy as np  # noqa: E402
+import torch  # noqa: E402
+from numba import njit  # noqa: E402
+
+from prefmorl_cli import tpd  # noqa: E402
+from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
+from prefmorl_cli.dqn import DQN  # noqa: E402
+from prefmorl_cli.ensemble import QEnsemble  # noqa: E402
+from prefmorl_cli.runner import one_thread  # noqa: E402
+from prefmorl_cli.trajectories import Trajectory  # noqa: E402
+from prefmorl_cli.weights import WeightLearner, _draw_pairs, _EventSteps, _Pairs  # noqa: E402
+
+BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
+OBS_DIM, N_ACTIONS, N_OBJECTIVES = 10, 4, 3
+
+
+@njit(cache=True, fastmath=True)
+def _affine(x, weight, bias, relu):
+    z = np.dot(x, weight)
+    for i in range(z.shape[0]):
+        for j in range(z.shape[1]):
+            v = z[i, j] + bias[j]
+            z[i, j] = v if (not relu or v > 0.0) else 0.0
+    return z
+
+
+@njit(cache=True, fastmath=True)
+def _relu_backward(grad, activation):
+    for i in range(grad.shape[0]):
+        for j in range(grad.shape[1]):
+            if activation[i, j] <= 0.0:
+                grad[i, j] = 0.0
+
+
+@njit(cache=True, fastmath=True)
+def _adam(param, grad, exp_avg, exp_avg_sq, coef, step_size, bc2_sqrt):
+    for i in range(param.size):
+        g = grad[i] * coef
+        exp_avg[i] = BETA1 * exp_avg[i] + (1.0 - BETA1) * g
+        exp_avg_sq[i] = BETA2 * exp_avg_sq[i] + (1.0 - BETA2) * g * g
+        param[i] -= step_size * exp_avg[i] / (np.sqrt(exp_avg_sq[i]) / bc2_sqrt + ADAM_EPS)
+
+
+@njit(cache=True, fastmath=True)
+def q_update(
+    online,
+    target,
+    grads,
+    exp_avg,
+    exp_avg_sq,
+    obs,
+    actions,
+    rewards,
+    next_obs,
+    dones,
+    gamma,
+    lr,
+    step,
+    max_norm,
+):
+    """One Double-DQN step of every member k; each tuple holds (W0, b0, W1, b1, W2, b2), (K, ...)."""
+    members, batch, _ = obs.shape
+    step_size = np.float32(lr / (1.0 - BETA1**step))
+    bc2_sqrt = np.float32(np.sqrt(1.0 - BETA2**step))
+    for k in range(members):
+        w0, b0, w1, b1, w2, b2 = (
+            online[0][k],
+            online[1][k],
+            online[2][k],
+            online[3][k],
+            online[4][k],
+            online[5][k],
+        )
+        x = np.empty((2 * batch, obs.shape[2]), np.float32)
+        x[:batch] = obs[k]
+        x[batch:] = next_obs[k]
+        h1 = _affine(x, w0, b0, True)
+        h2 = _affine(h1, w1, b1, True)
+        q = _affine(h2, w2, b2, False)
+        t1 = _affine(next_obs[k], target[0][k], target[1][k], True)
+        t2 = _affine(t1, target[2][k], target[3][k], True)
+        next_q = _affine(t2, target[4][k], target[5][k], False)
+        n_actions = q.shape[1]
+        dq = np.zeros((batch, n_actions), np.float32)
+        for i in range(batch):
+            best = 0
+            for a in range(1, n_actions):
+                if q[batch + i, a] > q[batch + i, best]:
+                    best = a
+            y = rewards[k, i] + gamma * (0.0 if dones[k, i] else 1.0) * next_q[i, best]
+            td = q[i, actions[k, i]] - y
+            dq[i, actions[k, i]] = min(max(td, -1.0), 1.0) / batch
+        g0, gb0, g1, gb1, g2, gb2 = (
+            grads[0][k],
+            grads[1][k],
+            grads[2][k],
+            grads[3][k],
+            grads[4][k],
+            grads[5][k],
+        )
+        g2[:] = np.dot(h2[:batch].T, dq)
+        gb2[:] = dq.sum(axis=0)
+        dh2 = np.dot(dq, w2.T)
+        _relu_backward(dh2, h2[:batch])
+        g1[:] = np.dot(h1[:batch].T, dh2)
+        gb1[:] = dh2.sum(axis=0)
+        dh1 = np.dot(dh2, w1.T)
+        _relu_backward(dh1, h1[:batch])
+        g0[:] = np.dot(x[:batch].T, dh1)
+        gb0[:] = dh1.sum(axis=0)
+        norm = np.sqrt(
+            (g0**2).sum() + (gb0**2).sum() + (g1**2).sum() + (gb1**2).sum() + (g2**2).sum() + (gb2**2).sum()
+        )
+        coef = min(1.0, max_norm / (norm + 1e-6))
+        _adam(
+            w0.ravel(), g0.ravel(), exp_avg[0][k].ravel(), exp_avg_sq[0][k].ravel(), coef, step_size, bc2_sqrt
+        )
+        _adam(b0, gb0, exp_avg[1][k], exp_avg_sq[1][k], coef, step_size, bc2_sqrt)
+        _adam(
+            w1.ravel(), g1.ravel(), exp_avg[2][k].ravel(), exp_avg_sq[2][k].ravel(), coef, step_size, bc2_sqrt
+        )
+        _adam(b1, gb1, exp_avg[3][k], exp_avg_sq[3][k], coef, step_size, bc2_sqrt)
+        _adam(
+            w2.ravel(), g2.ravel(), exp_avg[4][k].ravel(), exp_avg_sq[4][k].ravel(), coef, step_size, bc2_sqrt
+        )
+        _adam(b2, gb2, exp_avg[5][k], exp_avg_sq[5][k], coef, step_size, bc2_sqrt)
+
+
+@njit(cache=True, fastmath=True)
+def w_step(
+    params,
+    grads,
+    exp_avg,
+    exp_avg_sq,
+    obs,
+    actions,
+    objectives,
+    rows,
+    segment,
+    count,
+    pos_a,
+    pos_b,
+    labels,
+    n_hold,
+    n_actions,
+    lr,
+    step,
+):
+    """One Bradley-Terry step of W(s, a) on the pairs' event rows; R_hat before it and the loss."""
+    w0, b0, w1, b1, w2, b2 = params
+    x, taken, r = obs[rows], actions[rows], objectives[rows]
+    n_rows, n_objectives = r.shape
+    h1 = _affine(x, w0, b0, True)
+    h2 = _affine(h1, w1, b1, True)
+    z = _affine(h2, w2, b2, False)
+    weights = np.empty((n_rows, n_objectives), np.float32)
+    returns = np.zeros(count, np.float32)
+    for i in range(n_rows):
+        total = np.float32(0.0)
+        for o in range(n_objectives):
+            w = 1.0 / (1.0 + np.exp(-z[i, o * n_actions + taken[i]]))
+            weights[i, o] = w
+            total += w * r[i, o]
+        returns[segment[i]] += total
+    trained = len(pos_a) - n_hold
+    d_returns = np.zeros(count, np.float32)
+    loss = 0.0
+    for p in range(n_hold, len(pos_a)):
+        d = returns[pos_a[p]] - returns[pos_b[p]]
+        y = labels[p]
+        loss += max(d, 0.0) - d * y + np.log1p(np.exp(-abs(d)))
+        g = (1.0 / (1.0 + np.exp(-d)) - y) / trained
+        d_returns[pos_a[p]] += g
+        d_returns[pos_b[p]] -= g
+    dz = np.zeros_like(z)
+    for i in range(n_rows):
+        for o in range(n_objectives):
+            w = weights[i, o]
+            dz[i, o * n_actions + taken[i]] = d_returns[segment[i]] * r[i, o] * w * (1.0 - w)
+    g0, gb0, g1, gb1, g2, gb2 = grads
+    g2[:] = np.dot(h2.T, dz)
+    gb2[:] = dz.sum(axis=0)
+    dh2 = np.dot(dz, w2.T)
+    _relu_backward(dh2, h2)
+    g1[:] = np.dot(h1.T, dh2)
+    gb1[:] = dh2.sum(axis=0)
+    dh1 = np.dot(dh2, w1.T)
+    _relu_backward(dh1, h1)
+    g0[:] = np.dot(x.T, dh1)
+    gb0[:] = dh1.sum(axis=0)
+    step_size = np.float32(lr / (1.0 - BETA1**step))
+    bc2_sqrt = np.float32(np.sqrt(1.0 - BETA2**step))
+    _adam(w0.ravel(), g0.ravel(), exp_avg[0].ravel(), exp_avg_sq[0].ravel(), 1.0, step_size, bc2_sqrt)
+    _adam(b0, gb0, exp_avg[1], exp_avg_sq[1], 1.0, step_size, bc2_sqrt)
+    _adam(w1.ravel(), g1.ravel(), exp_avg[2].ravel(), exp_avg_sq[2].ravel(), 1.0, step_size, bc2_sqrt)
+    _adam(b1, gb1, exp_avg[3], exp_avg_sq[3], 1.0, step_size, bc2_sqrt)
+    _adam(w2.ravel(), g2.ravel(), exp_avg[4].ravel(), exp_avg_sq[4].ravel(), 1.0, step_size, bc2_sqrt)
+    _adam(b2, gb2, exp_avg[5], exp_avg_sq[5], 1.0, step_size, bc2_sqrt)
+    return returns, loss / trained
+
+
+def best_time(fn: Callable[[], object], calls: int) -> float:
+    """Microseconds per call, best of three rounds of `calls` calls."""
+    best = math.inf
+    for _ in range(3):
+        start = time.perf_counter()
+        for _ in range(calls):
+            fn()
+        best = min(best, (time.perf_counter() - start) / calls)
+    return best * 1e6
+
+
+def layer_arrays(state: dict[str, torch.Tensor]) -> list[np.ndarray]:
+    """A torch MLP state dict as [W0 (in, out), b0, W1, b1, ...]: float32 copies, never views."""
+    return [
+        np.array(t.numpy().T if t.ndim == 2 else t.numpy(), dtype=np.float32, order="C")
+        for t in state.values()
+    ]
+
+
+def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
+    config = DQNConfig()
+    torch.manual_seed(0)  # torch's default init for every member, as `train` builds its agents
+    ensemble = QEnsemble.from_agents([DQN(OBS_DIM, N_ACTIONS, config) for _ in range(members)])
+    states = [ensemble.member_state_dict(k) for k in range(members)]
+    online = tuple(np.stack(a) for a in zip(*(layer_arrays(s["online"]) for s in states), strict=True))
+    target = tuple(np.stack(a) for a in zip(*(layer_arrays(s["target"]) for s in states), strict=True))
+    zeros = lambda: tuple(np.zeros_like(a) for a in online)  # noqa: E731
+    grads, exp_avg, exp_avg_sq = zeros(), zeros(), zeros()
+    obs = rng.random((members, batch, OBS_DIM), dtype=np.float32)
+    next_obs = rng.random((members, batch, OBS_DIM), dtype=np.float32)
+    actions = rng.integers(0, N_ACTIONS, (members, batch))
+    rewards = rng.random((members, batch), dtype=np.float32)
+    dones = rng.random((members, batch)) < 0.05
+    truncated = np.zeros((members, batch), dtype=bool)
+    gamma, lr, clip = np.float32(config.gamma), config.learning_rate, config.max_grad_norm
+    batch_args = (obs, actions, rewards, next_obs, dones)
+
+    ensemble.update(obs, actions, rewards, next_obs, dones, truncated)
+    q_update(online, target, grads, exp_avg, exp_avg_sq, *batch_args, gamma, lr, 1, clip)
+    mine = [online[i][k] for k in range(members) for i in range(6)]
+    theirs = [a for k in range(members) for a in layer_arrays(ensemble.member_state_dict(k)["online"])]
+    gap = max(float(np.abs(a - b).max()) for a, b in zip(mine, theirs, strict=True))
+    assert gap < 1e-5, f"the compiled Q update disagrees with QEnsemble.update by {gap}"
+
+    steps = iter(range(2, 10**9))
+    compiled = best_time(
+        lambda: q_update(
+            online, target, grads, exp_avg, exp_avg_sq, *batch_args, gamma, lr, next(steps), clip
+        ),
+        300,
+    )
+    numpy_step = best_time(lambda: ensemble.update(obs, actions, rewards, next_obs, dones, truncated), 300)
+    print(
+        f"Q update, {members} member(s), batch {batch}: QEnsemble.update {numpy_step:,.0f} us, "
+        f"compiled {compiled:,.0f} us (max parameter gap after one step {gap:.1e})"
+    )
+
+
+def synthetic_trajectories(count: int, events: int, rng: np.random.Generator) -> list[Trajectory]:
+    """A full trajectory buffer's worth of episodes with `events` event steps each."""
+    return [
+        Trajectory(
+            evaluation=rng.integers(0, 8, N_OBJECTIVES).astype(np.float64),
+            obs=rng.random((events, OBS_DIM), dtype=np.float32),
+            actions=rng.integers(0, N_ACTIONS, events),
+            objectives=(rng.random((events, N_OBJECTIVES)) < 0.3).astype(np.float32),
+        )
+        for _ in range(count)
+    ]
+
+
+def w_pairs(learner: WeightLearner, steps: _EventSteps, n: int, rng: np.random.Generator) -> _Pairs:
+    """One update's pairs, drawn and labelled as `WeightLearner.fit` does (ties skipped)."""
+    config = learner.config
+    a, b = _draw_pairs(n, config.pairs_per_update, rng)
+    labels = tpd.label_pairs(steps.evaluations[a], steps.evaluations[b], learner.primary, config.comparison)
+    keep = ~np.isnan(labels)
+    a, b, labels = a[keep], b[keep], labels[keep]
+    n_hold = min(int(math.floor(config.holdout_fraction * len(labels))), len(labels) - 1)
+    return learner._pairs(steps, a, b, None, labels, n_hold)
+
+
+def w_case(events: int, rng: np.random.Generator) -> None:
+    config = LearnerConfig()
+    trajectories = synthetic_trajectories(config.buffer_capacity, events, rng)
+    steps = _EventSteps(trajectories, OBS_DIM, N_OBJECTIVES)
+    learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
+    # Heads away from zero, so that the check below compares a step with a non-trivial gradient.
+    torch.nn.init.normal_(learner.network.head.weight, std=0.1)
+    start = copy.deepcopy(learner.state_dict())
+    pairs = [w_pairs(learner, steps, len(trajectories), rng) for _ in range(40)]
+    rows = float(np.mean([len(p.rows) for p in pairs]))
+
+    params = tuple(layer_arrays(learner.network.state_dict()))
+    zeros = lambda: tuple(np.zeros_like(a) for a in params)  # noqa: E731
+    grads, exp_avg, exp_avg_sq = zeros(), zeros(), zeros()
+    step_args = (steps.obs, steps.actions, steps.objectives)
+    counter = iter(range(1, 10**9))
+
+    def compiled_step(p: _Pairs) -> tuple[np.ndarray, float]:
+        labels = np.asarray(p.target, dtype=np.float32)
+        return w_step(
+            params,
+            grads,
+            exp_avg,
+            exp_avg_sq,
+            *step_args,
+            p.rows,
+            p.segment,
+            p.count,
+            p.pos_a,
+            p.pos_b,
+            labels,
+            p.n_hold,
+            N_ACTIONS,
+            config.learning_rate,
+            next(counter),
+        )
+
+    returns, _ = compiled_step(pairs[0])
+    torch_returns, _ = learner._torch_fit_step(steps, pairs[0])
+    after = layer_arrays(learner.network.state_dict())
+    gap = max(float(np.abs(a - b).max()) for a, b in zip(params, after, strict=True))
+    returns_gap = float(np.abs(returns - torch_returns).max())
+    assert gap < 1e-5 and returns_gap < 1e-4, (
+        f"the compiled W step disagrees with torch's ({gap}, {returns_gap})"
+    )
+
+    learner.load_state_dict(copy.deepcopy(start))
+    cycle = iter(range(10**9))
+    torch_step = best_time(
+        lambda: learner._torch_fit_step(steps, pairs[next(cycle) % len(pairs)]), len(pairs)
+    )
+    numpy_learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, LearnerConfig(backend="numpy"))
+    numpy_learner.load_state_dict(copy.deepcopy(start))
+    numpy_step = best_time(
+        lambda: numpy_learner._numpy_fit_step(steps, pairs[next(cycle) % len(pairs)]), len(pairs)
+    )
+    compiled = best_time(lambda: compiled_step(pairs[next(cycle) % len(pairs)]), len(pairs))
+    print(
+        f"W Bradley-Terry step, {rows:,.0f} event rows on average: torch {torch_step:,.0f} us, "
+        f"NumPy {numpy_step:,.0f} us, compiled {compiled:,.0f} us "
+        f"(max parameter gap after one step {gap:.1e}, R_hat gap {returns_gap:.1e})"
+    )
+
+
+def main() -> None:
+    one_thread()
+    rng = np.random.default_rng(0)
+    q_case(5, 128, rng)
+    q_case(1, 128, rng)
+    w_case(10, rng)
+    w_case(12, rng)
+
+
+if __name__ == "__main__":
+    main()
