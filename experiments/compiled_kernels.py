@@ -28,7 +28,7 @@ for _name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
 
 import numpy as np  # noqa: E402
 import torch  # noqa: E402
-from numba import njit  # noqa: E402
+from numba import literal_unroll, njit  # noqa: E402
 
 from prefmorl_cli import tpd  # noqa: E402
 from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
@@ -70,6 +70,20 @@ def _adam(param, grad, exp_avg, exp_avg_sq, coef, step_size, bc2_sqrt):
 
 
 @njit(cache=True, fastmath=True)
+def _adam_layers(params, grads, exp_avg, exp_avg_sq, coef, step_size, bc2_sqrt):
+    """`_adam` on each of the six (W0, b0, W1, b1, W2, b2) arrays."""
+    for i in literal_unroll((0, 1, 2, 3, 4, 5)):  # the six arrays differ in shape: one loop body each
+        param, grad, m, v = params[i].ravel(), grads[i].ravel(), exp_avg[i].ravel(), exp_avg_sq[i].ravel()
+        _adam(param, grad, m, v, coef, step_size, bc2_sqrt)
+
+
+@njit(cache=True)
+def _member(layers, k):
+    """Member k's (W0, b0, W1, b1, W2, b2) of stacked (K, ...) layers."""
+    return layers[0][k], layers[1][k], layers[2][k], layers[3][k], layers[4][k], layers[5][k]
+
+
+@njit(cache=True, fastmath=True)
 def q_update(
     online,
     target,
@@ -86,19 +100,13 @@ def q_update(
     step,
     max_norm,
 ):
-    """One Double-DQN step of every member k; each tuple holds (W0, b0, W1, b1, W2, b2), (K, ...)."""
+    """One Double-DQN step of every member k (the default DQN: hard target copies are left out, as the
+    timing loop never reaches one); each tuple holds (W0, b0, W1, b1, W2, b2), stacked (K, ...)."""
     members, batch, _ = obs.shape
     step_size = np.float32(lr / (1.0 - BETA1**step))
     bc2_sqrt = np.float32(np.sqrt(1.0 - BETA2**step))
     for k in range(members):
-        w0, b0, w1, b1, w2, b2 = (
-            online[0][k],
-            online[1][k],
-            online[2][k],
-            online[3][k],
-            online[4][k],
-            online[5][k],
-        )
+        w0, b0, w1, b1, w2, b2 = _member(online, k)
         x = np.empty((2 * batch, obs.shape[2]), np.float32)
         x[:batch] = obs[k]
         x[batch:] = next_obs[k]
@@ -118,14 +126,7 @@ def q_update(
             y = rewards[k, i] + gamma * (0.0 if dones[k, i] else 1.0) * next_q[i, best]
             td = q[i, actions[k, i]] - y
             dq[i, actions[k, i]] = min(max(td, -1.0), 1.0) / batch
-        g0, gb0, g1, gb1, g2, gb2 = (
-            grads[0][k],
-            grads[1][k],
-            grads[2][k],
-            grads[3][k],
-            grads[4][k],
-            grads[5][k],
-        )
+        g0, gb0, g1, gb1, g2, gb2 = _member(grads, k)
         g2[:] = np.dot(h2[:batch].T, dq)
         gb2[:] = dq.sum(axis=0)
         dh2 = np.dot(dq, w2.T)
@@ -140,18 +141,10 @@ def q_update(
             (g0**2).sum() + (gb0**2).sum() + (g1**2).sum() + (gb1**2).sum() + (g2**2).sum() + (gb2**2).sum()
         )
         coef = min(1.0, max_norm / (norm + 1e-6))
-        _adam(
-            w0.ravel(), g0.ravel(), exp_avg[0][k].ravel(), exp_avg_sq[0][k].ravel(), coef, step_size, bc2_sqrt
+        layers = (w0, b0, w1, b1, w2, b2)
+        _adam_layers(
+            layers, _member(grads, k), _member(exp_avg, k), _member(exp_avg_sq, k), coef, step_size, bc2_sqrt
         )
-        _adam(b0, gb0, exp_avg[1][k], exp_avg_sq[1][k], coef, step_size, bc2_sqrt)
-        _adam(
-            w1.ravel(), g1.ravel(), exp_avg[2][k].ravel(), exp_avg_sq[2][k].ravel(), coef, step_size, bc2_sqrt
-        )
-        _adam(b1, gb1, exp_avg[3][k], exp_avg_sq[3][k], coef, step_size, bc2_sqrt)
-        _adam(
-            w2.ravel(), g2.ravel(), exp_avg[4][k].ravel(), exp_avg_sq[4][k].ravel(), coef, step_size, bc2_sqrt
-        )
-        _adam(b2, gb2, exp_avg[5][k], exp_avg_sq[5][k], coef, step_size, bc2_sqrt)
 
 
 @njit(cache=True, fastmath=True)
@@ -218,12 +211,7 @@ def w_step(
     gb0[:] = dh1.sum(axis=0)
     step_size = np.float32(lr / (1.0 - BETA1**step))
     bc2_sqrt = np.float32(np.sqrt(1.0 - BETA2**step))
-    _adam(w0.ravel(), g0.ravel(), exp_avg[0].ravel(), exp_avg_sq[0].ravel(), 1.0, step_size, bc2_sqrt)
-    _adam(b0, gb0, exp_avg[1], exp_avg_sq[1], 1.0, step_size, bc2_sqrt)
-    _adam(w1.ravel(), g1.ravel(), exp_avg[2].ravel(), exp_avg_sq[2].ravel(), 1.0, step_size, bc2_sqrt)
-    _adam(b1, gb1, exp_avg[3], exp_avg_sq[3], 1.0, step_size, bc2_sqrt)
-    _adam(w2.ravel(), g2.ravel(), exp_avg[4].ravel(), exp_avg_sq[4].ravel(), 1.0, step_size, bc2_sqrt)
-    _adam(b2, gb2, exp_avg[5], exp_avg_sq[5], 1.0, step_size, bc2_sqrt)
+    _adam_layers(params, grads, exp_avg, exp_avg_sq, 1.0, step_size, bc2_sqrt)
     return returns, loss / trained
 
 
