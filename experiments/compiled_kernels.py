@@ -226,6 +226,18 @@ def best_time(fn: Callable[[], object], calls: int) -> float:
     return best * 1e6
 
 
+def relative_gap(mine: list[np.ndarray], theirs: list[np.ndarray]) -> float:
+    """Largest elementwise difference over the arrays, relative to the largest of `theirs`."""
+    scale = max(float(np.abs(b).max()) for b in theirs)
+    return max(float(np.abs(a - b).max()) for a, b in zip(mine, theirs, strict=True)) / scale
+
+
+def check(what: str, gap: float, bound: float) -> None:
+    # A kernel that computes something else would time the wrong work: stop instead of printing.
+    if not gap <= bound:
+        raise SystemExit(f"compiled {what}: {gap:.1e} away from the package's (bound {bound:.0e})")
+
+
 def layer_arrays(state: dict[str, torch.Tensor]) -> list[np.ndarray]:
     """A torch MLP state dict as [W0 (in, out), b0, W1, b1, ...]: float32 copies, never views."""
     return [
@@ -254,10 +266,18 @@ def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
 
     ensemble.update(obs, actions, rewards, next_obs, dones, truncated)
     q_update(online, target, grads, exp_avg, exp_avg_sq, *batch_args, gamma, lr, 1, clip)
+    # Adam's first step moves every parameter by about lr times its gradient's sign, so the
+    # gradients are compared too (through the ensemble's gradient buffer), not only the parameters.
     mine = [online[i][k] for k in range(members) for i in range(6)]
     theirs = [a for k in range(members) for a in layer_arrays(ensemble.member_state_dict(k)["online"])]
-    gap = max(float(np.abs(a - b).max()) for a, b in zip(mine, theirs, strict=True))
-    assert gap < 1e-5, f"the compiled Q update disagrees with QEnsemble.update by {gap}"
+    gap = relative_gap(mine, theirs)
+    reference = ensemble._grad
+    their_grads = [
+        (reference.weights, reference.biases)[i % 2][i // 2][k] for k in range(members) for i in range(6)
+    ]
+    grad_gap = relative_gap([grads[i][k] for k in range(members) for i in range(6)], their_grads)
+    check("Q update's parameters", gap, 1e-5)
+    check("Q update's gradients", grad_gap, 1e-4)
 
     steps = iter(range(2, 10**9))
     compiled = best_time(
@@ -269,7 +289,8 @@ def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
     numpy_step = best_time(lambda: ensemble.update(obs, actions, rewards, next_obs, dones, truncated), 300)
     print(
         f"Q update, {members} member(s), batch {batch}: QEnsemble.update {numpy_step:,.0f} us, "
-        f"compiled {compiled:,.0f} us (max parameter gap after one step {gap:.1e})"
+        f"compiled {compiled:,.0f} us (relative gaps after one step: parameters {gap:.1e}, "
+        f"gradients {grad_gap:.1e})"
     )
 
 
@@ -336,12 +357,15 @@ def w_case(events: int, rng: np.random.Generator) -> None:
 
     returns, _ = compiled_step(pairs[0])
     torch_returns, _ = learner._torch_fit_step(steps, pairs[0])
-    after = layer_arrays(learner.network.state_dict())
-    gap = max(float(np.abs(a - b).max()) for a, b in zip(params, after, strict=True))
-    returns_gap = float(np.abs(returns - torch_returns).max())
-    assert gap < 1e-5 and returns_gap < 1e-4, (
-        f"the compiled W step disagrees with torch's ({gap}, {returns_gap})"
-    )
+    gap = relative_gap(list(params), layer_arrays(learner.network.state_dict()))
+    their_grads = [
+        np.array(t.grad.numpy().T if t.ndim == 2 else t.grad.numpy()) for t in learner.network.parameters()
+    ]
+    grad_gap = relative_gap(list(grads), their_grads)
+    returns_gap = relative_gap([returns], [torch_returns])
+    check("W step's R_hat", returns_gap, 1e-5)
+    check("W step's parameters", gap, 1e-5)
+    check("W step's gradients", grad_gap, 1e-4)
 
     learner.load_state_dict(copy.deepcopy(start))
     cycle = iter(range(10**9))
@@ -357,7 +381,8 @@ def w_case(events: int, rng: np.random.Generator) -> None:
     print(
         f"W Bradley-Terry step, {rows:,.0f} event rows on average: torch {torch_step:,.0f} us, "
         f"NumPy {numpy_step:,.0f} us, compiled {compiled:,.0f} us "
-        f"(max parameter gap after one step {gap:.1e}, R_hat gap {returns_gap:.1e})"
+        f"(relative gaps after one step: R_hat {returns_gap:.1e}, parameters {gap:.1e}, "
+        f"gradients {grad_gap:.1e})"
     )
 
 
