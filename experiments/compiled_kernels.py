@@ -4,9 +4,10 @@ The Q ensemble's Double-DQN update and W's Bradley-Terry step, written once more
 the matrix products through BLAS (`np.dot`), every elementwise step (bias, ReLU, sigmoid, the Huber
 and BCE gradients, the gradient-norm clip, Adam) fused into loops. Each kernel is first checked
 against the package's own step on the same inputs (same arithmetic up to float32 rounding), then
-timed against it, one thread, best of three. The W kernel covers the default W (state-action
-inputs, no helper cap, return scale 1), and its pairs are drawn and labelled by the learner's own
-helpers, so that they are exactly what `WeightLearner.fit` would train on.
+timed against it, one thread, by the bench's timer (best of three means). The W kernel covers the
+default W (state-action inputs, no helper cap, return scale 1), and its pairs are drawn and
+labelled by the learner's own helpers, so that they are exactly what `WeightLearner.fit` would
+train on.
 
     pip install numba
     python experiments/compiled_kernels.py
@@ -19,7 +20,6 @@ from __future__ import annotations
 import copy
 import math
 import os
-import time
 from collections.abc import Callable
 
 # One BLAS thread for every BLAS loaded later too (numba's comes with SciPy), as in a training run.
@@ -31,6 +31,7 @@ import torch  # noqa: E402
 from numba import literal_unroll, njit  # noqa: E402
 
 from prefmorl_cli import tpd  # noqa: E402
+from prefmorl_cli.bench import _seconds_per_call  # noqa: E402
 from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
 from prefmorl_cli.dqn import DQN  # noqa: E402
 from prefmorl_cli.ensemble import QEnsemble  # noqa: E402
@@ -215,15 +216,13 @@ def w_step(
     return returns, loss / trained
 
 
-def best_time(fn: Callable[[], object], calls: int) -> float:
-    """Microseconds per call, best of three rounds of `calls` calls."""
-    best = math.inf
-    for _ in range(3):
-        start = time.perf_counter()
-        for _ in range(calls):
-            fn()
-        best = min(best, (time.perf_counter() - start) / calls)
-    return best * 1e6
+def microseconds(call: Callable[[], object]) -> float:
+    """Microseconds per call: the best of three means over about half a second each (`bench`'s timer)."""
+    return 1e6 * _seconds_per_call(call, budget=0.5)
+
+
+def zeros_like_each(arrays: tuple[np.ndarray, ...]) -> tuple[np.ndarray, ...]:
+    return tuple(np.zeros_like(a) for a in arrays)
 
 
 def relative_gap(mine: list[np.ndarray], theirs: list[np.ndarray]) -> float:
@@ -253,8 +252,7 @@ def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
     states = [ensemble.member_state_dict(k) for k in range(members)]
     online = tuple(np.stack(a) for a in zip(*(layer_arrays(s["online"]) for s in states), strict=True))
     target = tuple(np.stack(a) for a in zip(*(layer_arrays(s["target"]) for s in states), strict=True))
-    zeros = lambda: tuple(np.zeros_like(a) for a in online)  # noqa: E731
-    grads, exp_avg, exp_avg_sq = zeros(), zeros(), zeros()
+    grads, exp_avg, exp_avg_sq = zeros_like_each(online), zeros_like_each(online), zeros_like_each(online)
     obs = rng.random((members, batch, OBS_DIM), dtype=np.float32)
     next_obs = rng.random((members, batch, OBS_DIM), dtype=np.float32)
     actions = rng.integers(0, N_ACTIONS, (members, batch))
@@ -280,13 +278,12 @@ def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
     check("Q update's gradients", grad_gap, 1e-4)
 
     steps = iter(range(2, 10**9))
-    compiled = best_time(
+    compiled = microseconds(
         lambda: q_update(
             online, target, grads, exp_avg, exp_avg_sq, *batch_args, gamma, lr, next(steps), clip
-        ),
-        300,
+        )
     )
-    numpy_step = best_time(lambda: ensemble.update(obs, actions, rewards, next_obs, dones, truncated), 300)
+    numpy_step = microseconds(lambda: ensemble.update(obs, actions, rewards, next_obs, dones, truncated))
     print(
         f"Q update, {members} member(s), batch {batch}: QEnsemble.update {numpy_step:,.0f} us, "
         f"compiled {compiled:,.0f} us (relative gaps after one step: parameters {gap:.1e}, "
@@ -330,8 +327,7 @@ def w_case(events: int, rng: np.random.Generator) -> None:
     rows = float(np.mean([len(p.rows) for p in pairs]))
 
     params = tuple(layer_arrays(learner.network.state_dict()))
-    zeros = lambda: tuple(np.zeros_like(a) for a in params)  # noqa: E731
-    grads, exp_avg, exp_avg_sq = zeros(), zeros(), zeros()
+    grads, exp_avg, exp_avg_sq = zeros_like_each(params), zeros_like_each(params), zeros_like_each(params)
     step_args = (steps.obs, steps.actions, steps.objectives)
     counter = iter(range(1, 10**9))
 
@@ -369,15 +365,11 @@ def w_case(events: int, rng: np.random.Generator) -> None:
 
     learner.load_state_dict(copy.deepcopy(start))
     cycle = iter(range(10**9))
-    torch_step = best_time(
-        lambda: learner._torch_fit_step(steps, pairs[next(cycle) % len(pairs)]), len(pairs)
-    )
+    torch_step = microseconds(lambda: learner._torch_fit_step(steps, pairs[next(cycle) % len(pairs)]))
     numpy_learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, LearnerConfig(backend="numpy"))
     numpy_learner.load_state_dict(copy.deepcopy(start))
-    numpy_step = best_time(
-        lambda: numpy_learner._numpy_fit_step(steps, pairs[next(cycle) % len(pairs)]), len(pairs)
-    )
-    compiled = best_time(lambda: compiled_step(pairs[next(cycle) % len(pairs)]), len(pairs))
+    numpy_step = microseconds(lambda: numpy_learner._numpy_fit_step(steps, pairs[next(cycle) % len(pairs)]))
+    compiled = microseconds(lambda: compiled_step(pairs[next(cycle) % len(pairs)]))
     print(
         f"W Bradley-Terry step, {rows:,.0f} event rows on average: torch {torch_step:,.0f} us, "
         f"NumPy {numpy_step:,.0f} us, compiled {compiled:,.0f} us "
