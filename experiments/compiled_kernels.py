@@ -30,14 +30,14 @@ import numpy as np  # noqa: E402
 import torch  # noqa: E402
 from numba import literal_unroll, njit  # noqa: E402
 
-from prefmorl_cli import tpd  # noqa: E402
+from prefmorl_cli.agents.dqn import DQN  # noqa: E402
+from prefmorl_cli.agents.numpy_ensemble import QEnsemble  # noqa: E402
 from prefmorl_cli.bench import _seconds_per_call  # noqa: E402
 from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
-from prefmorl_cli.dqn import DQN  # noqa: E402
-from prefmorl_cli.ensemble import QEnsemble  # noqa: E402
-from prefmorl_cli.runner import one_thread  # noqa: E402
-from prefmorl_cli.trajectories import Trajectory  # noqa: E402
-from prefmorl_cli.weights import WeightLearner, _draw_pairs, _EventSteps, _Pairs  # noqa: E402
+from prefmorl_cli.experiment.runner import one_thread  # noqa: E402
+from prefmorl_cli.preference import tpd  # noqa: E402
+from prefmorl_cli.preference.trajectory_buffer import Trajectory  # noqa: E402
+from prefmorl_cli.preference.weight_learner import WeightLearner, _draw_pairs, _EventSteps, _Pairs  # noqa: E402
 
 BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
 OBS_DIM, N_ACTIONS, N_OBJECTIVES = 10, 4, 3

@@ -16,8 +16,8 @@ import torch
 
 from prefmorl_cli.config import DQNConfig, EnvConfig, TrainConfig, to_dict
 from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID, DeliveryVectorEnv, EfficientDelivery
-from prefmorl_cli.evaluate import EvalSummary, Policy, evaluate
-from prefmorl_cli.train import train
+from prefmorl_cli.training.evaluation import EvalSummary, Policy, evaluate
+from prefmorl_cli.training.loop import train
 
 
 @dataclass(frozen=True)
@@ -249,7 +249,10 @@ def counting_work() -> Iterator[JobWork]:
     The counted methods are wrapped for the block only: each wrapper tallies its call's shapes and
     calls the original, so the numbers trained are those of an uncounted run.
     """
-    from prefmorl_cli import dqn, ensemble, train, weights
+    from prefmorl_cli.agents import dqn
+    from prefmorl_cli.agents import numpy_ensemble as ensemble
+    from prefmorl_cli.preference import weight_learner as weights
+    from prefmorl_cli.training import loop as train
 
     work = JobWork()
 
@@ -365,7 +368,7 @@ def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
     Adam, the loss) is not a product and is left out: the sum is a floor under the job's time.
     """
     from prefmorl_cli.envs.delivery import OBS_DIM
-    from prefmorl_cli.train import N_ACTIONS
+    from prefmorl_cli.training.loop import N_ACTIONS
 
     q_widths = [OBS_DIM, *config.dqn.hidden, N_ACTIONS]
     products: list[Product] = []
@@ -508,7 +511,13 @@ class _PhaseTimer:
 
 
 def _instrument(timer: _PhaseTimer) -> None:
-    from prefmorl_cli import buffer, dqn, ensemble, runner, train, trajectories, weights
+    from prefmorl_cli.agents import dqn
+    from prefmorl_cli.agents import numpy_ensemble as ensemble
+    from prefmorl_cli.agents import replay_buffer as buffer
+    from prefmorl_cli.experiment import runner
+    from prefmorl_cli.preference import trajectory_buffer as trajectories
+    from prefmorl_cli.preference import weight_learner as weights
+    from prefmorl_cli.training import loop as train
 
     timer.wrap(DeliveryVectorEnv, "step", "env")
     timer.wrap(dqn.DQN, "act", "act")
@@ -545,8 +554,9 @@ def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any
     """
     import resource
 
-    from prefmorl_cli import runner, train
     from prefmorl_cli.config import from_dict
+    from prefmorl_cli.experiment import runner
+    from prefmorl_cli.training import loop as train
 
     runner.one_thread()
     timer = _PhaseTimer()

@@ -10,7 +10,7 @@ import pandas as pd
 import pytest
 import torch
 
-from prefmorl_cli import train, weights
+from prefmorl_cli.agents.numpy_ensemble import QEnsemble
 from prefmorl_cli.bench import (
     JobWork,
     LibraryBenchResult,
@@ -23,9 +23,10 @@ from prefmorl_cli.bench import (
     time_products,
 )
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
-from prefmorl_cli.ensemble import QEnsemble
 from prefmorl_cli.envs import SCALAR_ENV_ID
-from prefmorl_cli.train import train_together
+from prefmorl_cli.preference import weight_learner as weights
+from prefmorl_cli.training import loop as train
+from prefmorl_cli.training.loop import train_together
 
 
 @pytest.fixture

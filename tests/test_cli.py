@@ -9,7 +9,7 @@ import pytest
 from typer.testing import CliRunner
 
 from prefmorl_cli import __version__
-from prefmorl_cli.cli import app
+from prefmorl_cli.cli.app import app
 
 runner = CliRunner()
 
@@ -239,7 +239,7 @@ def test_same_seed_gives_the_same_stored_metrics(tmp_path):
 
 
 def test_a_run_that_fails_is_marked_failed_with_its_error(tmp_path, monkeypatch):
-    import prefmorl_cli.runner as runner_module
+    import prefmorl_cli.experiment.runner as runner_module
 
     def explode(config, **kwargs):
         raise ValueError("the learner diverged")
@@ -256,7 +256,7 @@ def test_a_run_that_fails_is_marked_failed_with_its_error(tmp_path, monkeypatch)
 
 
 def test_compare_and_plot_refuse_a_named_bad_run_unless_skip_bad(tmp_path, monkeypatch):
-    import prefmorl_cli.runner as runner_module
+    import prefmorl_cli.experiment.runner as runner_module
 
     assert train_tiny(tmp_path, "--method", "dqn", "--name", "good").exit_code == 0
     assert train_tiny(tmp_path, "--method", "pmorl", "--name", "torn").exit_code == 0

@@ -9,9 +9,9 @@ import numpy as np
 import pytest
 import torch
 
-from prefmorl_cli.buffer import ReplayBatch, ReplayBuffer
+from prefmorl_cli.agents.dqn import DQN, QNetwork, linear_epsilon
+from prefmorl_cli.agents.replay_buffer import ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import DQNConfig
-from prefmorl_cli.dqn import DQN, QNetwork, linear_epsilon
 
 OBS_DIM = 10
 N_ACTIONS = 4

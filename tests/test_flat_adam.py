@@ -7,7 +7,7 @@ import io
 import pytest
 import torch
 
-from prefmorl_cli.flat_adam import FlatAdam
+from prefmorl_cli.preference.flat_adam import FlatAdam
 
 
 def _network(seed: int, hidden: tuple[int, ...]) -> torch.nn.Sequential:

@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 from typer.testing import CliRunner
 
-from prefmorl_cli.cli import app
+from prefmorl_cli.cli.app import app
 from prefmorl_cli.config import EnvConfig
-from prefmorl_cli.horizon import play, reduced, solve
+from prefmorl_cli.reference.horizon import play, reduced, solve
 
 SMALL = EnvConfig(size=4, battery_capacity=8, episode_length=24)
 

@@ -11,7 +11,7 @@ import pytest
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID
-from prefmorl_cli.evaluate import Policy, evaluate_episodes
+from prefmorl_cli.training.evaluation import Policy, evaluate_episodes
 
 SB3_REASON = "stable-baselines3 is the optional extra prefmorl[sb3]"
 MO_REASON = "mo-gymnasium is the optional extra prefmorl[mo]"

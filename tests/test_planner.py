@@ -11,8 +11,8 @@ import pytest
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
-from prefmorl_cli.evaluate import evaluate_episodes
-from prefmorl_cli.planner import Planner, evaluate_planner
+from prefmorl_cli.reference.planner import Planner, evaluate_planner
+from prefmorl_cli.training.evaluation import evaluate_episodes
 
 SMALL = EnvConfig(size=5, battery_capacity=12)
 

@@ -15,9 +15,9 @@ import pytest
 import torch
 
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig, to_dict
-from prefmorl_cli.runner import load_agent, train_and_store
-from prefmorl_cli.store import RunLock, RunLocked, list_runs, open_run, run_id_for
-from prefmorl_cli.train import train
+from prefmorl_cli.experiment.runner import load_agent, train_and_store
+from prefmorl_cli.experiment.store import RunLock, RunLocked, list_runs, open_run, run_id_for
+from prefmorl_cli.training.loop import train
 
 TABLES = ("episodes", "weights", "evals")
 
@@ -56,7 +56,13 @@ def assert_same_run(a: Path, b: Path) -> None:
 def worker(config: TrainConfig, runs_dir: Path) -> subprocess.Popen:
     """The sweep's worker process on one run, as the local engine starts it."""
     process = subprocess.Popen(
-        [sys.executable, "-m", "prefmorl_cli.sweep", str(runs_dir), str(runs_dir / "outcome.json")],
+        [
+            sys.executable,
+            "-m",
+            "prefmorl_cli.experiment.sweeps",
+            str(runs_dir),
+            str(runs_dir / "outcome.json"),
+        ],
         stdin=subprocess.PIPE,
         stdout=subprocess.DEVNULL,
         stderr=subprocess.PIPE,

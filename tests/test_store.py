@@ -14,9 +14,9 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from prefmorl_cli import store
 from prefmorl_cli.config import DQNConfig, EnvConfig, LearnerConfig, TrainConfig, from_dict
-from prefmorl_cli.store import (
+from prefmorl_cli.experiment import store
+from prefmorl_cli.experiment.store import (
     ID_COLUMNS,
     SCHEMAS,
     StoreError,

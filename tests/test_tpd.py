@@ -3,7 +3,7 @@ import pytest
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prefmorl_cli import tpd
+from prefmorl_cli.preference import tpd
 
 
 def _evaluation_sets(max_rows: int = 12) -> st.SearchStrategy[tuple[np.ndarray, int]]:

@@ -18,7 +18,7 @@ import dataclasses
 import numpy as np
 
 from prefmorl_cli.config import EnvConfig
-from prefmorl_cli.evaluate import EvalSummary, Policy, evaluate
+from prefmorl_cli.training.evaluation import EvalSummary, Policy, evaluate
 
 #: Action deltas (row, col) in the env's order: up, right, down, left.
 MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))

@@ -8,14 +8,19 @@ import pytest
 import torch
 from typer.testing import CliRunner
 
-from prefmorl_cli.cli import app
+from prefmorl_cli.agents.dqn import DQN
+from prefmorl_cli.analysis.compare import (
+    best_fixed_candidates,
+    choose_best_fixed,
+    compare_runs,
+    is_validation,
+)
+from prefmorl_cli.cli.app import app
 from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED, DQNConfig, TrainConfig
-from prefmorl_cli.dqn import DQN
 from prefmorl_cli.envs.delivery import OBS_DIM
-from prefmorl_cli.evaluate import evaluate
-from prefmorl_cli.report import best_fixed_candidates, choose_best_fixed, compare_runs, is_validation
-from prefmorl_cli.store import create_run
-from prefmorl_cli.train import N_ACTIONS
+from prefmorl_cli.experiment.store import create_run
+from prefmorl_cli.training.evaluation import evaluate
+from prefmorl_cli.training.loop import N_ACTIONS
 
 runner = CliRunner()
 SMALL = DQNConfig(hidden=(8,))
@@ -57,8 +62,8 @@ def test_best_fixed_picks_the_best_mean_validation_score_among_weightings_with_e
 def test_best_fixed_scores_the_chosen_agents_on_the_evaluation_episodes_not_the_validation_ones(
     tmp_path, monkeypatch
 ):
-    from prefmorl_cli import evaluate as evaluation
-    from prefmorl_cli.runner import load_agent
+    from prefmorl_cli.experiment.runner import load_agent
+    from prefmorl_cli.training import evaluation
 
     pool = [_candidate(tmp_path, (1.0, 0.25, 0.1), seed, 4.0) for seed in (0, 1)]
     seeds = []
@@ -127,8 +132,8 @@ def test_compare_without_best_fixed_lists_every_weighting_with_its_validation_sc
 
 
 def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
-    from prefmorl_cli import plots
-    from prefmorl_cli.report import make_figure
+    from prefmorl_cli.analysis import figures as plots
+    from prefmorl_cli.analysis.compare import make_figure
 
     drawn = {}
 
@@ -144,8 +149,8 @@ def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
 
 def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(monkeypatch):
     from prefmorl_cli import config
+    from prefmorl_cli.analysis.compare import variant
     from prefmorl_cli.config import LearnerConfig
-    from prefmorl_cli.report import variant
 
     assert variant(TrainConfig(method="dqn", seed=3, dqn=DQNConfig(gamma=0.7))) == "paper"
     changed = TrainConfig(dqn=DQNConfig(n_step=3), learner=LearnerConfig(top_k=50))
@@ -159,8 +164,8 @@ def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(
 
 
 def test_a_baseline_trained_with_a_preset_is_named_by_it_though_the_presets_w_settings_do_not_apply():
+    from prefmorl_cli.analysis.compare import variant
     from prefmorl_cli.config import PRESETS, preset_settings, with_settings
-    from prefmorl_cli.report import variant
 
     assert "learner.helper_weight_max" in PRESETS["tuned"]
     for method in ("pmorl", "dqn", "expert"):
@@ -172,8 +177,8 @@ def test_a_baseline_trained_with_a_preset_is_named_by_it_though_the_presets_w_se
 
 
 def test_a_preset_with_more_settings_is_named_as_the_largest_preset_it_contains_plus_the_rest():
+    from prefmorl_cli.analysis.compare import variant
     from prefmorl_cli.config import preset_settings, with_settings
-    from prefmorl_cli.report import variant
 
     tuned = with_settings(TrainConfig(), preset_settings("tuned"))
     more = with_settings(tuned, {"learner.segment_length": 10, "dqn.n_step": 3})
@@ -186,7 +191,7 @@ def test_a_preset_with_more_settings_is_named_as_the_largest_preset_it_contains_
 
 
 def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
-    from prefmorl_cli.report import curves, select_runs
+    from prefmorl_cli.analysis.compare import curves, select_runs
 
     labels = set(curves(select_runs(trained_pool, []))["label"])
     # Every run here shares the tiny budget; only the validation episodes set some apart.

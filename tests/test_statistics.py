@@ -9,7 +9,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from prefmorl_cli.stats import bootstrap_ci, compare_table, curve_band, difference_ci, iqm
+from prefmorl_cli.analysis.statistics import bootstrap_ci, compare_table, curve_band, difference_ci, iqm
 
 FAST = 2_000  # resamples where the exact interval does not matter
 

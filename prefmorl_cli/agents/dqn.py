@@ -20,7 +20,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from prefmorl_cli.buffer import ReplayBatch
+from prefmorl_cli.agents.replay_buffer import ReplayBatch
 from prefmorl_cli.config import DQNConfig
 
 

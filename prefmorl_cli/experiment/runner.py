@@ -20,10 +20,10 @@ from typing import Any
 
 import pandas as pd
 
+from prefmorl_cli.agents.dqn import DQN
 from prefmorl_cli.config import TrainConfig, identity, validate
-from prefmorl_cli.dqn import DQN
 from prefmorl_cli.envs.delivery import OBS_DIM
-from prefmorl_cli.store import (
+from prefmorl_cli.experiment.store import (
     HEARTBEAT_EVERY_S,
     MANIFEST,
     Run,
@@ -38,7 +38,8 @@ from prefmorl_cli.store import (
     tables_from_frames,
     to_wide,
 )
-from prefmorl_cli.train import (
+from prefmorl_cli.preference.weight_learner import WeightLearner
+from prefmorl_cli.training.loop import (
     N_ACTIONS,
     Hooks,
     ProgressFn,
@@ -48,7 +49,6 @@ from prefmorl_cli.train import (
     train,
     train_together,
 )
-from prefmorl_cli.weights import WeightLearner
 
 Say = Callable[[str], None]
 

@@ -15,8 +15,8 @@ from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, Ti
 from rich.table import Table
 
 from prefmorl_cli import __version__
+from prefmorl_cli.cli.options import with_config_options
 from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
-from prefmorl_cli.options import with_config_options
 
 app = typer.Typer(
     help="Preference multi-objective RL: learn state-dependent weights of helper objectives from "
@@ -50,8 +50,8 @@ def main(
 @contextmanager
 def clear_errors() -> Iterator[None]:
     """Turn the library's expected errors into one line on stderr and exit code 1, never a traceback."""
-    from prefmorl_cli.runner import RunFailed
-    from prefmorl_cli.store import StoreError
+    from prefmorl_cli.experiment.runner import RunFailed
+    from prefmorl_cli.experiment.store import StoreError
 
     try:
         yield
@@ -69,8 +69,8 @@ def _warn(message: str) -> None:
 
 def _named_runs(runs: list[str] | None, sweeps: list[Path] | None) -> list[str]:
     """The runs named on the command line and those of the sweep files, in that order."""
-    from prefmorl_cli.store import run_id_for
-    from prefmorl_cli.sweep import SweepError, load_sweep
+    from prefmorl_cli.experiment.store import run_id_for
+    from prefmorl_cli.experiment.sweeps import SweepError, load_sweep
 
     named = list(runs or [])
     for path in sweeps or []:
@@ -86,7 +86,7 @@ def _note(message: str) -> None:
 
 
 def _set_threads() -> None:
-    from prefmorl_cli.runner import one_thread
+    from prefmorl_cli.experiment.runner import one_thread
 
     one_thread()
 
@@ -114,7 +114,7 @@ def train_command(config: TrainConfig, runs_dir: Path, name: str, overwrite: boo
     The same config run again does nothing if it finished, and resumes from its last checkpoint if
     it was interrupted (failed, killed or crashed).
     """
-    from prefmorl_cli.runner import train_and_store
+    from prefmorl_cli.experiment.runner import train_and_store
 
     _set_threads()
     with clear_errors():
@@ -201,8 +201,8 @@ def eval_command(
     ),
 ) -> None:
     """Evaluate a stored agent (or the scripted planner) greedily on fixed seeded episodes."""
-    from prefmorl_cli.evaluate import early_crash_rate, evaluate_episodes, summarise
-    from prefmorl_cli.store import resolve_runs
+    from prefmorl_cli.experiment.store import resolve_runs
+    from prefmorl_cli.training.evaluation import early_crash_rate, evaluate_episodes, summarise
 
     _set_threads()
     with clear_errors():
@@ -214,19 +214,19 @@ def eval_command(
         config = stored.config if stored is not None else TrainConfig()
         first_seed = config.eval_seed if seed is None else seed
         if planner:
-            from prefmorl_cli.planner import Planner, evaluate_planner
+            from prefmorl_cli.reference.planner import Planner, evaluate_planner
 
             name, policy = "planner", None
             frame = evaluate_planner(config.env, episodes, first_seed)
             player = Planner(config.env)
         else:
-            from prefmorl_cli.runner import load_agent
+            from prefmorl_cli.experiment.runner import load_agent
 
             agent, _ = load_agent(stored)
             name, policy, player = stored.run_id, agent.greedy, None
             frame = evaluate_episodes(policy, config.env, episodes, first_seed)
         if render == "ansi" or gif is not None:
-            from prefmorl_cli.replay import play_episode
+            from prefmorl_cli.cli.playback import play_episode
 
             play_episode(policy, config.env, first_seed, render == "ansi", gif, console, planner=player)
     title = f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}"
@@ -237,7 +237,7 @@ def eval_command(
 @app.command("runs")
 def runs_command(runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP)) -> None:
     """List the runs: status (running, finished, failed, killed, crashed), health, progress, deliveries."""
-    from prefmorl_cli.store import list_runs
+    from prefmorl_cli.experiment.store import list_runs
 
     with clear_errors():
         rows = list_runs(runs_dir)
@@ -282,7 +282,7 @@ def sweep_command(
     ),
 ) -> None:
     """Run every config of a sweep file that has not finished: skip finished runs, resume interrupted ones."""
-    from prefmorl_cli.sweep import SweepError, load_sweep, run_sweep
+    from prefmorl_cli.experiment.sweeps import SweepError, load_sweep, run_sweep
 
     with clear_errors():
         try:
@@ -300,8 +300,8 @@ def sweep_command(
 
 
 def sweep_plan(configs: list, runs_dir: Path) -> Table:
-    from prefmorl_cli.runner import finished_run
-    from prefmorl_cli.store import run_id_for
+    from prefmorl_cli.experiment.runner import finished_run
+    from prefmorl_cli.experiment.store import run_id_for
 
     table = Table(title=f"{len(configs)} runs")
     for column in ("run", "method", "objectives", "gamma", "seed", "steps", "done"):
@@ -387,7 +387,7 @@ def compare_command(
 ) -> None:
     """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, the
     difference to the dqn baseline with its interval, and the mean as % of the scripted planner's."""
-    from prefmorl_cli.report import compare_runs, render_table, to_markdown
+    from prefmorl_cli.analysis.compare import compare_runs, render_table, to_markdown
 
     with clear_errors():
         if fmt not in ("table", "csv", "markdown"):
@@ -433,7 +433,7 @@ def plot_command(
     ),
 ) -> None:
     """Draw a figure from the stored runs."""
-    from prefmorl_cli.report import FIGURE_3, make_figure
+    from prefmorl_cli.analysis.compare import FIGURE_3, make_figure
 
     _set_threads()
     with clear_errors():
@@ -462,7 +462,7 @@ def horizon_command(
 ) -> None:
     """Exact optimal play of the game without the accelerator: each gamma and charge weighting against
     the undiscounted optimum, to bound what a learner with that discount and reward can reach."""
-    from prefmorl_cli.horizon import play, solve
+    from prefmorl_cli.reference.horizon import play, solve
 
     with clear_errors():
         if len(charge_weight) != len(charge_below):

@@ -50,7 +50,7 @@ import pandas as pd
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs.delivery import neighbour_cells
-from prefmorl_cli.evaluate import play_episodes
+from prefmorl_cli.training.evaluation import play_episodes
 
 #: Value (in deliveries) of a state that cannot avoid a crash before the episode ends.
 CRASH_PENALTY = 1000.0

@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 import torch
 
-from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
-from prefmorl_cli.train import Session
-from prefmorl_cli.trajectories import Trajectory, TrajectoryBuffer
+from prefmorl_cli.preference import tpd
+from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
+from prefmorl_cli.training.loop import Session
 
 
 def make(*evaluation: float, events: int = 1, obs_dim: int = 2, tag: float = 0.0) -> Trajectory:

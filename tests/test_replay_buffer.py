@@ -10,7 +10,7 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prefmorl_cli.buffer import BATCH_FIELDS, ReplayBatch, ReplayBuffer
+from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, ReplayBatch, ReplayBuffer
 
 OBS_DIM = 10
 N_OBJ = 3

@@ -200,8 +200,8 @@ def run_group(
     `status` is "trained", "skipped" (finished before), "elsewhere" (another process holds the
     run's lock), "failed" or "killed". Seeds of one setting in a group train as one ensemble.
     """
-    from prefmorl_cli.runner import one_thread, train_and_store_many
-    from prefmorl_cli.store import run_id_for
+    from prefmorl_cli.experiment.runner import one_thread, train_and_store_many
+    from prefmorl_cli.experiment.store import run_id_for
 
     one_thread()
     configs = [c if isinstance(c, TrainConfig) else from_dict(TrainConfig, dict(c)) for c in configs]
@@ -223,7 +223,7 @@ def groups(configs: Sequence[TrainConfig], workers: int, largest: int = 5) -> li
     Groups are cut small enough that every worker gets one when there are few runs, and only the
     NumPy backend groups (the torch reference trains one run per process).
     """
-    from prefmorl_cli.train import schedule
+    from prefmorl_cli.training.loop import schedule
 
     size = max(1, min(largest, math.ceil(len(configs) / workers)))
     by_setting: dict[str, list[TrainConfig]] = {}
@@ -280,8 +280,8 @@ def run_sweep(
     Runs that already finished are skipped here without starting a worker, so a second run of a
     finished sweep takes seconds.
     """
-    from prefmorl_cli.runner import finished_run
-    from prefmorl_cli.store import run_id_for
+    from prefmorl_cli.experiment.runner import finished_run
+    from prefmorl_cli.experiment.store import run_id_for
 
     if engine not in ENGINES:
         raise SweepError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
@@ -312,7 +312,7 @@ def _run_local(
     state: SweepState,
     report: Report,
 ) -> None:
-    from prefmorl_cli.runner import sigterm_as_interrupt
+    from prefmorl_cli.experiment.runner import sigterm_as_interrupt
 
     if address:
         raise SweepError("--address is for the ray engine")
@@ -341,14 +341,14 @@ def _run_local(
 
 
 def _start_worker(members: list[TrainConfig], runs_dir: Path, logs: Path) -> tuple[subprocess.Popen, Path]:
-    from prefmorl_cli.store import run_id_for
+    from prefmorl_cli.experiment.store import run_id_for
 
     run_ids = [run_id_for(c) for c in members]
     outcome_file = logs / f"{run_ids[0]}.{uuid.uuid4().hex[:8]}.json"
     log = open(logs / f"{run_ids[0]}.log", "ab")  # noqa: SIM115 - the child holds it; closed below
     try:
         process = subprocess.Popen(
-            [sys.executable, "-m", "prefmorl_cli.sweep", str(runs_dir), str(outcome_file)],
+            [sys.executable, "-m", "prefmorl_cli.experiment.sweeps", str(runs_dir), str(outcome_file)],
             stdin=subprocess.PIPE,
             stdout=log,
             stderr=subprocess.STDOUT,
@@ -445,7 +445,7 @@ def _init_ray(ray: Any, address: str | None, workers: int) -> None:
 
 
 def _ray_outcomes(ray: Any, ref: Any, members: list[TrainConfig]) -> list[dict[str, Any]]:
-    from prefmorl_cli.store import run_id_for
+    from prefmorl_cli.experiment.store import run_id_for
 
     try:
         return ray.get(ref)
@@ -502,13 +502,13 @@ def _probe(probe: str, token: str) -> tuple[bool, str | None]:
 
 
 def _worker_main(argv: Iterable[str]) -> int:
-    """`python -m prefmorl_cli.sweep RUNS_DIR OUTCOME_FILE` with the configs (a JSON list) on stdin."""
+    """`python -m prefmorl_cli.experiment.sweeps RUNS_DIR OUTCOME_FILE`, configs (a JSON list) on stdin."""
     runs_dir, outcome_file = list(argv)
     configs = json.loads(sys.stdin.read())
     one = isinstance(configs, dict)  # a single config, as a test or a user may pass it
     outcomes = run_group([configs] if one else configs, runs_dir)
     payload = json.dumps(outcomes[0] if one else outcomes).encode()
-    from prefmorl_cli.store import atomic_write
+    from prefmorl_cli.experiment.store import atomic_write
 
     atomic_write(Path(outcome_file), lambda handle: handle.write(payload))
     return 0 if all(o["status"] in ("trained", "skipped", "elsewhere") for o in outcomes) else 1

@@ -13,12 +13,12 @@ import torch
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from prefmorl_cli import tpd
-from prefmorl_cli import weights as weights_module
+from prefmorl_cli.cli.options import build_config, flags
 from prefmorl_cli.config import LearnerConfig, TrainConfig, validate
-from prefmorl_cli.options import build_config, flags
-from prefmorl_cli.trajectories import Trajectory
-from prefmorl_cli.weights import (
+from prefmorl_cli.preference import tpd
+from prefmorl_cli.preference import weight_learner as weights_module
+from prefmorl_cli.preference.trajectory_buffer import Trajectory
+from prefmorl_cli.preference.weight_learner import (
     WEIGHT_INPUTS,
     WeightLearner,
     WeightNetwork,

@@ -3,7 +3,7 @@
 Figures are made with Matplotlib's object API only (no pyplot, so no global state and no window) and
 written with `save_figure`, which picks the format from the file suffix and replaces the file
 atomically. Every band is the 95% percentile-bootstrap interval of the mean over seeds
-(`prefmorl_cli.stats.curve_band`).
+(`prefmorl_cli.analysis.statistics.curve_band`).
 """
 
 from __future__ import annotations
@@ -22,9 +22,9 @@ from matplotlib.figure import Figure
 from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
+from prefmorl_cli.analysis.statistics import curve_band
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs.delivery import MOVES
-from prefmorl_cli.stats import curve_band
 
 __all__ = ["SAVE_FORMATS", "fig3a", "fig3b", "save_figure", "weight_maps", "weights_figure"]
 
@@ -114,7 +114,7 @@ def ablations(final: pd.DataFrame, planner: float | None = None, *, n_resamples:
 
     `final` has columns variant, seed, deliveries; variants keep their order of first appearance.
     """
-    from prefmorl_cli.stats import bootstrap_ci
+    from prefmorl_cli.analysis.statistics import bootstrap_ci
 
     _require(final, ("variant", "seed", "deliveries"), "ablations")
     variants = list(pd.unique(final["variant"]))

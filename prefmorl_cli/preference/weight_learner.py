@@ -33,10 +33,10 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from prefmorl_cli import tpd
 from prefmorl_cli.config import LearnerConfig
-from prefmorl_cli.flat_adam import FlatAdam
-from prefmorl_cli.trajectories import Trajectory, event_times
+from prefmorl_cli.preference import tpd
+from prefmorl_cli.preference.flat_adam import FlatAdam
+from prefmorl_cli.preference.trajectory_buffer import Trajectory, event_times
 
 __all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "numpy_weights", "pearson"]
 

@@ -6,7 +6,7 @@ import numpy as np
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
-from prefmorl_cli.evaluate import early_crash_rate, evaluate, evaluate_episodes
+from prefmorl_cli.training.evaluation import early_crash_rate, evaluate, evaluate_episodes
 
 
 def stay_home(obs: np.ndarray) -> np.ndarray:

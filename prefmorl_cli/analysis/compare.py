@@ -23,7 +23,7 @@ from prefmorl_cli.config import (
     identity,
     with_settings,
 )
-from prefmorl_cli.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
+from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 
 FIGURES = ("fig3a", "fig3b", "weights", "ablations")
 #: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
@@ -177,7 +177,7 @@ def compare_runs(
     episodes. Without it they are rows of their own, scored on the validation episodes. `say`
     gets the runs left out, `tell` the weighting chosen.
     """
-    from prefmorl_cli.stats import compare_table
+    from prefmorl_cli.analysis.statistics import compare_table
 
     tell = tell or (lambda message: None)
     runs = select_runs(runs_dir, names, skip_bad, say)
@@ -288,8 +288,8 @@ def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
 def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
     """Per setting, the eligible weighting with the best mean validation deliveries (ties: the first
     in sorted order), its runs re-evaluated greedily on the evaluation episodes."""
-    from prefmorl_cli.evaluate import evaluate
-    from prefmorl_cli.runner import load_agent
+    from prefmorl_cli.experiment.runner import load_agent
+    from prefmorl_cli.training.evaluation import evaluate
 
     table = best_fixed_candidates(pool)
     choices = []
@@ -317,7 +317,7 @@ def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
 
 @lru_cache(maxsize=16)
 def _planner_mean(env: EnvConfig, episodes: int, seed: int) -> float:
-    from prefmorl_cli.planner import evaluate_planner
+    from prefmorl_cli.reference.planner import evaluate_planner
 
     return float(evaluate_planner(env, episodes, seed)["deliveries"].mean())
 
@@ -395,7 +395,7 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
     the settings (beyond method, objectives, gamma, seed and the expert's weights, which the base
     label shows) in which the runs drawn together differ; settings all of them share are not named.
     """
-    from prefmorl_cli.runner import read_evals
+    from prefmorl_cli.experiment.runner import read_evals
 
     # The expert's weights are in the base label already.
     changes = [_setting_changes(run.config) for run in runs]
@@ -430,7 +430,7 @@ def make_figure(
     say: Say | None = None,
 ) -> Path:
     """Draw figure `name` from the named runs (default: every finished one) into `out`."""
-    from prefmorl_cli import plots
+    from prefmorl_cli.analysis import figures as plots
 
     if name not in FIGURES:
         raise ValueError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}")
@@ -506,8 +506,8 @@ def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:
 def _weights_figure(
     runs_dir: Path, run_name: str | None, names: Sequence[str], skip_bad: bool, say: Say | None
 ):
-    from prefmorl_cli import plots
-    from prefmorl_cli.runner import load_agent
+    from prefmorl_cli.analysis import figures as plots
+    from prefmorl_cli.experiment.runner import load_agent
 
     if run_name:
         (run,) = select_runs(runs_dir, [run_name])  # the one run asked for: never skipped

@@ -12,10 +12,10 @@ import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
-from prefmorl_cli.cli import app
+from prefmorl_cli.cli.app import app
 from prefmorl_cli.config import TrainConfig
-from prefmorl_cli.store import list_runs, open_run, run_id_for
-from prefmorl_cli.sweep import SweepError, expand, load_sweep, run_sweep
+from prefmorl_cli.experiment.store import list_runs, open_run, run_id_for
+from prefmorl_cli.experiment.sweeps import SweepError, expand, load_sweep, run_sweep
 
 ROOT = Path(__file__).resolve().parents[1]
 TINY = """
@@ -235,7 +235,7 @@ def test_sigterm_to_a_sweep_marks_its_running_runs_killed_and_the_next_sweep_res
 
 def test_the_ray_engine_refuses_a_runs_folder_a_node_cannot_see(tmp_path):
     pytest.importorskip("ray")
-    from prefmorl_cli.sweep import check_shared_storage
+    from prefmorl_cli.experiment.sweeps import check_shared_storage
 
     class Remote:
         def options(self, **kwargs):

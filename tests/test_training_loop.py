@@ -10,7 +10,7 @@ import pytest
 import torch
 
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
-from prefmorl_cli.train import EpisodeRecorder, fixed_reward, train, train_together
+from prefmorl_cli.training.loop import EpisodeRecorder, fixed_reward, train, train_together
 
 
 def tiny(method: str, **overrides) -> TrainConfig:
@@ -211,7 +211,7 @@ def test_the_numpy_backend_learns_as_the_torch_reference_does_at_a_longer_budget
 
 
 def test_numpy_reward_counts_only_the_objectives_that_fired():
-    from prefmorl_cli.train import Session, numpy_reward
+    from prefmorl_cli.training.loop import Session, numpy_reward
 
     session = Session(numpy_tiny("pmorl"))
     reward = numpy_reward(session)
@@ -225,8 +225,8 @@ def test_numpy_reward_counts_only_the_objectives_that_fired():
 
 
 def test_n_step_returns_discount_each_windows_rewards_and_its_bootstrap():
-    from prefmorl_cli.buffer import NStepBatch, ReplayBatch
-    from prefmorl_cli.train import n_step_returns
+    from prefmorl_cli.agents.replay_buffer import NStepBatch, ReplayBatch
+    from prefmorl_cli.training.loop import n_step_returns
 
     objectives = np.array([[[1.0], [0.0], [2.0]], [[0.0], [3.0], [5.0]]], dtype=np.float32)
     valid = np.array([[True, True, True], [True, True, False]])
@@ -287,7 +287,7 @@ def test_prioritized_seeds_trained_together_give_exactly_what_each_gives_alone()
 
 
 def test_the_importance_weight_exponent_anneals_from_priority_beta_to_one():
-    from prefmorl_cli.train import Session
+    from prefmorl_cli.training.loop import Session
 
     session = Session(prioritized_tiny())
     assert session.priority_beta() == 0.4

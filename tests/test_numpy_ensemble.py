@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 import torch
 
-from prefmorl_cli.buffer import ReplayBatch
+from prefmorl_cli.agents.dqn import DQN
+from prefmorl_cli.agents.numpy_ensemble import QEnsemble
+from prefmorl_cli.agents.replay_buffer import ReplayBatch
 from prefmorl_cli.config import DQNConfig
-from prefmorl_cli.dqn import DQN
-from prefmorl_cli.ensemble import QEnsemble
 
 OBS_DIM = 10
 N_ACTIONS = 4

@@ -32,8 +32,8 @@ from typing import Any
 import numpy as np
 import torch
 
+from prefmorl_cli.agents.dqn import DQN, _make_adam
 from prefmorl_cli.config import DQNConfig
-from prefmorl_cli.dqn import DQN, _make_adam
 
 _BETA1 = 0.9
 _BETA2 = 0.999

@@ -13,8 +13,8 @@ from rich.console import Console
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
-from prefmorl_cli.evaluate import Policy
-from prefmorl_cli.planner import Planner
+from prefmorl_cli.reference.planner import Planner
+from prefmorl_cli.training.evaluation import Policy
 
 
 def play_episode(

@@ -17,7 +17,7 @@ from typing import Any, Literal
 import numpy as np
 import torch
 
-from prefmorl_cli import tpd
+from prefmorl_cli.preference import tpd
 
 Retention = Literal["topk", "fifo"]
 RETENTIONS: tuple[str, ...] = ("topk", "fifo")

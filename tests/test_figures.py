@@ -8,9 +8,9 @@ import pytest
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
+from prefmorl_cli.analysis.figures import fig3a, fig3b, save_figure, weight_maps, weights_figure
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
-from prefmorl_cli.plots import fig3a, fig3b, save_figure, weight_maps, weights_figure
 
 FAST = 500
 STEPS = (25_000, 50_000, 75_000, 100_000)
@@ -244,7 +244,7 @@ def test_weights_figure_has_one_panel_per_level_and_objective_on_a_fixed_scale()
 
 
 def test_ablations_draws_one_row_per_variant_with_its_interval_and_seeds():
-    from prefmorl_cli.plots import ablations
+    from prefmorl_cli.analysis.figures import ablations
 
     final = pd.DataFrame(
         {
@@ -264,9 +264,9 @@ def test_ablations_draws_one_row_per_variant_with_its_interval_and_seeds():
 def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_path):
     import dataclasses
 
+    from prefmorl_cli.analysis.compare import ablation_table
     from prefmorl_cli.config import LearnerConfig, TrainConfig
-    from prefmorl_cli.report import ablation_table
-    from prefmorl_cli.store import create_run
+    from prefmorl_cli.experiment.store import create_run
 
     paper = TrainConfig(total_steps=1_000)
     variants = {

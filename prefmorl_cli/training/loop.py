@@ -11,13 +11,13 @@ import numpy as np
 import pandas as pd
 import torch
 
-from prefmorl_cli.buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
+from prefmorl_cli.agents.dqn import DQN, linear_epsilon
+from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, identity, validate
-from prefmorl_cli.dqn import DQN, linear_epsilon
 from prefmorl_cli.envs.delivery import OBS_DIM
-from prefmorl_cli.evaluate import evaluate, make_env
-from prefmorl_cli.trajectories import Trajectory, TrajectoryBuffer
-from prefmorl_cli.weights import WeightLearner, numpy_weights
+from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
+from prefmorl_cli.preference.weight_learner import WeightLearner, numpy_weights
+from prefmorl_cli.training.evaluation import evaluate, make_env
 
 N_ACTIONS = 4
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -114,7 +114,7 @@ def train_together(
     when trained alone. The configs may differ only in their seed (and checkpoint spacing), and
     resumed members must all resume from the same env step.
     """
-    from prefmorl_cli.ensemble import QEnsemble
+    from prefmorl_cli.agents.numpy_ensemble import QEnsemble
 
     check_lockstep(configs)
     hooks = list(hooks) if hooks is not None else [Hooks() for _ in configs]

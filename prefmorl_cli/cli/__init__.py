@@ -1,0 +1,1 @@
+"""The `prefmorl` command: Typer app, options generated from the config, episode playback."""

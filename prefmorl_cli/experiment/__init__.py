@@ -1,0 +1,1 @@
+"""The experiment store (run folders, tables, checkpoints, locks), the runner and sweeps."""

@@ -1,0 +1,1 @@
+"""The training loop `train(config)` and greedy evaluation on fixed seeded episodes."""
