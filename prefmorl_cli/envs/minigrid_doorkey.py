@@ -1,0 +1,268 @@
+"""MiniGrid's DoorKey with a vector reward: reached the goal (primary), picked up the key, opened the door.
+
+MiniGrid (the optional `minigrid` extra) is imported when an env is built, not when this module is
+imported, so that the package and its Gymnasium ids load without it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+from gymnasium import spaces
+
+#: Names of the reward vector's components, in order; the first is the primary objective.
+OBJECTIVE_NAMES: tuple[str, ...] = ("goal", "key", "door")
+GOAL, KEY, DOOR = 0, 1, 2
+NUM_OBJECTIVES = len(OBJECTIVE_NAMES)
+#: Name of the optional fourth component (`minigrid_component=True`): MiniGrid's own reward.
+MINIGRID_REWARD = "minigrid_reward"
+#: MiniGrid's action names behind this env's actions 0..4 (drop and done are left out; see the docstring).
+ACTION_NAMES: tuple[str, ...] = ("left", "right", "forward", "pickup", "toggle")
+VIEW_SIZE = 7
+#: 7x7 cells of (object, colour, state), then the direction one-hot.
+OBS_DIM = VIEW_SIZE * VIEW_SIZE * 3 + 4
+SIZES = (5, 6, 8, 16)  # MiniGrid's registered DoorKey sizes
+
+
+def _require_minigrid() -> Any:
+    """The `minigrid` package, or a one-line ImportError that names the extra to install."""
+    try:
+        import minigrid  # noqa: F401
+        from minigrid.envs.doorkey import DoorKeyEnv
+    except ImportError as exc:  # pragma: no cover - exercised only where the extra is missing
+        raise ImportError(
+            "the minigrid-doorkey env needs the minigrid package: pip install 'prefmorl[minigrid]'"
+        ) from exc
+    return DoorKeyEnv
+
+
+class DoorKeyVector(gym.Env):
+    """MiniGrid's DoorKey (`MiniGrid-DoorKey-<size>x<size>-v0`) with a vector reward of its three events.
+
+    The agent must pick up the key, unlock the door with it and walk to the goal square in the
+    bottom-right corner. MiniGrid rewards only the last step; the two sub-goals it needs on the way
+    are exposed here as helper objectives, read from the env's state (`carrying`, the door's
+    `is_open`). The world, its layouts and its dynamics are MiniGrid's, unchanged.
+
+    ## Action space
+    `Discrete(5)`, a subset of MiniGrid's 7 actions:
+
+    | action | MiniGrid action | effect |
+    |--------|-----------------|--------|
+    | 0      | 0 left          | turn left |
+    | 1      | 1 right         | turn right |
+    | 2      | 2 forward       | move one cell forward (walls and closed doors block) |
+    | 3      | 3 pickup        | pick up the object in front (the key) |
+    | 4      | 5 toggle        | open/close the door in front (unlocks it when carrying the key) |
+
+    MiniGrid's `drop` (4) and `done` (6) are left out: DoorKey never needs them (MiniGrid's own
+    docstring marks them unused), `done` is a no-op, and without `drop` the key can be picked up
+    at most once per episode, so that only the door is a repeatable event.
+
+    ## Observation space
+    `Box(0, 1, (151,), float32)`:
+
+    | index      | value |
+    |------------|-------|
+    | 0 .. 146   | MiniGrid's 7x7x3 partial view (`image`), flattened in C order, scaled (below) |
+    | 147 .. 150 | one-hot of the agent's direction (0 right, 1 down, 2 left, 3 up) |
+
+    Each cell of the view is (object, colour, state), divided by (10, 5, 2), MiniGrid's largest index
+    of each; the agent sits at the bottom centre of its view, looking up.
+
+    The mission text is dropped: it is the same in every DoorKey episode.
+
+    ## Rewards
+    A vector (`reward_space`, MO-Gymnasium's convention), each component 0 or 1 in a step:
+
+    | index | objective | 1 in the step where |
+    |-------|-----------|---------------------|
+    | 0     | goal      | the agent steps onto the goal (primary; ends the episode) |
+    | 1     | key       | the agent picks up the key, the first time in the episode |
+    | 2     | door      | the door goes from closed (or locked) to open: the unlock, and every reopening |
+
+    With `minigrid_component=True` a fourth component is MiniGrid's own reward,
+    `1 - 0.9 * step_count / max_steps` in the step that reaches the goal and 0 otherwise (the
+    task's "designer's weighting" is this component alone). `info["minigrid_reward"]` always holds it.
+
+    How the events are counted, and why: the key counts once per episode; the door counts every
+    time it opens. Once unlocked, a door can be closed and opened again without limit, so a fixed
+    positive door weight can be farmed (one door reward per two toggles, far more over an episode
+    than the one goal reward). That trap is real in this world, and whether a learned weighting
+    avoids it while a fixed one falls into it is the question the benchmark asks; counting only the
+    first opening would remove the trap and flatter fixed weightings. The key cannot be picked up
+    twice (there is no drop action), and counting it once keeps the door the only repeatable event,
+    so that a farming policy is visible in one component.
+
+    ## Starting state
+    MiniGrid's DoorKey layout, drawn from the env's generator: a vertical wall with a locked
+    yellow door splits the grid; the agent (random cell and direction) and the key are on the left,
+    the goal in the bottom-right corner.
+
+    ## Episode end
+    Terminated when the agent reaches the goal; truncated after `max_steps` steps (MiniGrid's
+    default, `10 * size**2`), as in MiniGrid.
+
+    ## Information
+    `info` holds `minigrid_reward` (MiniGrid's scalar reward of the step, 0.0 after reset),
+    `has_key` and `door_open` (the state after the step).
+    """
+
+    metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
+
+    def __init__(
+        self,
+        size: int = 5,
+        max_steps: int | None = None,
+        minigrid_component: bool = False,
+        render_mode: str | None = None,
+    ) -> None:
+        if isinstance(size, bool) or not isinstance(size, int) or size < 5:
+            raise ValueError(f"size must be an integer >= 5 (MiniGrid registers 5, 6, 8, 16), got {size!r}")
+        if max_steps is not None and (
+            isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1
+        ):
+            raise ValueError(f"max_steps must be a positive integer or None, got {max_steps!r}")
+        if render_mode is not None and render_mode not in self.metadata["render_modes"]:
+            raise ValueError(
+                f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
+            )
+        door_key_env = _require_minigrid()
+        from minigrid.core.actions import Actions
+        from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
+
+        self.minigrid_env = door_key_env(size=size, max_steps=max_steps, render_mode=render_mode)
+        self.size = size
+        self.max_steps = self.minigrid_env.max_steps
+        self.minigrid_component = bool(minigrid_component)
+        self.render_mode = render_mode
+        self._actions = tuple(int(getattr(Actions, name)) for name in ACTION_NAMES)
+        self._scale = np.array(
+            [max(OBJECT_TO_IDX.values()), max(COLOR_TO_IDX.values()), max(STATE_TO_IDX.values())],
+            dtype=np.float32,
+        )
+        self.action_space = spaces.Discrete(len(ACTION_NAMES))
+        self.observation_space = spaces.Box(0.0, 1.0, (OBS_DIM,), dtype=np.float32)
+        self.reward_dim = NUM_OBJECTIVES + int(self.minigrid_component)
+        self.reward_space = spaces.Box(0.0, 1.0, (self.reward_dim,), dtype=np.float32)
+        self.objective_names = OBJECTIVE_NAMES + ((MINIGRID_REWARD,) if self.minigrid_component else ())
+        self.key_counted = False
+        self.door_opens = 0
+        self._door: Any = None
+
+    def reset(
+        self, *, seed: int | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        super().reset(seed=seed)
+        raw, _ = self.minigrid_env.reset(seed=seed)
+        self._door = self._find_door()
+        self.key_counted = False
+        self.door_opens = 0
+        return self._observation(raw), self._info(0.0)
+
+    def step(self, action: int) -> tuple[np.ndarray, np.ndarray, bool, bool, dict[str, Any]]:
+        if self._door is None:
+            raise RuntimeError("call reset() before step()")
+        action = int(action)
+        if not 0 <= action < len(self._actions):
+            raise ValueError(f"action must be in 0..{len(self._actions) - 1}, got {action}")
+        door_was_open = bool(self._door.is_open)
+        raw, minigrid_reward, terminated, truncated, _ = self.minigrid_env.step(self._actions[action])
+        reward = np.zeros(self.reward_dim, dtype=np.float32)
+        if terminated:  # DoorKey has no lava: the goal is the only way to terminate
+            reward[GOAL] = 1.0
+        if not self.key_counted and self._has_key():
+            self.key_counted = True
+            reward[KEY] = 1.0
+        if self._door.is_open and not door_was_open:
+            self.door_opens += 1
+            reward[DOOR] = 1.0
+        if self.minigrid_component:
+            reward[NUM_OBJECTIVES] = float(minigrid_reward)
+        return self._observation(raw), reward, bool(terminated), bool(truncated), self._info(minigrid_reward)
+
+    def render(self) -> np.ndarray | None:
+        return self.minigrid_env.render() if self.render_mode == "rgb_array" else None
+
+    def close(self) -> None:
+        self.minigrid_env.close()
+
+    def _find_door(self) -> Any:
+        for obj in self.minigrid_env.grid.grid:
+            if obj is not None and obj.type == "door":
+                return obj
+        raise RuntimeError("MiniGrid's DoorKey layout has no door")  # pragma: no cover
+
+    def _has_key(self) -> bool:
+        carrying = self.minigrid_env.carrying
+        return carrying is not None and carrying.type == "key"
+
+    def _observation(self, raw: dict[str, Any]) -> np.ndarray:
+        obs = np.zeros(OBS_DIM, dtype=np.float32)
+        obs[: OBS_DIM - 4] = (raw["image"].astype(np.float32) / self._scale).reshape(-1)
+        obs[OBS_DIM - 4 + int(raw["direction"])] = 1.0
+        return obs
+
+    def _info(self, minigrid_reward: float) -> dict[str, Any]:
+        return {
+            "minigrid_reward": float(minigrid_reward),
+            "has_key": self._has_key(),
+            "door_open": bool(self._door.is_open),
+        }
+
+
+class ScalarDoorKey(DoorKeyVector):
+    """DoorKey with a scalar reward: MiniGrid's own (`weights=None`) or `weights @ [goal, key, door]`.
+
+    The form single-objective libraries and Gymnasium's `check_env` expect; `info["vector_reward"]`
+    keeps the vector. With the default it is MiniGrid's DoorKey reward, under this env's
+    observations and actions.
+    """
+
+    def __init__(
+        self,
+        weights: Sequence[float] | None = None,
+        size: int = 5,
+        max_steps: int | None = None,
+        render_mode: str | None = None,
+    ) -> None:
+        super().__init__(size=size, max_steps=max_steps, render_mode=render_mode)
+        if weights is None:
+            self.weights = None
+        else:
+            self.weights = np.asarray(weights, dtype=np.float64)
+            if self.weights.shape != (NUM_OBJECTIVES,) or not np.all(np.isfinite(self.weights)):
+                raise ValueError(f"weights must be {NUM_OBJECTIVES} finite numbers (goal, key, door)")
+
+    def step(self, action: int) -> tuple[np.ndarray, float, bool, bool, dict[str, Any]]:  # type: ignore[override]
+        obs, reward, terminated, truncated, info = super().step(action)
+        info["vector_reward"] = reward
+        scalar = info["minigrid_reward"] if self.weights is None else float(self.weights @ reward)
+        return obs, scalar, terminated, truncated, info
+
+
+def doorkey_env_id(size: int, scalar: bool = False) -> str:
+    """The Gymnasium id of a size's vector-reward (or scalar) DoorKey, e.g. `prefmorl/DoorKeyVector-5x5-v0`"""
+    return f"prefmorl/DoorKey{'Scalar' if scalar else 'Vector'}-{size}x{size}-v0"
+
+
+def register_doorkey_envs() -> None:
+    """Register the DoorKey ids of MiniGrid's sizes with Gymnasium (entry points are strings: no import)."""
+    for size in SIZES:
+        if doorkey_env_id(size) not in gym.registry:
+            # A vector reward makes the passive checker warn on every make; the scalar form is checked.
+            gym.register(
+                id=doorkey_env_id(size),
+                entry_point="prefmorl_cli.envs.minigrid_doorkey:DoorKeyVector",
+                kwargs={"size": size},
+                disable_env_checker=True,
+            )
+        if doorkey_env_id(size, scalar=True) not in gym.registry:
+            gym.register(
+                id=doorkey_env_id(size, scalar=True),
+                entry_point="prefmorl_cli.envs.minigrid_doorkey:ScalarDoorKey",
+                kwargs={"size": size},
+            )
