@@ -6,8 +6,8 @@ batch (with the learned weights W(s, a) or fixed weights) and hands the result t
 
 Acting runs every env step on a handful of observations, where torch's per-call overhead
 dominates the arithmetic; the greedy forward pass is therefore a NumPy matmul chain on
-views of the online network's parameters (about 40 us against 145 us for a torch `no_grad`
-forward of 8 observations through the default 128x128 network on CPU).
+views of the online network's parameters, which skips torch's dispatch for each layer
+(the timing is in docs/performance.md).
 """
 
 from __future__ import annotations
@@ -55,7 +55,7 @@ def linear_epsilon(step: int, total_steps: int, config: DQNConfig) -> float:
 
 
 def _make_adam(params: list[nn.Parameter], lr: float) -> tuple[torch.optim.Adam, bool]:
-    """Fused Adam when this torch build supports it on CPU (about 10% faster per update)."""
+    """Fused Adam when this torch build supports it on CPU (Adam's elementwise steps in fewer calls)."""
     try:
         return torch.optim.Adam(params, lr=lr, fused=True), True
     except (RuntimeError, ValueError, TypeError):

@@ -12,10 +12,10 @@ never interact: member k's parameters after an update are bit-identical whether 
 alone (K=1) or together with others, so sharing a process never changes a seed's result.
 
 BLAS threads: OpenBLAS splits a matmul of these sizes over both cores. That helps a little on an
-idle machine and costs up to 4x when the other core is busy (a sweep runs one process per core),
+idle machine and waits for a core when the other one is busy (a sweep runs one process per core),
 and a multi-threaded matmul rounds differently from a single-threaded one, so a run's result
 depends on the thread count. This module leaves the process-wide setting alone (a per-call limit
-costs 20 us with threadpoolctl's public API); a caller should fix BLAS at one thread once per
+would add threadpoolctl's overhead to every call); a caller should fix BLAS at one thread once per
 process, e.g. `threadpoolctl.threadpool_limits(1, "blas")` around the training loop or
 OPENBLAS_NUM_THREADS=1 before NumPy is imported. Members updated together stay bit-identical to
 members updated alone under any fixed thread count: every member's matmul is its own BLAS call.
@@ -96,7 +96,7 @@ class _Params:
                 raise RuntimeError("parameter view does not share memory with the flat array")
 
     def _zeros_like(self, z: np.ndarray) -> np.ndarray:
-        # NumPy's maximum against a scalar (or any broadcast operand) runs about 4x slower than
+        # NumPy's maximum against a scalar (or any broadcast operand) takes a slower loop than
         # against a contiguous array of the same shape; a few shapes ever occur (batch, acting).
         zeros = self._zeros.get(z.shape)
         if zeros is None:

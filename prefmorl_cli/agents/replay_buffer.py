@@ -96,7 +96,7 @@ class ReplayBuffer:
         self.priorities: np.ndarray | None = np.zeros(capacity) if prioritized else None
         self._max_priority = 1.0  # what a new transition gets: it is drawn at least once soon
         # priorities ** alpha for the alpha of the last prioritised sample, kept up to date slot by
-        # slot: raising all 100k priorities per sample would cost 2 ms of a 2.6 ms sample. Saved with
+        # slot: raising every priority on each sample would cost most of the sample. Saved with
         # the priorities: a SIMD power may round a lane differently from a scalar one, so a cache
         # rebuilt whole after a load could differ in the last bit from one built slot by slot.
         self._scaled: np.ndarray | None = np.zeros(capacity) if prioritized else None

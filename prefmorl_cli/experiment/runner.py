@@ -289,7 +289,7 @@ def one_thread() -> None:
     """One compute thread for torch and for NumPy's BLAS in this process.
 
     The networks are tiny, so extra threads only contend: with two busy cores a BLAS call that
-    spins up a second thread ran several times slower. A sweep runs one process per core instead.
+    spins up a second thread waits for a core. A sweep runs one process per core instead.
     """
     import torch
     from threadpoolctl import threadpool_limits

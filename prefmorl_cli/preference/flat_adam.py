@@ -1,7 +1,7 @@
 """Torch's single-tensor Adam step, op for op, on one flat buffer that holds every parameter.
 
 `torch.optim.Adam` runs its seven elementwise operations once per parameter tensor; W has six small
-tensors, so a step is some forty calls of ~10 us each, more than the arithmetic. With the
+tensors, so a step is some forty small calls whose overhead outweighs the arithmetic. With the
 parameters, gradients and moments laid out in one buffer each (every tensor a view, aligned as
 torch aligns its own allocations), the same seven operations run once over all of them. CPU
 elementwise kernels compute each element on its own, so every element ends bit for bit where the

@@ -121,7 +121,7 @@ def _pareto_matrix(points: np.ndarray) -> np.ndarray:
     count = points.shape[0]
     no_worse = np.ones((count, count), dtype=bool)
     better = np.zeros((count, count), dtype=bool)
-    # One (N, N) comparison per objective is several times faster than broadcasting to (N, N, d).
+    # One (N, N) comparison per objective never builds the (N, N, d) temporaries of broadcasting.
     for column in points.T:
         no_worse &= column[:, None] >= column[None, :]
         better |= column[:, None] > column[None, :]

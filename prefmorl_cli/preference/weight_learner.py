@@ -506,7 +506,7 @@ class WeightLearner:
         # Without a single event step among the pairs (ties kept at 0.5, or windows without events),
         # R_hat is a constant 0 and there is nothing to differentiate; the record still reports the loss.
         if loss.requires_grad:
-            # What zero_grad(set_to_none=True) does, without its ~0.1 ms of bookkeeping per step.
+            # What zero_grad(set_to_none=True) does, without its per-step bookkeeping.
             for group in self.optimizer.param_groups:
                 for param in group["params"]:
                     param.grad = None
