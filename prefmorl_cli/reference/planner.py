@@ -48,7 +48,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.config import EnvConfig, from_dict
 from prefmorl_cli.envs.delivery import neighbour_cells
 from prefmorl_cli.training.evaluation import play_episodes
 
@@ -564,4 +564,11 @@ def evaluate_planner(env_config: EnvConfig, episodes: int = 100, seed: int = 1_0
     planner = Planner(env_config)
     return play_episodes(
         lambda obs, info, running: planner_actions(planner, info, running), env_config, episodes, seed
+    )
+
+
+def reference_score(env_kwargs: Mapping[str, Any], episodes: int, seed: int) -> float:
+    """The planner's mean deliveries on the episodes of `evaluate_episodes` (the task's reference)."""
+    return float(
+        evaluate_planner(from_dict(EnvConfig, dict(env_kwargs)), episodes, seed)["deliveries"].mean()
     )

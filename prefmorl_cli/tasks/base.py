@@ -1,0 +1,228 @@
+"""The task description (`Task`) and the registry of tasks by name."""
+
+from __future__ import annotations
+
+import importlib
+import importlib.util
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
+from typing import Any
+
+import gymnasium as gym
+import numpy as np
+import pandas as pd
+from gymnasium import spaces
+
+from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED
+
+
+class TaskError(ValueError):
+    """A task or env cannot be used by prefmorl; the message is one line and says what to change."""
+
+
+@dataclass(frozen=True)
+class EnvShape:
+    """What the learner's networks need to know about a task's env."""
+
+    obs_dim: int
+    n_actions: int
+    reward_dim: int
+
+
+@dataclass(frozen=True)
+class Task:
+    """What the learner needs to know about an environment, registered by name.
+
+    `make_env(**env_kwargs)` returns one Gymnasium env whose observations are a flat float32 Box,
+    whose actions are `Discrete`, and which declares a vector `reward_space` (MO-Gymnasium's
+    convention: `step` returns one reward per objective, in the order of `objective_names`).
+    """
+
+    name: str
+    """The name the task is registered and stored under (`prefmorl train --task NAME`)."""
+    make_env: Callable[..., gym.Env]
+    """`make_env(**env_kwargs)`: one env (flat float32 Box observations, Discrete actions, vector reward)."""
+    objective_names: tuple[str, ...]
+    """A name per entry of the reward vector (used in column names: letters, digits and _)."""
+    primary: int = 0
+    """Index of the objective that is the task's own goal; the others may help reach it."""
+    helpers: tuple[int, ...] | None = None
+    """Default helper objectives given to pmorl; None: every objective but the primary."""
+    make_vector_env: Callable[..., Any] | None = None
+    """Optional `make_vector_env(num_envs, *, autoreset_mode, **env_kwargs)`: a batched env with the
+    semantics of `prefmorl_cli.tasks.vector.GymVectorEnv` (float32 (N, obs) observations, (N, k)
+    float32 rewards, SAME_STEP's `info["final_obs"]` as one (N, obs) array). None: Gymnasium's
+    vector API over `make_env`."""
+    score: str = ""
+    """The evaluation-summary column reported as the task's score; "" is the primary return."""
+    score_label: str = "primary return"
+    """How the score reads on an axis or in a table title ("deliveries per episode")."""
+    success: Callable[[np.ndarray, bool], bool] | None = None
+    """`success(returns, terminated)`: whether an episode with these per-objective returns succeeded;
+    None when the task has no success measure of its own."""
+    expert_weights: tuple[float, ...] | None = None
+    """The hand-set weights of the expert baseline over (primary, *helpers); None: all ones."""
+    eval_seed: int = EVALUATION_SEED
+    """First env seed of the evaluation episodes that results are reported on."""
+    validation_seed: int = VALIDATION_SEED
+    """First env seed of the validation episodes that choices between settings are made on."""
+    reference: str | None = None
+    """Optional reference player, "module:function" with `function(env_kwargs, episodes, seed)` giving
+    its mean score on those episodes (compare's "% of reference")."""
+    reference_label: str = "reference"
+    """The reference player's name in tables and figures ("planner")."""
+    weight_map: str | None = None
+    """Optional "module:function" drawing W over the task's states (`prefmorl plot weights`)."""
+    episode_metrics: Callable[[np.ndarray, bool], dict[str, Any]] | None = None
+    """Optional `episode_metrics(returns, terminated)`: the task's own columns of an episode record;
+    None: `return_<name>` per objective, `success` (where defined) and `terminated`."""
+    summarise: Callable[[pd.DataFrame], dict[str, float]] | None = None
+    """Optional summary of an evaluation's episode frame; None: the mean of every column (booleans
+    as rates: `success_rate`, `termination_rate`)."""
+    packages: tuple[str, ...] = ()
+    """Importable modules the env needs beyond prefmorl's own dependencies (checked before a run)."""
+    extra: str | None = None
+    """The pip extra that installs `packages` (`pip install 'prefmorl[EXTRA]'`)."""
+    description: str = ""
+    """One line for `prefmorl tasks` and the docs."""
+
+    @property
+    def score_column(self) -> str:
+        """The evaluation-summary column of the score."""
+        return self.score or f"return_{self.objective_names[self.primary]}"
+
+    def default_helpers(self) -> tuple[int, ...]:
+        """The helpers a setting uses when it names none."""
+        if self.helpers is not None:
+            return tuple(self.helpers)
+        return tuple(i for i in range(len(self.objective_names)) if i != self.primary)
+
+    def check_packages(self) -> None:
+        """TaskError naming the extra to install when a module the env needs is missing."""
+        for module in self.packages:
+            if importlib.util.find_spec(module) is None:
+                hint = f": pip install 'prefmorl[{self.extra}]'" if self.extra else ""
+                raise TaskError(f"task {self.name} needs the {module} package, which is not installed{hint}")
+
+    def env(self, env_kwargs: Mapping[str, Any] | None = None) -> gym.Env:
+        """One env of the task, checked to be one prefmorl can learn on."""
+        self.check_packages()
+        try:
+            env = self.make_env(**dict(env_kwargs or {}))
+        except TypeError as exc:
+            raise TaskError(f"task {self.name}: bad env kwargs ({exc})") from None
+        check_env_shape(env, self.name, len(self.objective_names))
+        return env
+
+    def shape(self, env_kwargs: Mapping[str, Any] | None = None) -> EnvShape:
+        """Observation size, action count and reward size of the task's env with these kwargs."""
+        env = self.env(env_kwargs)
+        try:
+            return env_shape(env)
+        finally:
+            env.close()
+
+    def episode_record(self, returns: np.ndarray, terminated: bool) -> dict[str, Any]:
+        """An episode's task columns (between `env` and `length` in the episodes table)."""
+        if self.episode_metrics is not None:
+            return self.episode_metrics(returns, terminated)
+        record: dict[str, Any] = {
+            f"return_{name}": float(value) for name, value in zip(self.objective_names, returns, strict=True)
+        }
+        if self.success is not None:
+            record["success"] = bool(self.success(returns, terminated))
+        record["terminated"] = bool(terminated)
+        return record
+
+    def summary(self, frame: pd.DataFrame) -> dict[str, float]:
+        """The evaluation summary of a frame of episode records (`evaluate_episodes`)."""
+        if self.summarise is not None:
+            return self.summarise(frame)
+        out: dict[str, float] = {"episodes": len(frame)}
+        for column in frame.columns:
+            if column in ("episode", "seed"):
+                continue
+            values = frame[column]
+            name = _RATE_NAMES.get(column, f"{column}_rate") if values.dtype == bool else column
+            out[name] = float(values.mean())
+        return out
+
+
+_RATE_NAMES = {"success": "success_rate", "terminated": "termination_rate", "crashed": "crash_rate"}
+
+
+def env_shape(env: gym.Env) -> EnvShape:
+    """The `EnvShape` of a checked env."""
+    obs_space, action_space = env.observation_space, env.action_space
+    reward_space = env.get_wrapper_attr("reward_space")
+    return EnvShape(int(obs_space.shape[0]), int(action_space.n), int(reward_space.shape[0]))
+
+
+def check_env_shape(env: gym.Env, name: str, reward_dim: int | None = None) -> None:
+    """TaskError unless `env` has Discrete actions, a flat float32 Box observation and a vector reward."""
+    if not isinstance(env.action_space, spaces.Discrete):
+        kind = "continuous" if isinstance(env.action_space, spaces.Box) else "non-discrete"
+        raise TaskError(
+            f"{name} has a {kind} action space ({env.action_space}); prefmorl's DQN needs Discrete actions"
+        )
+    obs_space = env.observation_space
+    if not (
+        isinstance(obs_space, spaces.Box) and len(obs_space.shape) == 1 and obs_space.dtype == np.float32
+    ):
+        raise TaskError(f"{name}: observations must be a flat float32 Box, got {obs_space}")
+    try:
+        reward_space = env.get_wrapper_attr("reward_space")
+    except AttributeError:
+        reward_space = None
+    if not isinstance(reward_space, spaces.Box) or len(reward_space.shape) != 1:
+        raise TaskError(
+            f"{name} has a scalar reward; prefmorl needs a vector reward (a Box `reward_space`, "
+            "MO-Gymnasium's convention)"
+        )
+    if reward_dim is not None and reward_space.shape[0] != reward_dim:
+        raise TaskError(
+            f"{name}: reward_space has {reward_space.shape[0]} objectives, the task names {reward_dim}"
+        )
+
+
+def load_entry_point(entry_point: str) -> Callable[..., Any]:
+    """The function named by "module:function"."""
+    module, _, attribute = entry_point.partition(":")
+    return getattr(importlib.import_module(module), attribute)
+
+
+_REGISTRY: dict[str, Task] = {}
+
+
+def register_task(task: Task, *, replace: bool = False) -> Task:
+    """Add `task` to the registry under `task.name`; ValueError if the name is taken (unless `replace`)."""
+    if not isinstance(task, Task):
+        raise TypeError(f"register_task takes a Task, got {type(task).__name__}")
+    if not task.name or not all(c.isalnum() or c in "-_." for c in task.name):
+        raise ValueError(f"task name {task.name!r}: use letters, digits, '-', '_' and '.'")
+    if task.name in _REGISTRY and not replace:
+        raise ValueError(f"task {task.name!r} is already registered")
+    if not task.objective_names:
+        raise ValueError(f"task {task.name!r} names no objectives")
+    bad = [n for n in task.objective_names if not n.replace("_", "").isalnum()]
+    if bad or len(set(task.objective_names)) != len(task.objective_names):
+        raise ValueError(
+            f"task {task.name!r}: objective names must be distinct words, got {task.objective_names}"
+        )
+    if not 0 <= task.primary < len(task.objective_names):
+        raise ValueError(f"task {task.name!r}: primary {task.primary} is not an objective index")
+    _REGISTRY[task.name] = task
+    return task
+
+
+def get_task(name: str) -> Task:
+    """The registered task `name`; TaskError naming the registered ones for an unknown name."""
+    try:
+        return _REGISTRY[name]
+    except KeyError:
+        raise TaskError(f"unknown task {name!r}; choose one of {', '.join(task_names())}") from None
+
+
+def task_names() -> tuple[str, ...]:
+    """The registered task names, in order of registration."""
+    return tuple(_REGISTRY)

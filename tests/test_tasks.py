@@ -1,0 +1,167 @@
+"""The task interface: the registry, Efficient Delivery as a task, Gymnasium ids as tasks, bad envs."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium import spaces
+
+from prefmorl_cli.config import OBJECTIVE_NAMES
+from prefmorl_cli.envs.delivery import OBS_DIM
+from prefmorl_cli.tasks import (
+    GymVectorEnv,
+    Task,
+    TaskError,
+    check_env_shape,
+    get_task,
+    gym_task,
+    register_task,
+    task_names,
+)
+
+
+class Chain(gym.Env):
+    """A corridor of `length` cells: action 1 moves right, 0 left; a key at the right end is a helper
+    event, and the goal (primary reward) at cell 0 pays only while carrying the key."""
+
+    def __init__(self, length: int = 4, max_steps: int = 20) -> None:
+        self.length, self.max_steps = length, max_steps
+        self.observation_space = spaces.Box(0.0, 1.0, (length + 1,), dtype=np.float32)
+        self.action_space = spaces.Discrete(2)
+        self.reward_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
+
+    def _obs(self) -> np.ndarray:
+        obs = np.zeros(self.length + 1, dtype=np.float32)
+        obs[self.cell] = 1.0
+        obs[-1] = float(self.key)
+        return obs
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.cell, self.key, self.t = 1, False, 0
+        return self._obs(), {}
+
+    def step(self, action):
+        self.t += 1
+        self.cell = int(np.clip(self.cell + (1 if action == 1 else -1), 0, self.length - 1))
+        reward = np.zeros(2, dtype=np.float32)
+        if self.cell == self.length - 1 and not self.key:
+            self.key, reward[1] = True, 1.0
+        terminated = self.cell == 0 and self.key
+        reward[0] = float(terminated)
+        return self._obs(), reward, terminated, self.t >= self.max_steps, {}
+
+
+def test_efficient_delivery_is_registered_with_its_score_planner_and_batched_env():
+    task = get_task("efficient-delivery")
+    assert "efficient-delivery" in task_names()
+    assert task.objective_names == OBJECTIVE_NAMES and task.primary == 0 and task.default_helpers() == (1, 2)
+    assert task.score_column == "deliveries" and task.score_label == "deliveries per episode"
+    assert task.reference_label == "planner" and task.make_vector_env is not None
+    shape = task.shape()
+    assert (shape.obs_dim, shape.n_actions, shape.reward_dim) == (OBS_DIM, 4, 3)
+
+
+def test_unknown_task_is_refused_naming_the_registered_ones():
+    with pytest.raises(TaskError, match="unknown task 'nope'.*efficient-delivery"):
+        get_task("nope")
+
+
+def test_a_task_name_is_registered_once():
+    with pytest.raises(ValueError, match="already registered"):
+        register_task(get_task("efficient-delivery"))
+
+
+def test_registering_refuses_a_primary_that_is_not_an_objective():
+    with pytest.raises(ValueError, match="primary 2"):
+        register_task(Task(name="t-bad-primary", make_env=Chain, objective_names=("goal", "key"), primary=2))
+
+
+def test_generic_episode_records_and_summary_name_each_objective():
+    task = Task(
+        name="chain", make_env=Chain, objective_names=("goal", "key"), success=lambda r, t: bool(r[0] > 0)
+    )
+    record = task.episode_record(np.array([1.0, 1.0]), True)
+    assert record == {"return_goal": 1.0, "return_key": 1.0, "success": True, "terminated": True}
+    import pandas as pd
+
+    frame = pd.DataFrame([{"episode": 0, "seed": 5, **record, "length": 7}])
+    summary = task.summary(frame)
+    assert summary == {
+        "episodes": 1,
+        "return_goal": 1.0,
+        "return_key": 1.0,
+        "success_rate": 1.0,
+        "termination_rate": 1.0,
+        "length": 7.0,
+    }
+    assert task.score_column == "return_goal"
+
+
+def test_mo_gymnasium_ids_become_tasks_with_named_objectives():
+    pytest.importorskip("mo_gymnasium")
+    task = gym_task("four-room-v0")
+    assert task.objective_names == ("blue", "green", "red") and task.score_column == "return_blue"
+    shape = task.shape()
+    assert shape.reward_dim == 3 and shape.n_actions == 4
+    env = task.env()
+    obs, _ = env.reset(seed=0)
+    assert obs.dtype == np.float32 and obs.shape == (shape.obs_dim,)  # the dict/array obs flattened
+
+
+@pytest.mark.parametrize(
+    ("env_id", "message"),
+    [
+        ("CartPole-v1", "scalar reward"),
+        ("MountainCarContinuous-v0", "continuous action space"),
+        ("no-such-env-v0", "unknown env id 'no-such-env-v0'"),
+    ],
+)
+def test_envs_prefmorl_cannot_learn_on_are_refused_in_one_line(env_id, message):
+    with pytest.raises(TaskError, match=message) as error:
+        gym_task(env_id)
+    assert "\n" not in str(error.value)
+
+
+def test_an_mo_gymnasium_id_without_mo_gymnasium_names_the_extra(monkeypatch):
+    import sys
+
+    monkeypatch.setitem(sys.modules, "mo_gymnasium", None)  # import fails as if not installed
+    with pytest.raises(TaskError, match=r"needs the mo-gymnasium package.*prefmorl\[mo\]"):
+        gym_task("mo-not-registered-v0")  # not registered, so mo_gymnasium would have to be imported
+
+
+def test_a_task_whose_package_is_missing_names_its_extra():
+    task = Task(
+        name="needs-pkg",
+        make_env=Chain,
+        objective_names=("goal", "key"),
+        packages=("no_such_pkg_x",),
+        extra="x",
+    )
+    with pytest.raises(TaskError, match=r"no_such_pkg_x package.*prefmorl\[x\]"):
+        task.shape()
+
+
+def test_gym_vector_env_gives_vector_rewards_and_same_step_final_observations():
+    for mode in ("sync", "async"):
+        venv = GymVectorEnv([lambda: Chain(length=3, max_steps=2)] * 2, reward_dim=2, mode=mode)
+        obs, _ = venv.reset(seed=[0, 1])
+        assert obs.shape == (2, 4) and obs.dtype == np.float32
+        obs, reward, terminated, truncated, info = venv.step(np.array([1, 1]))
+        assert reward.shape == (2, 2) and reward.dtype == np.float32
+        assert (reward[:, 1] == 1).all()  # both reached the key at cell 2
+        obs, reward, terminated, truncated, info = venv.step(np.array([1, 0]))
+        assert truncated.all()  # two steps: the time limit, both reset in the same step
+        assert info["final_obs"].shape == (2, 4)
+        assert info["final_obs"][0, 2] == 1.0 and info["final_obs"][1, 1] == 1.0  # the last cells
+        assert obs[0, 1] == 1.0 and obs[0, -1] == 0.0  # the next episode's first observation
+        venv.close()
+
+
+def test_check_env_shape_refuses_non_flat_observations():
+    env = Chain()
+    env.observation_space = spaces.Box(0.0, 1.0, (2, 2), dtype=np.float32)
+    with pytest.raises(TaskError, match="flat float32 Box"):
+        check_env_shape(env, "chain")
