@@ -229,3 +229,70 @@ def test_package_import_does_not_import_minigrid_and_a_missing_minigrid_names_th
     )
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert "pip install 'prefmorl[minigrid]'" in out.stdout
+
+
+def test_task_is_registered_with_success_rate_and_minigrids_reward_as_the_expert():
+    from prefmorl_cli.tasks import get_task
+
+    task = get_task("minigrid-doorkey")
+    assert task.objective_names == ("goal", "key", "door", "minigrid_reward")
+    assert task.primary == 0 and task.default_helpers() == (1, 2)
+    assert task.score_column == "success_rate" and task.score_label == "success rate"
+    assert task.expert_objectives() == (0, 3) and task.expert_weights == (0.0, 1.0)
+    assert task.shape({"size": 6}).__dict__ == {"obs_dim": 151, "n_actions": 5, "reward_dim": 4}
+
+
+def test_task_records_a_scripted_success_and_a_timeout():
+    import pandas as pd
+
+    from prefmorl_cli.tasks import get_task
+
+    task = get_task("minigrid-doorkey")
+    records = []
+    for actions in (SCRIPT, [LEFT] * 250):
+        env = task.env({"size": 5})
+        env.reset(seed=SEED)
+        returns, terminated = np.zeros(4), False
+        for a in actions:
+            _, reward, terminated, truncated, _ = env.step(a)
+            returns += reward
+            if terminated or truncated:
+                break
+        records.append(task.episode_record(returns, terminated))
+    assert records[0]["success"] and records[0]["return_door"] == 2.0 and records[0]["return_key"] == 1.0
+    assert records[0]["return_minigrid_reward"] == pytest.approx(1.0 - 0.9 * len(SCRIPT) / 250)
+    assert not records[1]["success"] and not records[1]["terminated"] and records[1]["return_goal"] == 0.0
+    summary = task.summary(pd.DataFrame(records))
+    assert summary["success_rate"] == 0.5 and summary["return_goal"] == 0.5
+
+
+def test_task_collects_through_gymnasiums_vector_api_with_vector_rewards():
+    from prefmorl_cli.tasks import GymVectorEnv, get_task
+
+    task = get_task("minigrid-doorkey")
+    venv = GymVectorEnv([lambda: task.env({"size": 5, "max_steps": 8})] * 2, reward_dim=4)
+    obs, _ = venv.reset(seed=[0, 1])
+    assert obs.shape == (2, 151) and obs.dtype == np.float32
+    for _ in range(8):
+        obs, reward, terminated, truncated, info = venv.step(np.array([LEFT, RIGHT]))
+        assert reward.shape == (2, 4) and reward.dtype == np.float32
+    assert truncated.all() and info["final_obs"].shape == (2, 151)
+    venv.close()
+
+
+@pytest.mark.parametrize(
+    ("fields", "message"),
+    [
+        ({"expert_helpers": (0,)}, "expert_helpers must be objective indices"),
+        ({"expert_helpers": (4,)}, "expert_helpers must be objective indices"),
+        ({"expert_helpers": (3,), "expert_weights": (1.0, 0.5, 0.5)}, "expert_weights needs 2 values"),
+    ],
+)
+def test_registering_refuses_expert_objectives_that_do_not_fit(fields, message):
+    import dataclasses
+
+    from prefmorl_cli.tasks import get_task, register_task
+
+    bad = dataclasses.replace(get_task("minigrid-doorkey"), name="doorkey-bad", **fields)
+    with pytest.raises(ValueError, match=message):
+        register_task(bad)

@@ -4,8 +4,8 @@ A `Task` (see `prefmorl_cli.tasks.base.Task` for every field) says how to make o
 optionally a batched one), names the objectives of its reward vector, which one is primary, the
 helpers a setting uses by default, the score reported for it and its label, the task's own success
 measure, the evaluation and validation seeds, and optional extras (a reference player, a weight-map
-figure). `efficient-delivery` is registered here; `--env ID` turns any Gymnasium id with a vector
-`reward_space` into a task on the fly (`gym_task`).
+figure). `efficient-delivery` and `minigrid-doorkey` (the `minigrid` extra) are registered here;
+`--env ID` turns any Gymnasium id with a vector `reward_space` into a task on the fly (`gym_task`).
 
 How to register a task
 ----------------------
@@ -60,7 +60,7 @@ from prefmorl_cli.tasks.gym_env import flat_float_observations, gym_task, make_g
 from prefmorl_cli.tasks.vector import VECTOR_MODES, GymVectorEnv
 
 #: Modules that register the built-in tasks when imported.
-_BUILTIN: tuple[str, ...] = ("prefmorl_cli.tasks.delivery",)
+_BUILTIN: tuple[str, ...] = ("prefmorl_cli.tasks.delivery", "prefmorl_cli.tasks.minigrid_doorkey")
 for _module in _BUILTIN:
     importlib.import_module(_module)
 

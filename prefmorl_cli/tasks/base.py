@@ -62,6 +62,10 @@ class Task:
     None when the task has no success measure of its own."""
     expert_weights: tuple[float, ...] | None = None
     """The hand-set weights of the expert baseline over (primary, *helpers); None: all ones."""
+    expert_helpers: tuple[int, ...] | None = None
+    """The objectives beside the primary that the expert weighting is over, when they are not the
+    learner's helpers (MiniGrid DoorKey: MiniGrid's own reward, an objective no learner is given);
+    None: the helpers."""
     eval_seed: int = EVALUATION_SEED
     """First env seed of the evaluation episodes that results are reported on."""
     validation_seed: int = VALIDATION_SEED
@@ -96,6 +100,11 @@ class Task:
         if self.helpers is not None:
             return tuple(self.helpers)
         return tuple(i for i in range(len(self.objective_names)) if i != self.primary)
+
+    def expert_objectives(self) -> tuple[int, ...]:
+        """The objectives the expert weighting is over when a run names no helpers: primary first."""
+        others = self.expert_helpers if self.expert_helpers is not None else self.default_helpers()
+        return (self.primary, *others)
 
     def check_packages(self) -> None:
         """TaskError naming the extra to install when a module the env needs is missing."""
@@ -211,6 +220,16 @@ def register_task(task: Task, *, replace: bool = False) -> Task:
         )
     if not 0 <= task.primary < len(task.objective_names):
         raise ValueError(f"task {task.name!r}: primary {task.primary} is not an objective index")
+    count = len(task.objective_names)
+    if task.expert_helpers is not None and not all(
+        0 <= i < count and i != task.primary for i in task.expert_helpers
+    ):
+        raise ValueError(f"task {task.name!r}: expert_helpers must be objective indices, not the primary")
+    if task.expert_weights is not None and len(task.expert_weights) != len(task.expert_objectives()):
+        raise ValueError(
+            f"task {task.name!r}: expert_weights needs {len(task.expert_objectives())} values, "
+            "one for the primary and each of the expert's helpers"
+        )
     _REGISTRY[task.name] = task
     return task
 

@@ -1,0 +1,56 @@
+"""MiniGrid DoorKey as a task: reach the goal (primary), helped by picking up the key and opening the door.
+
+The env is `prefmorl_cli.envs.minigrid_doorkey.DoorKeyVector` with MiniGrid's own reward as a fourth
+objective (`minigrid_reward`): the designer's ("expert") weighting of this task is that objective
+alone, and it is never one of the learner's default helpers. Env kwargs: `size` (5, 6, 8 or 16;
+default 5) and `max_steps` (default MiniGrid's `10 * size**2`). The score is the success rate:
+the share of evaluation episodes that reach the goal.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from prefmorl_cli.envs.minigrid_doorkey import (
+    DOOR,
+    GOAL,
+    KEY,
+    MINIGRID_REWARD,
+    NUM_OBJECTIVES,
+    OBJECTIVE_NAMES,
+    DoorKeyVector,
+)
+from prefmorl_cli.tasks.base import Task, register_task
+
+NAME = "minigrid-doorkey"
+#: Index of MiniGrid's own reward in the task's reward vector.
+MINIGRID_INDEX = NUM_OBJECTIVES
+
+
+def make_env(size: int = 5, max_steps: int | None = None) -> DoorKeyVector:
+    """One DoorKey of the given size, with MiniGrid's reward as the fourth objective."""
+    return DoorKeyVector(size=size, max_steps=max_steps, minigrid_component=True)
+
+
+def succeeded(returns: np.ndarray, terminated: bool) -> bool:
+    """An episode succeeds when it reaches the goal (the only way a DoorKey episode terminates)."""
+    return bool(returns[GOAL] > 0)
+
+
+TASK = register_task(
+    Task(
+        name=NAME,
+        make_env=make_env,
+        objective_names=(*OBJECTIVE_NAMES, MINIGRID_REWARD),
+        primary=GOAL,
+        helpers=(KEY, DOOR),
+        score="success_rate",
+        score_label="success rate",
+        success=succeeded,
+        expert_helpers=(MINIGRID_INDEX,),
+        expert_weights=(0.0, 1.0),
+        packages=("minigrid",),
+        extra="minigrid",
+        description="MiniGrid DoorKey: reach the goal; helpers: pick up the key, open the door",
+    )
+)
