@@ -212,6 +212,25 @@ PRESETS: dict[str, dict[str, Any]] = {
 }
 
 
+@dataclass(frozen=True)
+class Selection:
+    """Where a preset was chosen: the runs (method, seeds, evaluation episodes) whose scores kept it."""
+
+    seeds: tuple[int, ...]
+    eval_seed: int
+    methods: tuple[str, ...] = ("pmorl",)
+
+
+#: The provenance of the presets sweeps/study.toml chose (its rounds set no eval_seed, so they were
+#: decided on the evaluation episodes): a run of one on these seeds and episodes is flattered by the
+#: choice, and `prefmorl compare` marks it. `wide` was kept in round 1 on seeds 0-2; `tuned` in round 5,
+#: after seeds 3 and 4 were added to decide it.
+PRESET_SELECTION: dict[str, Selection] = {
+    "wide": Selection(seeds=(0, 1, 2), eval_seed=EVALUATION_SEED),
+    "tuned": Selection(seeds=(0, 1, 2, 3, 4), eval_seed=EVALUATION_SEED),
+}
+
+
 def preset_settings(name: str) -> dict[str, Any]:
     """The settings of preset `name`; ValueError naming the presets for an unknown one."""
     if name not in PRESETS:

@@ -200,3 +200,86 @@ def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
         "expert (1, 0, 0), eval_seed=2000000",
         "expert (1, 0.5, 0.5), eval_seed=2000000",
     }
+
+
+def test_a_preset_is_marked_selected_on_the_seeds_and_episodes_it_was_chosen_on():
+    from prefmorl_cli.analysis.compare import selected_on
+    from prefmorl_cli.config import PRESET_SELECTION, preset_settings, with_settings
+
+    def config(preset, seed, **more):
+        return with_settings(TrainConfig(), {**preset_settings(preset), "seed": seed, **more})
+
+    assert PRESET_SELECTION["tuned"].seeds == (0, 1, 2, 3, 4) and PRESET_SELECTION["wide"].seeds == (0, 1, 2)
+    assert [selected_on(config("tuned", seed)) for seed in (0, 4, 5, 9)] == ["tuned", "tuned", "", ""]
+    # wide alone was chosen on seeds 0-2 only; a config built on a preset carries its choice.
+    assert [selected_on(config("wide", seed)) for seed in (2, 3)] == ["wide", ""]
+    assert selected_on(config("tuned", 1, **{"dqn.prioritized_replay": True})) == "tuned"
+    # Other episodes, another method or no preset: not chosen there.
+    assert selected_on(config("tuned", 0, eval_seed=EVALUATION_SEED + 1)) == ""
+    assert selected_on(config("tuned", 0, method="dqn")) == ""
+    assert selected_on(config("paper", 0)) == ""
+
+
+def _finished(runs_dir, config, deliveries):
+    """A run that reads back as finished: empty tables, an untrained agent and a chosen score."""
+    from prefmorl_cli.experiment.store import RUN_TABLES, SCHEMAS
+
+    run = create_run(runs_dir, config)
+    for name in RUN_TABLES:
+        run.write_table(name, SCHEMAS[name].empty_table().to_pandas())
+    run.save_checkpoint({"dqn": DQN(OBS_DIM, N_ACTIONS, config.dqn).state_dict(), "weights": None})
+    run.mark_finished({"deliveries": deliveries})
+
+
+def _tuned_store(runs_dir, seeds):
+    """Finished (untrained) runs with chosen scores: pmorl and dqn with the `tuned` preset on `seeds`."""
+    from prefmorl_cli.config import preset_settings, with_settings
+
+    for seed, score in zip(seeds, (8.0, 9.0, 8.5), strict=True):
+        for method, deliveries in (("pmorl", score), ("dqn", score - 3.0)):
+            settings = {**preset_settings("tuned"), "seed": seed, "method": method}
+            _finished(runs_dir, with_settings(TrainConfig(), settings), deliveries)
+
+
+def test_compare_marks_and_footnotes_a_row_reported_on_the_seeds_its_preset_was_chosen_on(tmp_path):
+    _tuned_store(tmp_path / "chosen", (0, 1, 2))
+    _tuned_store(tmp_path / "fresh", (5, 6, 7))
+    args = ["--no-planner", "--format", "markdown", "--group-by", "method,variant"]
+    chosen = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path / "chosen"), *args])
+    fresh = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path / "fresh"), *args])
+    assert chosen.exit_code == 0 and fresh.exit_code == 0, chosen.output + fresh.output
+    rows = {line.split(" | ")[0]: line for line in chosen.output.splitlines() if line.startswith("| ")}
+    # The pmorl runs were chosen on; the preset's dqn baseline was not (the study chose for pmorl).
+    assert "| tuned | 3 \N{DAGGER} |" in rows["| pmorl"] and "| tuned | 3 |" in rows["| dqn"]
+    assert "\N{DAGGER} chosen on the seeds and episodes it is reported on" in chosen.output
+    assert "tuned on seeds 0-4 and eval_seed 1000000" in chosen.output
+    assert "\N{DAGGER}" not in fresh.output and "| 3 |" in fresh.output
+    # csv: the preset is named in a column of its own.
+    csv = runner.invoke(
+        app, ["compare", "--runs-dir", str(tmp_path / "chosen"), *args[:1], "--format", "csv"]
+    )
+    header, *lines = csv.output.strip().splitlines()
+    column = header.split(",").index("selected_on")
+    assert sorted(line.split(",")[column] for line in lines) == ["", "tuned"]
+
+
+def test_compare_prints_t_welch_and_improvement_intervals_and_says_so(tmp_path):
+    from scipy import stats
+
+    _tuned_store(tmp_path, (5, 6, 7))
+    result = runner.invoke(
+        app, ["compare", "--runs-dir", str(tmp_path), "--no-planner", "--format", "markdown"]
+    )
+    assert result.exit_code == 0, result.output
+    header = result.output.splitlines()[0]
+    assert header == "| method | objectives | gamma | variant | seeds | mean | iqm | diff_vs_dqn | P(>dqn) |"
+    (row,) = [line for line in result.output.splitlines() if line.startswith("| pmorl")]
+    scores, baseline = [8.0, 9.0, 8.5], [5.0, 6.0, 5.5]
+    mean = stats.ttest_1samp(scores, 0.0).confidence_interval()
+    diff = stats.ttest_ind(scores, baseline, equal_var=False).confidence_interval()
+    z2 = stats.norm.ppf(0.975) ** 2
+    assert (
+        f"8.50 [{mean.low:.2f}, {mean.high:.2f}]" in row and f"3.00 [{diff.low:.2f}, {diff.high:.2f}]" in row
+    )
+    assert f"1.00 [{3 / (3 + z2):.2f}, 1.00]" in row  # every tuned run beats every dqn run
+    assert "mean: Student-t; diff_vs_dqn: Welch" in result.output and "iqm: no interval" in result.output

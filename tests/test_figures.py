@@ -12,7 +12,6 @@ from prefmorl_cli.analysis.figures import fig3a, fig3b, save_figure, weight_maps
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
 
-FAST = 500
 STEPS = (25_000, 50_000, 75_000, 100_000)
 LABELS = ("pmorl (3 objectives)", "pmorl (2 objectives)", "dqn (delivery only)", "expert (1, 0.5, 0.5)")
 
@@ -50,7 +49,7 @@ def _bands(ax) -> list[PolyCollection]:
 
 
 def test_fig3a_draws_one_line_and_band_per_label_with_a_legend():
-    fig = fig3a(_label_curves(), n_resamples=FAST)
+    fig = fig3a(_label_curves())
     assert isinstance(fig, Figure) and len(fig.axes) == 1
     ax = fig.axes[0]
     assert len(ax.get_lines()) == len(LABELS) and len(_bands(ax)) == len(LABELS)
@@ -66,8 +65,21 @@ def test_fig3a_draws_one_line_and_band_per_label_with_a_legend():
     assert "3(a)" in ax.get_title() and ax.get_xlabel() and ax.get_ylabel()
 
 
+def test_fig3a_bands_are_the_student_t_interval_of_the_mean_over_seeds():
+    from scipy import stats
+
+    curves = _label_curves()
+    band = _bands(fig3a(curves).axes[0])[0]
+    # The band's polygon: the lower edge left to right, then the upper edge back.
+    edge = band.get_paths()[0].vertices
+    first = curves[(curves["label"] == LABELS[0]) & (curves["env_step"] == STEPS[0])]["deliveries"]
+    expected = stats.ttest_1samp(first.to_numpy(), 0.0).confidence_interval(0.95)
+    at_first = edge[np.isclose(edge[:, 0], STEPS[0]), 1]
+    assert min(at_first) == pytest.approx(expected.low) and max(at_first) == pytest.approx(expected.high)
+
+
 def test_fig3a_adds_a_dashed_planner_reference():
-    fig = fig3a(_label_curves(seeds=1), planner=6.5, n_resamples=FAST)
+    fig = fig3a(_label_curves(seeds=1), planner=6.5)
     ax = fig.axes[0]
     assert len(ax.get_lines()) == len(LABELS) + 1
     planner = ax.get_lines()[-1]
@@ -77,7 +89,7 @@ def test_fig3a_adds_a_dashed_planner_reference():
 
 def test_fig3b_draws_pmorl_solid_and_dqn_dashed_in_one_colour_per_gamma():
     gammas = (0.8, 0.9, 0.99)
-    fig = fig3b(_gamma_curves(gammas), n_resamples=FAST)
+    fig = fig3b(_gamma_curves(gammas))
     assert isinstance(fig, Figure) and len(fig.axes) == 1
     ax = fig.axes[0]
     lines = ax.get_lines()
@@ -101,7 +113,7 @@ def test_figures_refuse_frames_without_their_columns():
     ("suffix", "magic"), [(".png", b"\x89PNG\r\n\x1a\n"), (".pdf", b"%PDF-"), (".svg", b"<?xml")]
 )
 def test_save_figure_writes_the_format_of_the_suffix_and_leaves_no_temp_file(tmp_path, suffix, magic):
-    fig = fig3a(_label_curves(seeds=2), n_resamples=FAST)
+    fig = fig3a(_label_curves(seeds=2))
     path = save_figure(fig, tmp_path / f"figure{suffix}")
     assert path == tmp_path / f"figure{suffix}"
     assert path.read_bytes().startswith(magic)
@@ -112,7 +124,7 @@ def test_save_figure_writes_the_format_of_the_suffix_and_leaves_no_temp_file(tmp
 
 def test_save_figure_defaults_to_png_and_replaces_an_existing_file(tmp_path):
     (tmp_path / "figure.png").write_bytes(b"old")
-    path = save_figure(fig3b(_gamma_curves(), n_resamples=FAST), tmp_path / "figure")
+    path = save_figure(fig3b(_gamma_curves()), tmp_path / "figure")
     assert path.name == "figure.png" and path.read_bytes().startswith(b"\x89PNG")
     assert [p.name for p in tmp_path.iterdir()] == ["figure.png"]
 
@@ -253,12 +265,23 @@ def test_ablations_draws_one_row_per_variant_with_its_interval_and_seeds():
             "deliveries": [7.0, 8.0, 9.0, 3.0, 3.5, 4.0],
         }
     )
-    fig = ablations(final, planner=13.0, n_resamples=FAST)
+    fig = ablations(final, planner=13.0)
     ax = fig.axes[0]
     assert [t.get_text() for t in ax.get_yticklabels()] == ["pmorl (paper)", "trajectory buffer: plain FIFO"]
     notes = [t.get_text() for t in ax.texts]
-    assert notes[0].startswith("8.00 [") and notes[1].startswith("3.50 [") and "3 seeds" in notes[0]
+    # Student-t intervals: 7, 8, 9 has sd 1 and 3, 3.5, 4 sd 0.5; t(0.975, 2) = 4.3027.
+    assert notes == ["8.00 [5.52, 10.48], 3 seeds", "3.50 [2.26, 4.74], 3 seeds"]
     assert any(line.get_xdata()[0] == 13.0 for line in ax.get_lines())  # the planner's reference
+
+
+def test_ablations_show_a_variant_of_one_seed_without_an_interval():
+    from prefmorl_cli.analysis.figures import ablations
+
+    final = pd.DataFrame(
+        {"variant": ["pmorl (paper)"] * 2 + ["one"], "seed": [0, 1, 0], "deliveries": [7.0, 9.0, 3.0]}
+    )
+    notes = [t.get_text() for t in ablations(final).axes[0].texts]
+    assert notes[1] == "3.00, 1 seed" and "nan" not in " ".join(notes)
 
 
 def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_path):

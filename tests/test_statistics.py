@@ -1,4 +1,4 @@
-"""Seed statistics: IQM, bootstrap intervals, differences, the comparison table and curve bands."""
+"""Seed statistics: IQM, t, Welch and improvement intervals, their coverage, compare table, curve bands."""
 
 from __future__ import annotations
 
@@ -8,10 +8,21 @@ import warnings
 import numpy as np
 import pandas as pd
 import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import stats
 
-from prefmorl_cli.analysis.statistics import bootstrap_ci, compare_table, curve_band, difference_ci, iqm
+from prefmorl_cli.analysis.statistics import (
+    bootstrap_ci,
+    compare_table,
+    curve_band,
+    difference_ci,
+    iqm,
+    mean_ci,
+    probability_of_improvement,
+)
 
-FAST = 2_000  # resamples where the exact interval does not matter
+FAST = 2_000  # bootstrap resamples where the exact interval does not matter
 
 
 def test_iqm_drops_the_lowest_and_highest_quarter():
@@ -79,20 +90,59 @@ def test_bootstrap_rejects_an_unknown_statistic_and_nan():
         bootstrap_ci([1.0, float("nan")])
 
 
-def test_difference_of_well_separated_samples_excludes_zero_with_the_right_sign():
+def test_mean_interval_is_the_student_t_interval_of_scipys_one_sample_t_test():
+    x = [3.0, 5.0, 4.0, 8.0, 6.5]
+    expected = stats.ttest_1samp(x, 0.0).confidence_interval(0.95)
+    assert mean_ci(x) == pytest.approx((expected.low, expected.high))
+    # By hand: mean 5.3, sd 1.9558, t(0.975, 4) = 2.7764.
+    assert mean_ci(x)[1] - np.mean(x) == pytest.approx(2.776445 * np.std(x, ddof=1) / np.sqrt(5))
+    wider = mean_ci(x, confidence=0.99)
+    assert wider[0] < mean_ci(x)[0] and mean_ci(x)[1] < wider[1]
+
+
+def test_mean_interval_of_too_few_or_constant_values_without_warnings():
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert all(math.isnan(v) for v in mean_ci([4.2]))
+        assert all(math.isnan(v) for v in mean_ci([]))
+        assert mean_ci([3.5, 3.5, 3.5]) == (3.5, 3.5)
+    with pytest.raises(ValueError, match="NaN"):
+        mean_ci([1.0, float("nan")])
+    with pytest.raises(ValueError, match="confidence"):
+        mean_ci([1.0, 2.0], confidence=1.0)
+
+
+def test_a_stack_of_samples_gets_the_interval_of_each():
+    rng = np.random.default_rng(5)
+    x, y = rng.normal(size=(4, 6)), rng.normal(size=(4, 3))
+    lows, highs = mean_ci(x)
+    diffs, d_lows, d_highs = difference_ci(x, y)
+    ps, p_lows, p_highs = probability_of_improvement(x, y)
+    for i in range(4):
+        assert (lows[i], highs[i]) == pytest.approx(mean_ci(x[i]))
+        assert (diffs[i], d_lows[i], d_highs[i]) == pytest.approx(difference_ci(x[i], y[i]))
+        assert (ps[i], p_lows[i], p_highs[i]) == pytest.approx(probability_of_improvement(x[i], y[i]))
+
+
+def test_difference_interval_is_welchs_interval_of_scipys_unequal_variance_t_test():
     x = [20.0, 21.0, 22.0, 20.5, 21.5]
-    y = [10.0, 11.0, 12.0, 10.5]
-    diff, low, high = difference_ci(x, y, n_resamples=FAST)
+    y = [10.0, 11.0, 14.0, 10.5]
+    diff, low, high = difference_ci(x, y)
+    expected = stats.ttest_ind(x, y, equal_var=False).confidence_interval(0.95)
     assert diff == pytest.approx(np.mean(x) - np.mean(y))
-    assert 0 < low < diff < high
-    diff_r, low_r, high_r = difference_ci(y, x, n_resamples=FAST)
-    assert diff_r == pytest.approx(-diff) and low_r < high_r < 0
+    assert (low, high) == pytest.approx((expected.low, expected.high))
+    # By hand: Welch-Satterthwaite degrees of freedom of the two variances over their counts.
+    va, vb = np.var(x, ddof=1) / 5, np.var(y, ddof=1) / 4
+    df = (va + vb) ** 2 / (va**2 / 4 + vb**2 / 3)
+    assert high - diff == pytest.approx(stats.t.ppf(0.975, df) * np.sqrt(va + vb))
+    diff_r, low_r, high_r = difference_ci(y, x)
+    assert diff_r == pytest.approx(-diff) and (low_r, high_r) == pytest.approx((-high, -low))
 
 
 def test_difference_of_identical_distributions_contains_zero():
     rng = np.random.default_rng(4)
     x, y = rng.normal(5.0, 1.0, size=30), rng.normal(5.0, 1.0, size=30)
-    _, low, high = difference_ci(x, y, n_resamples=FAST)
+    _, low, high = difference_ci(x, y)
     assert low < 0 < high
 
 
@@ -102,13 +152,52 @@ def test_difference_of_constant_samples_is_exact_and_small_samples_have_no_inter
     assert diff == 2.5 and math.isnan(low) and math.isnan(high)
 
 
-def test_difference_against_a_constant_baseline_keeps_the_spread_of_the_other_sample():
-    # Only x varies, so the interval is a bootstrap interval of mean(x) shifted by -10.
+def test_difference_against_a_constant_baseline_is_the_t_interval_of_the_other_sample_shifted():
     x = [1.0, 4.0, 2.0, 8.0, 5.0]
-    diff, low, high = difference_ci(x, [10.0, 10.0, 10.0], n_resamples=FAST)
+    diff, low, high = difference_ci(x, [10.0, 10.0, 10.0])
     assert diff == pytest.approx(4.0 - 10.0)
-    assert min(x) - 10 <= low < diff < high <= max(x) - 10
-    assert high - low > 1.0
+    assert (low, high) == pytest.approx(tuple(v - 10.0 for v in mean_ci(x)))
+
+
+def test_probability_of_improvement_is_the_mann_whitney_u_over_all_pairs_with_ties_as_half():
+    x = [3.0, 5.0, 4.0, 8.0, 6.5]
+    y = [1.0, 5.0, 7.0]
+    p, low, high = probability_of_improvement(x, y)
+    # Pairs x > y: 3: 1; 5: 1 and a tie; 4: 1; 8: 3; 6.5: 2 -> 8 wins and one tie of 15 pairs.
+    assert p == pytest.approx(8.5 / 15)
+    assert p == pytest.approx(stats.mannwhitneyu(x, y).statistic / 15)
+    assert 0.0 <= low < p < high <= 1.0
+    # Wilson's score interval at min(n, m) = 3: |p - t| = z sqrt(t (1 - t) / 3) at both ends.
+    z = stats.norm.ppf(0.975)
+    for end in (low, high):
+        assert abs(p - end) == pytest.approx(z * np.sqrt(end * (1 - end) / 3))
+
+
+def test_probability_of_improvement_has_no_interval_below_three_seeds_a_side():
+    p, low, high = probability_of_improvement([5.0, 6.0], [1.0, 2.0, 3.0, 4.0])
+    assert p == 1.0 and math.isnan(low) and math.isnan(high)
+    p, low, high = probability_of_improvement([5.0, 6.0, 7.0], [1.0, 2.0, 3.0])
+    assert p == 1.0 and 0.4 < low < 0.5 and high == 1.0
+
+
+_samples = st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=12)
+
+
+@settings(max_examples=200, deadline=None)
+@given(_samples, _samples)
+def test_improvement_is_complementary_and_every_interval_holds_its_estimate(x, y):
+    p, low, high = probability_of_improvement(x, y)
+    assert p + probability_of_improvement(y, x)[0] == pytest.approx(1.0)
+    assert 0.0 <= p <= 1.0
+    if min(len(x), len(y)) >= 3:
+        assert 0.0 <= low <= p <= high <= 1.0
+    slack = 1e-9 * (1.0 + max(map(abs, x + y)))  # rounding of sums of large values
+    if len(x) >= 2:
+        mean_low, mean_high = mean_ci(x)
+        assert mean_low - slack <= np.mean(x) <= mean_high + slack
+    if len(x) >= 2 and len(y) >= 2:
+        diff, diff_low, diff_high = difference_ci(x, y)
+        assert diff_low - slack <= diff <= diff_high + slack
 
 
 def _final() -> pd.DataFrame:
@@ -136,7 +225,7 @@ def _final() -> pd.DataFrame:
 
 
 def test_compare_table_counts_seeds_means_and_iqm_per_group():
-    table = compare_table(_final(), n_resamples=FAST)
+    table = compare_table(_final())
     assert list(table.columns) == [
         "method",
         "objectives",
@@ -146,11 +235,12 @@ def test_compare_table_counts_seeds_means_and_iqm_per_group():
         "mean_low",
         "mean_high",
         "iqm",
-        "iqm_low",
-        "iqm_high",
         "diff_vs_dqn",
         "diff_low",
         "diff_high",
+        "p_gt_dqn",
+        "p_low",
+        "p_high",
     ]
     keys = list(zip(table["method"], table["objectives"], table["gamma"], strict=True))
     assert keys == [("dqn", 1, 0.9), ("pmorl", 2, 0.9), ("pmorl", 3, 0.9), ("pmorl", 3, 0.99)]
@@ -166,7 +256,7 @@ def test_compare_table_counts_seeds_means_and_iqm_per_group():
 
 
 def test_compare_table_differences_match_the_baseline_by_gamma():
-    table = compare_table(_final(), n_resamples=FAST).set_index(["method", "objectives", "gamma"])
+    table = compare_table(_final()).set_index(["method", "objectives", "gamma"])
     assert table.loc[("pmorl", 3, 0.9), "diff_vs_dqn"] == pytest.approx(19.0 - 3.0)
     assert table.loc[("pmorl", 2, 0.9), "diff_vs_dqn"] == pytest.approx(10.0 - 3.0)
     assert table.loc[("pmorl", 2, 0.9), "diff_low"] > 0
@@ -177,17 +267,27 @@ def test_compare_table_differences_match_the_baseline_by_gamma():
     assert math.isnan(orphan["diff_vs_dqn"]) and math.isnan(orphan["diff_low"])
 
 
-def test_compare_table_is_deterministic_for_a_seed():
-    a = compare_table(_final(), seed=3, n_resamples=FAST)
-    b = compare_table(_final(), seed=3, n_resamples=FAST)
-    pd.testing.assert_frame_equal(a, b)
-    c = compare_table(_final(), seed=4, n_resamples=FAST)
-    intervals = ["mean_low", "mean_high", "iqm_low", "iqm_high", "diff_low", "diff_high"]
-    assert not a[intervals].equals(c[intervals])
+def test_compare_table_intervals_are_t_welch_and_improvement_intervals_computed_independently():
+    table = compare_table(_final()).set_index(["method", "objectives", "gamma"])
+    pmorl, dqn = [10.0, 12.0, 14.0, 40.0], [2.0, 4.0, 3.0]
+    row = table.loc[("pmorl", 3, 0.9)]
+    mean = stats.ttest_1samp(pmorl, 0.0).confidence_interval(0.95)
+    assert (row["mean_low"], row["mean_high"]) == pytest.approx((mean.low, mean.high))
+    diff = stats.ttest_ind(pmorl, dqn, equal_var=False).confidence_interval(0.95)
+    assert (row["diff_low"], row["diff_high"]) == pytest.approx((diff.low, diff.high))
+    # Every pmorl run beats every dqn run: P = 1, Wilson's lower end at n = 3 is 3 / (3 + z^2).
+    z2 = stats.norm.ppf(0.975) ** 2
+    assert row["p_gt_dqn"] == 1.0
+    assert (row["p_low"], row["p_high"]) == pytest.approx((3 / (3 + z2), 1.0))
+    baseline = table.loc[("dqn", 1, 0.9)]
+    assert baseline["p_gt_dqn"] == 0.5 and math.isnan(baseline["p_low"])
+    # Two seeds, so no interval of P; no baseline at gamma 0.99, so no P at all.
+    assert table.loc[("pmorl", 3, 0.99), ["p_gt_dqn", "p_low"]].isna().all()
+    pd.testing.assert_frame_equal(compare_table(_final()), compare_table(_final()))
 
 
 def test_compare_table_names_the_difference_after_the_baseline():
-    table = compare_table(_final(), baseline="pmorl", n_resamples=FAST)
+    table = compare_table(_final(), baseline="pmorl")
     assert "diff_vs_pmorl" in table.columns
     dqn = table[table["method"] == "dqn"].iloc[0]
     # Pooled pmorl runs at gamma 0.9 (both objective counts): mean of 7 values.
@@ -214,7 +314,7 @@ def _curves() -> pd.DataFrame:
 
 
 def test_curve_band_gives_one_row_per_label_and_step_with_the_mean_over_seeds():
-    band = curve_band(_curves(), n_resamples=FAST)
+    band = curve_band(_curves())
     assert list(band.columns) == ["label", "env_step", "mean", "low", "high", "seeds"]
     assert list(zip(band["label"], band["env_step"], strict=True)) == [
         ("a", 25_000),
@@ -226,18 +326,20 @@ def test_curve_band_gives_one_row_per_label_and_step_with_the_mean_over_seeds():
     assert band["mean"].tolist() == pytest.approx([3.0, 4.0, 7.0, 9.0])
     a = band[band["label"] == "a"]
     assert (a["low"] < a["mean"]).all() and (a["mean"] < a["high"]).all()
-    assert a["low"].iloc[0] == pytest.approx(bootstrap_ci([1.0, 3.0, 5.0], n_resamples=FAST)[0])
+    # Seeds 1, 3, 5 at the first step: mean 3, sd 2, t(0.975, 2) = 4.3027.
+    assert a["low"].iloc[0] == pytest.approx(3.0 - 4.302653 * 2.0 / np.sqrt(3))
+    assert a["high"].iloc[0] == pytest.approx(3.0 + 4.302653 * 2.0 / np.sqrt(3))
 
 
 def test_curve_band_of_a_single_seed_collapses_to_the_mean():
-    band = curve_band(_curves(), n_resamples=FAST)
+    band = curve_band(_curves())
     b = band[band["label"] == "b"]
     assert (b["low"] == b["mean"]).all() and (b["high"] == b["mean"]).all()
 
 
 def test_curve_band_groups_by_several_columns_and_refuses_a_repeated_seed():
     curves = _curves().rename(columns={"label": "method"}).assign(gamma=0.9)
-    band = curve_band(curves, by=("method", "gamma"), n_resamples=FAST)
+    band = curve_band(curves, by=("method", "gamma"))
     assert list(band.columns[:3]) == ["method", "gamma", "env_step"] and len(band) == 4
     with pytest.raises(ValueError, match="more than one value"):
         curve_band(pd.concat([_curves(), _curves().iloc[[0]]]))
@@ -255,10 +357,97 @@ def test_compare_table_takes_its_baseline_from_any_grouping_key():
         ],
         columns=["method", "variant", "seed", "deliveries"],
     )
-    table = compare_table(final, ["method", "variant"], "paper", baseline_key="variant", n_resamples=FAST)
+    table = compare_table(final, ["method", "variant"], "paper", baseline_key="variant")
     diffs = table.set_index(["method", "variant"])["diff_vs_paper"]
     # Each method's tuned runs against the same method's paper runs, never across methods.
     assert diffs[("pmorl", "tuned")] == 4.0 and diffs[("dqn", "tuned")] == 3.0
     assert diffs[("pmorl", "paper")] == 0.0
     with pytest.raises(ValueError, match="must include 'variant'"):
         compare_table(final, ["method"], "paper", baseline_key="variant")
+
+
+# Coverage: how often each interval `compare` prints holds the true value, over many simulated
+# sets of seeds whose distribution is known. Each set of seeds is a row of a stack, so that every
+# interval of a case is one vectorised call.
+SIMULATIONS = 4_000
+NOMINAL = 0.95
+#: The least coverage accepted at a nominal 95%: a little slack for normal scores, more for skewed ones.
+BAR = {"normal": 0.93, "lognormal": 0.90}
+#: Shifts of X against Y: no difference, a clear one, a large one.
+SHIFTS = {"normal": (0.0, 1.0, 2.0), "lognormal": (0.0, 0.25, 0.5)}
+
+
+def _draw(distribution: str, shift: float, n: int, rng: np.random.Generator):
+    """X and Y stacks of `SIMULATIONS` sets of n seeds, and the true mean of X, mean(X) - mean(Y)
+    and P(X > Y). X is twice as spread as Y, so the two variances differ as Welch allows."""
+    size = (SIMULATIONS, n)
+    if distribution == "normal":
+        x, y = rng.normal(8.0 + shift, 1.0, size), rng.normal(8.0, 0.5, size)
+        mean_x, mean_y = 8.0 + shift, 8.0
+        improvement = stats.norm.cdf(shift / np.hypot(1.0, 0.5))
+    else:
+        # Skewed scores: log X ~ N(log 8 + shift, 0.5), log Y ~ N(log 8, 0.25); P(X > Y) is that of the logs.
+        x, y = np.exp(rng.normal(np.log(8.0) + shift, 0.5, size)), np.exp(rng.normal(np.log(8.0), 0.25, size))
+        mean_x, mean_y = np.exp(np.log(8.0) + shift + 0.5**2 / 2), np.exp(np.log(8.0) + 0.25**2 / 2)
+        improvement = stats.norm.cdf(shift / np.hypot(0.5, 0.25))
+    return x, y, {"mean": mean_x, "difference": mean_x - mean_y, "improvement": improvement}
+
+
+def _covered(interval, truth) -> float:
+    low, high = interval
+    return float(np.mean((low <= truth) & (truth <= high)))
+
+
+def coverage(distribution: str, n: int, seed: int = 0) -> dict[str, float]:
+    """The least coverage over the shifts of the mean's, the difference's and P(X > Y)'s intervals."""
+    rng = np.random.default_rng(seed)
+    worst = {"mean": 1.0, "difference": 1.0, "improvement": 1.0}
+    for shift in SHIFTS[distribution]:
+        x, y, truth = _draw(distribution, shift, n, rng)
+        measured = {
+            "mean": _covered(mean_ci(x, NOMINAL), truth["mean"]),
+            "difference": _covered(difference_ci(x, y, NOMINAL)[1:], truth["difference"]),
+            "improvement": _covered(probability_of_improvement(x, y, NOMINAL)[1:], truth["improvement"]),
+        }
+        worst = {name: min(worst[name], measured[name]) for name in worst}
+    return worst
+
+
+@pytest.mark.parametrize("n", [3, 5, 10])
+@pytest.mark.parametrize("distribution", ["normal", "lognormal"])
+def test_every_interval_compare_prints_covers_the_truth_at_its_nominal_level(distribution, n):
+    measured = coverage(distribution, n)
+    assert all(value >= BAR[distribution] for value in measured.values()), measured
+    # Nor is any of them so wide as to be useless: none covers every time but P at no difference.
+    assert measured["mean"] < 0.99 and measured["difference"] < 0.99, measured
+
+
+def percentile_bootstrap_coverage(distribution: str, n: int, seed: int = 0, resamples: int = 1_000):
+    """Coverage of the percentile-bootstrap intervals of the mean and the difference, as `compare`
+    drew them before: the same draws as `coverage`, at no shift (the mean's coverage does not
+    depend on it)."""
+    rng = np.random.default_rng(seed)
+    x, y, truth = _draw(distribution, SHIFTS[distribution][0], n, rng)
+    x, y = x[: SIMULATIONS // 2], y[: SIMULATIONS // 2]
+    options = {
+        "n_resamples": resamples,
+        "method": "percentile",
+        "axis": -1,
+        "rng": np.random.default_rng(seed),
+    }
+    mean = stats.bootstrap((x,), np.mean, **options).confidence_interval
+
+    def difference(u, v, axis=-1):
+        return np.mean(u, axis=axis) - np.mean(v, axis=axis)
+
+    diff = stats.bootstrap((x, y), difference, **options).confidence_interval
+    return {
+        "mean": _covered((mean.low, mean.high), truth["mean"]),
+        "difference": _covered((diff.low, diff.high), truth["difference"]),
+    }
+
+
+@pytest.mark.parametrize("distribution", ["normal", "lognormal"])
+def test_the_percentile_bootstrap_over_five_seeds_falls_short_of_the_coverage_bar(distribution):
+    measured = percentile_bootstrap_coverage(distribution, 5)
+    assert measured["mean"] < 0.90 and measured["difference"] < 0.93, measured

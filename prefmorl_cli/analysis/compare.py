@@ -15,6 +15,7 @@ from rich.table import Table
 from prefmorl_cli.config import (
     EVALUATION_SEED,
     OBJECTIVE_NAMES,
+    PRESET_SELECTION,
     PRESETS,
     VALIDATION_SEED,
     EnvConfig,
@@ -51,6 +52,7 @@ def run_facts(run: Run) -> dict:
         "seed": config.seed,
         "steps": config.total_steps,
         "variant": variant(config),
+        "selected_on": selected_on(config),
         "deliveries": summary.get("deliveries", math.nan),
     }
 
@@ -91,6 +93,28 @@ def _setting_changes(config: TrainConfig) -> dict[str, object]:
     """The settings, by dotted path, in which `config` differs from the defaults (variants only)."""
     changes = _changes(identity(config), identity(TrainConfig()))
     return {path: value for path, value in changes.items() if path not in _NOT_A_VARIANT}
+
+
+def selected_on(config: TrainConfig) -> str:
+    """The preset in `config` that was chosen on this run's own seed and evaluation episodes, or "".
+
+    A preset chosen on some seeds' scores (`PRESET_SELECTION`) flatters a run of it on those seeds
+    and episodes: the choice kept what did well there. Of several, the one with the most settings.
+    """
+    start = dataclasses.replace(TrainConfig(), method=config.method)
+    changes = _setting_changes(config)
+    chosen = []
+    for name, selection in PRESET_SELECTION.items():
+        if (
+            config.method not in selection.methods
+            or config.seed not in selection.seeds
+            or config.eval_seed != selection.eval_seed
+        ):
+            continue
+        own = _setting_changes(with_settings(start, PRESETS[name]))
+        if all(path in changes and changes[path] == value for path, value in own.items()):
+            chosen.append((len(own), name))
+    return max(chosen, default=(0, ""))[1]
 
 
 def _changes(data: dict, default: dict, prefix: str = "") -> dict[str, object]:
@@ -162,7 +186,6 @@ def compare_runs(
     runs_dir: Path,
     names: Sequence[str],
     group_by: Sequence[str],
-    seed: int = 0,
     planner: bool = True,
     skip_bad: bool = False,
     say: Say | None = None,
@@ -175,7 +198,8 @@ def compare_runs(
     With `best_fixed`, the expert runs evaluated on the validation episodes are one row,
     `best-fixed`: the weighting they choose (`choose_best_fixed`), scored on the evaluation
     episodes. Without it they are rows of their own, scored on the validation episodes. `say`
-    gets the runs left out, `tell` the weighting chosen.
+    gets the runs left out, `tell` the weighting chosen. Column `selected_on` names, per row, the
+    presets chosen on the seeds and evaluation episodes of some of its runs (`selected_on`).
     """
     from prefmorl_cli.analysis.statistics import compare_table
 
@@ -210,7 +234,11 @@ def compare_runs(
             f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
         )
     key, value = baseline  # compare_table refuses a baseline key that is not a grouping key
-    table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key, seed=seed)
+    table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key)
+    chosen = facts.groupby(list(group_by))["selected_on"].agg(
+        lambda names: ", ".join(sorted(set(names) - {""}))
+    )
+    table = table.merge(chosen.reset_index(), on=list(group_by), how="left")
     if planner:
         facts["planner"] = facts["run_id"].map(reference)
         means = facts.groupby(list(group_by))["planner"].mean().rename("planner_mean").reset_index()
@@ -327,24 +355,66 @@ def planner_reference(config: TrainConfig) -> float:
     return _planner_mean(config.env, config.eval_episodes, config.eval_seed)
 
 
+#: Marks a row holding runs of a preset chosen on those runs' own seeds and evaluation episodes.
+SELECTED_MARK = "\N{DAGGER}"
+
+
 def readable(frame: pd.DataFrame) -> pd.DataFrame:
-    """The compare table with each estimate and its interval in one cell: `5.31 [5.16, 5.47]`."""
+    """The compare table with each estimate and its interval in one cell: `5.31 [5.16, 5.47]`; the
+    probability of improvement as `P(>baseline)`; `SELECTED_MARK` beside the seeds of a row with
+    runs of a preset chosen on them (see `legend`)."""
     out = frame.drop(columns=[c for c in frame.columns if c.endswith(("_low", "_high"))])
     for name, low, high in _estimates(frame):
         out[name] = [
             _interval(v, lo, hi) for v, lo, hi in zip(frame[name], frame[low], frame[high], strict=True)
         ]
+    if "iqm" in out:
+        out["iqm"] = [_interval(v, math.nan, math.nan) for v in frame["iqm"]]
+    if "selected_on" in out:
+        marks = [f" {SELECTED_MARK}" if names else "" for names in out.pop("selected_on").fillna("")]
+        out["seeds"] = [f"{seeds}{mark}" for seeds, mark in zip(out["seeds"], marks, strict=True)]
+    out = out.rename(columns={c: f"P(>{c.removeprefix('p_gt_')})" for c in out if c.startswith("p_gt_")})
     if "pct_of_planner" in out:
         out["% of planner"] = [f"{v:.0f}%" for v in out.pop("pct_of_planner")]
     return out
 
 
+def legend(frame: pd.DataFrame) -> list[str]:
+    """What the intervals of the compare table are, and a footnote on every preset that the rows
+    marked `SELECTED_MARK` were chosen on."""
+    diff = next(c for c in frame.columns if c.startswith("diff_vs_"))
+    baseline = diff.removeprefix("diff_vs_")
+    lines = [
+        f"95% intervals over seeds: mean: Student-t; {diff}: Welch; P(>{baseline}): the chance that a run "
+        f"beats a {baseline} run (Mann-Whitney U / n m), Wilson interval on its largest possible variance, "
+        "none below 3 seeds a side; iqm: no interval (at 3-10 seeds none has honest coverage).",
+    ]
+    cells = frame["selected_on"].fillna("") if "selected_on" in frame else []
+    names = sorted({name for cell in cells for name in cell.split(", ") if name})
+    if names:
+        chosen = "; ".join(f"{name} on {_seeds(PRESET_SELECTION[name].seeds)} and eval_seed "
+                           f"{PRESET_SELECTION[name].eval_seed}" for name in names)  # fmt: skip
+        lines.append(
+            f"{SELECTED_MARK} chosen on the seeds and episodes it is reported on, so optimistic: {chosen}. "
+            "Report a preset on seeds its choice did not see."
+        )
+    return lines
+
+
+def _seeds(seeds: Sequence[int]) -> str:
+    run = list(seeds) == list(range(seeds[0], seeds[0] + len(seeds)))
+    return (
+        f"seeds {seeds[0]}-{seeds[-1]}" if run and len(seeds) > 1 else "seeds " + ", ".join(map(str, seeds))
+    )
+
+
 def _estimates(frame: pd.DataFrame) -> list[tuple[str, str, str]]:
     diff = next(c for c in frame.columns if c.startswith("diff_vs_"))
+    improvement = next(c for c in frame.columns if c.startswith("p_gt_"))
     return [
         ("mean", "mean_low", "mean_high"),
-        ("iqm", "iqm_low", "iqm_high"),
         (diff, "diff_low", "diff_high"),
+        (improvement, "p_low", "p_high"),
     ]
 
 
@@ -357,7 +427,12 @@ def _interval(value: float, low: float, high: float) -> str:
 
 
 def render_table(frame: pd.DataFrame) -> Table:
-    table = Table(title="final greedy-evaluation deliveries per episode, 95% bootstrap intervals")
+    """The compare table for a terminal, with `legend` as its caption."""
+    table = Table(
+        title="final greedy-evaluation deliveries per episode",
+        caption="\n".join(legend(frame)),
+        caption_justify="left",
+    )
     shown = readable(frame)
     for column in shown.columns:
         table.add_column(str(column), justify="right")
@@ -367,11 +442,12 @@ def render_table(frame: pd.DataFrame) -> Table:
 
 
 def to_markdown(frame: pd.DataFrame) -> str:
+    """The compare table in Markdown, followed by `legend`."""
     shown = readable(frame)
     header = "| " + " | ".join(str(c) for c in shown.columns) + " |"
     rule = "|" + "|".join("---" for _ in shown.columns) + "|"
     rows = ["| " + " | ".join(_cell(v) for v in row) + " |" for row in shown.itertuples(index=False)]
-    return "\n".join([header, rule, *rows])
+    return "\n".join([header, rule, *rows, "", *legend(frame)])
 
 
 def _cell(value: object) -> str:

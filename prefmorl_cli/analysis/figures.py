@@ -2,8 +2,8 @@
 
 Figures are made with Matplotlib's object API only (no pyplot, so no global state and no window) and
 written with `save_figure`, which picks the format from the file suffix and replaces the file
-atomically. Every band is the 95% percentile-bootstrap interval of the mean over seeds
-(`prefmorl_cli.analysis.statistics.curve_band`).
+atomically. Every band is the 95% Student-t interval of the mean over seeds
+(`prefmorl_cli.analysis.statistics.curve_band`), which keeps its coverage at the few seeds a curve has.
 """
 
 from __future__ import annotations
@@ -63,14 +63,14 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) ->
     return target
 
 
-def fig3a(curves: pd.DataFrame, planner: float | None = None, *, n_resamples: int = 10_000) -> Figure:
+def fig3a(curves: pd.DataFrame, planner: float | None = None) -> Figure:
     """Learning curves per label: mean greedy-evaluation deliveries over seeds with 95% bands.
 
     `curves` has columns label, seed, env_step, deliveries. Labels keep their order of first
     appearance. `planner` draws a dashed horizontal reference at a planner's mean deliveries.
     """
     _require(curves, ("label", "seed", "env_step", "deliveries"), "fig3a")
-    band = curve_band(curves, by=("label",), n_resamples=n_resamples)
+    band = curve_band(curves, by=("label",))
     fig = Figure(figsize=(7.0, 5.0), layout="constrained")
     ax = fig.add_subplot()
     colours = _colours()
@@ -84,7 +84,7 @@ def fig3a(curves: pd.DataFrame, planner: float | None = None, *, n_resamples: in
     return fig
 
 
-def fig3b(curves: pd.DataFrame, *, n_resamples: int = 10_000) -> Figure:
+def fig3b(curves: pd.DataFrame) -> Figure:
     """pmorl (solid) and the dqn baseline (dashed, same colour) at each discount factor, with bands.
 
     `curves` has columns method, gamma, seed, env_step, deliveries; rows of other methods are ignored.
@@ -92,7 +92,7 @@ def fig3b(curves: pd.DataFrame, *, n_resamples: int = 10_000) -> Figure:
     """
     _require(curves, ("method", "gamma", "seed", "env_step", "deliveries"), "fig3b")
     shown = curves[curves["method"].isin(["pmorl", "dqn"])]
-    band = curve_band(shown, by=("method", "gamma"), n_resamples=n_resamples)
+    band = curve_band(shown, by=("method", "gamma"))
     fig = Figure(figsize=(7.0, 5.0), layout="constrained")
     ax = fig.add_subplot()
     colours = _colours()
@@ -109,12 +109,12 @@ def fig3b(curves: pd.DataFrame, *, n_resamples: int = 10_000) -> Figure:
     return fig
 
 
-def ablations(final: pd.DataFrame, planner: float | None = None, *, n_resamples: int = 10_000) -> Figure:
-    """Final deliveries per variant: each seed a dot, the mean with its 95% bootstrap interval.
+def ablations(final: pd.DataFrame, planner: float | None = None) -> Figure:
+    """Final deliveries per variant: each seed a tick, the mean with its 95% Student-t interval.
 
     `final` has columns variant, seed, deliveries; variants keep their order of first appearance.
     """
-    from prefmorl_cli.analysis.statistics import bootstrap_ci
+    from prefmorl_cli.analysis.statistics import mean_ci
 
     _require(final, ("variant", "seed", "deliveries"), "ablations")
     variants = list(pd.unique(final["variant"]))
@@ -122,14 +122,17 @@ def ablations(final: pd.DataFrame, planner: float | None = None, *, n_resamples:
     ax = fig.add_subplot()
     for row, variant in enumerate(variants):
         values = final.loc[final["variant"] == variant, "deliveries"].to_numpy(dtype=float)
-        low, high = bootstrap_ci(values, "mean", n_resamples=n_resamples)
         mean = float(values.mean())
+        low, high = mean_ci(values)
+        note = f"{mean:.2f} [{low:.2f}, {high:.2f}], {len(values)} seeds"
+        if np.isnan(low):  # one seed: no interval
+            low = high = mean
+            note = f"{mean:.2f}, 1 seed"
         ax.errorbar(
             mean, row, xerr=[[mean - low], [high - mean]], fmt="o", color="C0", capsize=4, markersize=7
         )
         ax.plot(values, np.full(len(values), row + 0.18), "|", color="0.45", markersize=8)
-        ax.annotate(f"{mean:.2f} [{low:.2f}, {high:.2f}], {len(values)} seeds", (high, row), xytext=(6, -3),
-                    textcoords="offset points", fontsize="small")  # fmt: skip
+        ax.annotate(note, (high, row), xytext=(6, -3), textcoords="offset points", fontsize="small")
     if planner is not None:
         ax.axvline(planner, color="0.35", linestyle="--", linewidth=1.2, label=f"planner ({planner:.2f})")
         ax.legend(loc="lower right", fontsize="small", frameon=False)

@@ -1,13 +1,34 @@
-"""Statistics over seeds as rliable reports them: means, interquartile means and bootstrap intervals.
+"""Statistics over seeds: intervals whose coverage holds at the 3 to 10 seeds a configuration has.
 
-With 3 to 5 seeds per configuration a point estimate alone says little, so every number comes with a
-percentile-bootstrap confidence interval (`scipy.stats.bootstrap`, `method="percentile"`). The
-interquartile mean (IQM) is the mean of the middle 50% of the values, `scipy.stats.trim_mean(x, 0.25)`,
-which rliable recommends as a robust alternative to the mean that is still more efficient than the
-median. Every interval is reproducible: each bootstrap draws from `np.random.default_rng(seed)`.
+A run's final score is one number, so a configuration trained on n seeds is a sample of n values,
+and at n = 3-10 the interval method decides whether a "95%" interval means 95%:
 
-Degenerate samples are handled before scipy sees them: a single value has no interval (nan, nan) and
-a constant sample has the zero-width interval (v, v).
+- The mean gets the Student-t interval, mean +- t(n-1) s / sqrt(n) (`mean_ci`). It is exact for
+  normal scores and close to its level for moderately skewed ones.
+- A difference of means gets Welch's interval (`difference_ci`): the two configurations are
+  different runs (not pairs), with variances of their own, on the Welch-Satterthwaite degrees of
+  freedom.
+- The probability of improvement P(X > Y) that rliable reports, the chance that a run of one
+  configuration beats a run of the other (`probability_of_improvement`), is the Mann-Whitney U
+  statistic divided by n m (ties count one half). Its interval is the score (Wilson) interval for
+  the largest variance the estimate can have whatever the two distributions, p (1 - p) / min(n, m)
+  (van Dantzig 1951; Birnbaum and Klose 1957): conservative, but a bootstrap over 3-5 seeds, or
+  the Hanley-McNeil variance, covers far less than it claims. Below 3 seeds per side even this
+  bound's normal approximation falls short, so P has no interval there.
+- The interquartile mean (IQM, `iqm`) is reported without an interval. Below 8 values the 25%-trimmed
+  mean drops at most one value from each end, so it is nearly the median of a handful of values,
+  and no interval with honest coverage exists in general at these n: the percentile bootstrap
+  undercovers (with 3 values it can only resample those three), and the usual trimmed-mean
+  t interval (Tukey-McLaughlin, winsorised variance) covers less than 93% at 5 normal seeds.
+
+The percentile bootstrap (`bootstrap_ci`) undercovers at these n (a nominal 95% interval over 5
+seeds covers the mean about 84% of the time); it is kept for what it is right for: many values
+within one run, such as the hundred evaluation episodes behind a run's score.
+`tests/test_statistics.py` measures the coverage of every interval `compare` prints.
+
+Each interval function takes one sample, or a stack of samples along the last axis (the same
+count each) and then returns arrays of the leading shape. A sample with too few values has the
+interval (nan, nan); one without spread has the zero-width interval at its estimate.
 """
 
 from __future__ import annotations
@@ -20,30 +41,117 @@ import numpy as np
 import pandas as pd
 from scipy import stats as _scipy_stats
 
-__all__ = ["bootstrap_ci", "compare_table", "curve_band", "difference_ci", "iqm"]
+__all__ = [
+    "bootstrap_ci",
+    "compare_table",
+    "curve_band",
+    "difference_ci",
+    "iqm",
+    "mean_ci",
+    "probability_of_improvement",
+]
 
 Statistic = Literal["mean", "iqm"]
+ArrayLike = Sequence[float] | np.ndarray
+
+#: Fewest values per side for which the interval of P(X > Y) is given (see the module docstring).
+MIN_IMPROVEMENT_SEEDS = 3
 
 #: The keyword `scipy.stats.bootstrap` takes for its generator: `rng` since scipy 1.15, `random_state` before.
 _RNG_KEYWORD = "rng" if "rng" in inspect.signature(_scipy_stats.bootstrap).parameters else "random_state"
 
 
-def iqm(x: Sequence[float] | np.ndarray) -> float:
-    """Interquartile mean: the mean after dropping the lowest and highest 25% of the values."""
+def iqm(x: ArrayLike) -> float:
+    """Interquartile mean: the mean after dropping the lowest and highest 25% of the values.
+
+    It has no interval here: at 3-10 values none covers honestly (see the module docstring).
+    """
     values = _sample(x)
     if values.size == 0:
         return float("nan")
     return float(_scipy_stats.trim_mean(values, 0.25))
 
 
+def mean_ci(x: ArrayLike, confidence: float = 0.95) -> tuple[Any, Any]:
+    """Student-t interval of the mean of `x` (or of each sample of a stack along the last axis).
+
+    (nan, nan) for fewer than two values; (v, v) when every value is v.
+    """
+    values = _stack(x)
+    _check_confidence(confidence)
+    n = values.shape[-1]
+    mean = values.mean(axis=-1) if n else np.full(values.shape[:-1], np.nan)
+    if n < 2:
+        nan = np.full(values.shape[:-1], np.nan)
+        return _out(nan), _out(nan)
+    half = _t_quantile(confidence, n - 1) * values.std(axis=-1, ddof=1) / np.sqrt(n)
+    return _out(mean - half), _out(mean + half)
+
+
+def difference_ci(x: ArrayLike, y: ArrayLike, confidence: float = 0.95) -> tuple[Any, Any, Any]:
+    """The difference mean(x) - mean(y) and its Welch interval (or those of each pair of a stack).
+
+    The two samples are independent runs with variances of their own (different seeds are
+    different runs, not pairs). The interval is (nan, nan) when either sample has fewer than two
+    values, and zero-width when both are constant.
+    """
+    a, b = _stack(x), _stack(y)
+    _check_confidence(confidence)
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+    nan = np.full(shape, np.nan)
+    na, nb = a.shape[-1], b.shape[-1]
+    if na == 0 or nb == 0:
+        return _out(nan), _out(nan), _out(nan)
+    diff = np.broadcast_to(a.mean(axis=-1) - b.mean(axis=-1), shape)
+    if na < 2 or nb < 2:
+        return _out(diff), _out(nan), _out(nan)
+    va = a.var(axis=-1, ddof=1) / na
+    vb = b.var(axis=-1, ddof=1) / nb
+    se2 = np.broadcast_to(va + vb, shape)
+    spread = se2 > 0
+    # Welch-Satterthwaite degrees of freedom; with no spread at all the interval is the point.
+    with np.errstate(divide="ignore", invalid="ignore"):
+        df = se2**2 / (va**2 / (na - 1) + vb**2 / (nb - 1))
+    half = np.where(spread, _t_quantile(confidence, np.where(spread, df, 1.0)) * np.sqrt(se2), 0.0)
+    return _out(diff), _out(diff - half), _out(diff + half)
+
+
+def probability_of_improvement(x: ArrayLike, y: ArrayLike, confidence: float = 0.95) -> tuple[Any, Any, Any]:
+    """P(X > Y): the share of (x, y) pairs in which the x run scores more (ties count 1/2), with
+    its interval (or those of each pair of samples of a stack).
+
+    The estimate is `scipy.stats.mannwhitneyu(x, y).statistic / (n m)`. The interval is the
+    Wilson score interval on the variance bound p (1 - p) / min(n, m), which holds for any two
+    distributions; it is (nan, nan) when either sample has fewer than `MIN_IMPROVEMENT_SEEDS`
+    values (too few for the bound's normal approximation to cover what it claims).
+    """
+    a, b = _stack(x), _stack(y)
+    _check_confidence(confidence)
+    shape = np.broadcast_shapes(a.shape[:-1], b.shape[:-1])
+    nan = np.full(shape, np.nan)
+    if a.shape[-1] == 0 or b.shape[-1] == 0:
+        return _out(nan), _out(nan), _out(nan)
+    above = a[..., :, None] > b[..., None, :]
+    tied = a[..., :, None] == b[..., None, :]
+    p = np.broadcast_to((above.mean(axis=(-2, -1)) + 0.5 * tied.mean(axis=(-2, -1))), shape)
+    n = min(a.shape[-1], b.shape[-1])
+    if n < MIN_IMPROVEMENT_SEEDS:
+        return _out(p), _out(nan), _out(nan)
+    z2 = _scipy_stats.norm.ppf(0.5 + confidence / 2) ** 2
+    centre = (p + z2 / (2 * n)) / (1 + z2 / n)
+    half = np.sqrt(z2) / (1 + z2 / n) * np.sqrt(p * (1 - p) / n + z2 / (4 * n * n))
+    return _out(p), _out(np.maximum(centre - half, 0.0)), _out(np.minimum(centre + half, 1.0))
+
+
 def bootstrap_ci(
-    x: Sequence[float] | np.ndarray,
+    x: ArrayLike,
     statistic: Statistic = "mean",
     confidence: float = 0.95,
     n_resamples: int = 10_000,
     seed: int = 0,
 ) -> tuple[float, float]:
-    """Percentile-bootstrap interval of the mean or IQM of `x`.
+    """Percentile-bootstrap interval of the mean or IQM of `x`, for many values within one run
+    (e.g. its evaluation episodes); across 3-10 seeds it undercovers: use `mean_ci` there.
 
     Returns (nan, nan) for fewer than two values and (v, v) when every value is v.
     """
@@ -65,59 +173,17 @@ def bootstrap_ci(
     return float(result.confidence_interval.low), float(result.confidence_interval.high)
 
 
-def difference_ci(
-    x: Sequence[float] | np.ndarray,
-    y: Sequence[float] | np.ndarray,
-    statistic: Statistic = "mean",
-    confidence: float = 0.95,
-    n_resamples: int = 10_000,
-    seed: int = 0,
-) -> tuple[float, float, float]:
-    """The difference statistic(x) - statistic(y) and its percentile-bootstrap interval.
-
-    The two samples are resampled independently (different seeds are different runs, not pairs).
-    The interval is (nan, nan) when either sample has fewer than two values, and zero-width when
-    both are constant.
-    """
-    a, b = _sample(x), _sample(y)
-    _check_confidence(confidence)
-    fn = _statistic(statistic)
-    if a.size == 0 or b.size == 0:
-        return float("nan"), float("nan"), float("nan")
-    diff = float(fn(a, axis=-1) - fn(b, axis=-1))
-    if a.size < 2 or b.size < 2:
-        return diff, float("nan"), float("nan")
-    if np.all(a == a[0]) and np.all(b == b[0]):
-        return diff, diff, diff
-
-    def difference(u: np.ndarray, v: np.ndarray, axis: int = -1) -> np.ndarray:
-        return fn(u, axis=axis) - fn(v, axis=axis)
-
-    result = _scipy_stats.bootstrap(
-        (a, b),
-        difference,
-        n_resamples=n_resamples,
-        vectorized=True,
-        paired=False,
-        confidence_level=confidence,
-        method="percentile",
-        **{_RNG_KEYWORD: np.random.default_rng(seed)},
-    )
-    return diff, float(result.confidence_interval.low), float(result.confidence_interval.high)
-
-
 def compare_table(
     final: pd.DataFrame,
     group_by: Sequence[str] = ("method", "objectives", "gamma"),
     baseline: str = "dqn",
-    seed: int = 0,
     *,
     baseline_key: str = "method",
     value: str = "deliveries",
     confidence: float = 0.95,
-    n_resamples: int = 10_000,
 ) -> pd.DataFrame:
-    """One row per configuration: seeds, mean and IQM with intervals, and the difference to a baseline.
+    """One row per configuration: seeds, the mean with its t interval, the IQM, and the difference
+    to a baseline with Welch's interval and the probability of improvement over it with its interval.
 
     `final` has one row per run with the `group_by` columns, `seed` and `value` (the run's final
     mean evaluation deliveries); runs whose value is missing (NaN) are left out. A configuration may
@@ -126,10 +192,11 @@ def compare_table(
     The baseline of a group is every run with `baseline_key == baseline` (by default method == "dqn")
     that agrees with it on the other group keys; a method baseline ignores "objectives" as well (for
     the default keys: the dqn runs with the same gamma; dqn ignores the objectives setting, so its
-    runs are pooled whatever it says). Column
-    `diff_vs_<baseline>` is mean(group) - mean(baseline) with its bootstrap interval in `diff_low`,
-    `diff_high`; the baseline's own rows have 0.0 and a nan interval, and groups without a baseline
-    have nan throughout. Every bootstrap uses `seed`, so the table is deterministic.
+    runs are pooled whatever it says). Column `diff_vs_<baseline>` is mean(group) - mean(baseline)
+    with its interval in `diff_low`, `diff_high`; `p_gt_<baseline>` is P(group run > baseline run)
+    with its interval in `p_low`, `p_high` (nan below `MIN_IMPROVEMENT_SEEDS` seeds a side). The
+    baseline's own rows have 0.0 and 0.5 with nan intervals, and groups without a baseline have nan
+    throughout. The IQM has no interval (see the module docstring).
     """
     keys = list(group_by)
     if baseline_key not in keys:
@@ -138,20 +205,9 @@ def compare_table(
     missing = [c for c in required if c not in final.columns]
     if missing:
         raise ValueError(f"compare_table: missing columns {', '.join(missing)}")
-    diff_col = f"diff_vs_{baseline}"
-    columns = [
-        *keys,
-        "seeds",
-        "mean",
-        "mean_low",
-        "mean_high",
-        "iqm",
-        "iqm_low",
-        "iqm_high",
-        diff_col,
-        "diff_low",
-        "diff_high",
-    ]
+    diff_col, p_col = f"diff_vs_{baseline}", f"p_gt_{baseline}"
+    columns = [*keys, "seeds", "mean", "mean_low", "mean_high", "iqm", diff_col, "diff_low", "diff_high",
+               p_col, "p_low", "p_high"]  # fmt: skip
     runs = final.loc[final[value].notna(), required]
     repeated = runs.duplicated(subset=[*keys, "seed"], keep=False)
     if repeated.any():
@@ -165,24 +221,26 @@ def compare_table(
     ignored = (baseline_key, "objectives") if baseline_key == "method" else (baseline_key,)
     match_keys = [k for k in keys if k not in ignored]
     is_baseline = runs[baseline_key].astype(str) == str(baseline)
-    options = {"confidence": confidence, "n_resamples": n_resamples, "seed": seed}
     rows: list[dict[str, Any]] = []
     for group, frame in runs.groupby(keys, sort=True):
         label = dict(zip(keys, group, strict=True))
         values = frame[value].to_numpy(dtype=float)
         row: dict[str, Any] = {**label, "seeds": int(values.size)}
         row["mean"] = float(values.mean())
-        row["mean_low"], row["mean_high"] = bootstrap_ci(values, "mean", **options)
+        row["mean_low"], row["mean_high"] = mean_ci(values, confidence)
         row["iqm"] = iqm(values)
-        row["iqm_low"], row["iqm_high"] = bootstrap_ci(values, "iqm", **options)
         if str(label[baseline_key]) == str(baseline):
             row[diff_col], row["diff_low"], row["diff_high"] = 0.0, float("nan"), float("nan")
+            row[p_col], row["p_low"], row["p_high"] = 0.5, float("nan"), float("nan")
         else:
             mask = is_baseline.copy()
             for k in match_keys:
                 mask &= runs[k] == label[k]
             reference = runs.loc[mask, value].to_numpy(dtype=float)
-            row[diff_col], row["diff_low"], row["diff_high"] = difference_ci(values, reference, **options)
+            row[diff_col], row["diff_low"], row["diff_high"] = difference_ci(values, reference, confidence)
+            row[p_col], row["p_low"], row["p_high"] = probability_of_improvement(
+                values, reference, confidence
+            )
         rows.append(row)
     table = pd.DataFrame(rows, columns=columns)
     table["seeds"] = table["seeds"].astype(int)
@@ -195,11 +253,8 @@ def curve_band(
     y: str = "deliveries",
     by: str | Sequence[str] = ("label",),
     confidence: float = 0.95,
-    seed: int = 0,
-    *,
-    n_resamples: int = 10_000,
 ) -> pd.DataFrame:
-    """Mean over seeds of `y` at every (by..., x) and the bootstrap interval of that mean.
+    """Mean over seeds of `y` at every (by..., x) and the Student-t interval of that mean.
 
     Each row of `curves` is one seed's value at one point; when a `seed` column is present a seed may
     appear only once per point. Columns of the result: by..., x, mean, low, high, seeds, sorted by
@@ -209,6 +264,7 @@ def curve_band(
     missing = [c for c in [*keys, x, y] if c not in curves.columns]
     if missing:
         raise ValueError(f"curve_band: missing columns {', '.join(missing)}")
+    _check_confidence(confidence)
     columns = [*keys, x, "mean", "low", "high", "seeds"]
     points = curves.loc[curves[y].notna()]
     if "seed" in points.columns:
@@ -219,26 +275,41 @@ def curve_band(
             raise ValueError(f"curve_band: more than one value with {where}")
     if points.empty:
         return pd.DataFrame(columns=columns)
-    rows: list[dict[str, Any]] = []
-    for group, frame in points.groupby([*keys, x], sort=True):
-        values = frame[y].to_numpy(dtype=float)
-        mean = float(values.mean())
-        if values.size < 2:
-            low = high = mean
-        else:
-            low, high = bootstrap_ci(values, "mean", confidence, n_resamples, seed)
-        point = dict(zip([*keys, x], group, strict=True))
-        rows.append({**point, "mean": mean, "low": low, "high": high, "seeds": int(values.size)})
-    band = pd.DataFrame(rows, columns=columns)
+    band = points.groupby([*keys, x], sort=True)[y].agg(mean="mean", sd="std", seeds="size").reset_index()
+    n = band["seeds"].to_numpy()
+    spread = np.where(n > 1, band["sd"].to_numpy(dtype=float), 0.0)
+    half = _t_quantile(confidence, np.maximum(n - 1, 1)) * spread / np.sqrt(n)
+    band["low"], band["high"] = band["mean"] - half, band["mean"] + half
     band["seeds"] = band["seeds"].astype(int)
-    return band
+    return band[columns]
 
 
-def _sample(x: Sequence[float] | np.ndarray) -> np.ndarray:
+def _t_quantile(confidence: float, df: Any) -> Any:
+    """The two-sided Student-t critical value at `confidence` for `df` degrees of freedom."""
+    return _scipy_stats.t.ppf(0.5 + confidence / 2, df)
+
+
+def _sample(x: ArrayLike) -> np.ndarray:
     values = np.asarray(x, dtype=float).ravel()
     if np.isnan(values).any():
         raise ValueError("the sample contains NaN; drop missing runs first")
     return values
+
+
+def _stack(x: ArrayLike) -> np.ndarray:
+    """One sample as a 1-d array, or a stack of samples along the last axis, without NaN."""
+    values = np.asarray(x, dtype=float)
+    if values.ndim == 0:
+        values = values.reshape(1)
+    if np.isnan(values).any():
+        raise ValueError("the sample contains NaN; drop missing runs first")
+    return values
+
+
+def _out(value: np.ndarray) -> Any:
+    """A float for one sample, an array for a stack."""
+    value = np.asarray(value, dtype=float)
+    return float(value) if value.ndim == 0 else value
 
 
 def _statistic(name: str) -> Callable[..., Any]:

@@ -370,7 +370,6 @@ def compare_command(
     ),
     group_by: str = typer.Option("method,objectives,gamma,variant", help="Comma-separated grouping keys."),
     fmt: str = typer.Option("table", "--format", help="table, csv or markdown."),
-    seed: int = typer.Option(0, help="Seed of the bootstrap resampling."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Add the mean as % of the planner's."),
     skip_bad: bool = typer.Option(
         False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
@@ -385,8 +384,10 @@ def compare_command(
         "choose, scored on the evaluation episodes; --no-best-fixed lists them with their validation scores.",
     ),
 ) -> None:
-    """Final evaluation deliveries per group: mean and IQM with 95% bootstrap intervals, the
-    difference to the dqn baseline with its interval, and the mean as % of the scripted planner's."""
+    """Final evaluation deliveries per group: the mean with its 95% t interval, the IQM, the
+    difference to the dqn baseline with Welch's interval, the probability that a run beats a baseline
+    run with its interval, and the mean as % of the scripted planner's. A row marked with a dagger
+    holds runs of a preset chosen on those same seeds and evaluation episodes."""
     from prefmorl_cli.analysis.compare import compare_runs, render_table, to_markdown
 
     with clear_errors():
@@ -400,7 +401,6 @@ def compare_command(
             runs_dir,
             _named_runs(runs, sweeps),
             keys,
-            seed,
             planner,
             skip_bad,
             _warn,
