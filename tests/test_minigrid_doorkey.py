@@ -198,6 +198,40 @@ def test_events_match_the_env_state_on_any_action_sequence(seed, size, actions):
             break
 
 
+@settings(max_examples=30, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    size=st.sampled_from([5, 6, 8, 16]),
+    actions=st.lists(st.sampled_from([0, 1, 2, 2, 2, 3, 4, 5]), min_size=1, max_size=400),
+)
+def test_cached_view_is_minigrids_own_observation_under_all_seven_actions(seed, size, actions):
+    from minigrid.envs.doorkey import DoorKeyEnv
+
+    env = DoorKeyVector(size=size).minigrid_env
+    obs, _ = env.reset(seed=seed)
+    assert np.array_equal(obs["image"], DoorKeyEnv.gen_obs(env)["image"])
+    for a in actions:  # MiniGrid's actions, drop (4) included, so the key can leave and come back
+        obs, _, terminated, truncated, _ = env.step(a)
+        assert np.array_equal(obs["image"], DoorKeyEnv.gen_obs(env)["image"])
+        assert obs["direction"] == env.agent_dir
+        if terminated or truncated:
+            break
+
+
+def test_scripted_views_match_minigrid_through_pickup_unlock_close_and_reopen():
+    from minigrid.envs.doorkey import DoorKeyEnv
+
+    env = DoorKeyVector(size=5)
+    env.reset(seed=SEED)
+    raw = env.minigrid_env
+    for a in SCRIPT:
+        env.step(a)
+        view = raw.gen_obs()["image"]
+        assert np.array_equal(view, DoorKeyEnv.gen_obs(raw)["image"])
+        view[:] = 0  # a returned view is the caller's own: the next one is unchanged
+        assert np.array_equal(raw.gen_obs()["image"], DoorKeyEnv.gen_obs(raw)["image"])
+
+
 @pytest.mark.parametrize(
     ("kwargs", "message"),
     [

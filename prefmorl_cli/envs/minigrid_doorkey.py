@@ -39,6 +39,97 @@ def _require_minigrid() -> Any:
     return DoorKeyEnv
 
 
+_VIEW_CLASS: Any = None
+
+
+def view_doorkey_class() -> type:
+    """MiniGrid's `DoorKeyEnv` with the same partial view computed from a cached encoding of the grid.
+
+    MiniGrid builds each observation by slicing the grid into a new one, rotating it cell by cell
+    and walking it for occlusion, which is most of a step's cost. Here the whole grid is encoded
+    once (again only when it changes: the key picked up or dropped, the door toggled), padded with
+    walls, and the view is a NumPy slice and rotation of it, then MiniGrid's occlusion walk on a
+    7x7 list of booleans; views are kept per (cell, direction) until the grid changes. The
+    observation is MiniGrid's, value for value (tests compare it with `DoorKeyEnv.gen_obs` on
+    random episodes).
+    """
+    global _VIEW_CLASS
+    if _VIEW_CLASS is not None:
+        return _VIEW_CLASS
+    door_key_env = _require_minigrid()
+    from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX
+
+    wall = np.array([OBJECT_TO_IDX["wall"], COLOR_TO_IDX["grey"], 0], dtype=np.uint8)
+    empty = (OBJECT_TO_IDX["empty"], 0, 0)
+
+    class ViewDoorKeyEnv(door_key_env):
+        def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+            self._encoded_for: Any = None  # the grid is new: encode it again
+            self._views: dict[tuple[int, int, int], np.ndarray] = {}
+            self.door: Any = None
+            return super().reset(seed=seed, options=options)
+
+        def gen_obs(self) -> dict[str, Any]:
+            if self.see_through_walls or self.agent_view_size != VIEW_SIZE:
+                return super().gen_obs()
+            return {"image": self.view_image(), "direction": self.agent_dir, "mission": self.mission}
+
+        def _encode_grid(self) -> None:
+            if self.door is None:
+                self.door = next(obj for obj in self.grid.grid if obj is not None and obj.type == "door")
+            state = (self.door.is_open, self.door.is_locked, self.carrying is None)
+            if state == self._encoded_for:
+                return
+            self._views = {}
+            pad = VIEW_SIZE - 1
+            width, height = self.grid.width, self.grid.height
+            encoded = np.empty((width + 2 * pad, height + 2 * pad, 3), dtype=np.uint8)
+            encoded[:] = wall
+            encoded[pad : pad + width, pad : pad + height] = self.grid.encode()
+            see = np.zeros((width + 2 * pad, height + 2 * pad), dtype=bool)
+            see_behind = [obj is None or obj.see_behind() for obj in self.grid.grid]
+            see[pad : pad + width, pad : pad + height] = np.array(see_behind).reshape(height, width).T
+            self._encoded, self._see, self._encoded_for = encoded, see, state
+
+        def view_image(self) -> np.ndarray:
+            """The agent's 7x7x3 partial view, as `MiniGridEnv.gen_obs()["image"]` gives it."""
+            self._encode_grid()
+            # Within one grid state the view depends only on where the agent stands and looks.
+            where = (int(self.agent_pos[0]), int(self.agent_pos[1]), int(self.agent_dir))
+            image = self._views.get(where)
+            if image is None:
+                image = self._views[where] = self._compute_view()
+            return image.copy()
+
+        def _compute_view(self) -> np.ndarray:
+            top_x, top_y, _, _ = self.get_view_exts()
+            pad, n = VIEW_SIZE - 1, VIEW_SIZE
+            x, y = top_x + pad, top_y + pad
+            # MiniGrid turns its slice left (agent_dir + 1) times: the agent ends up looking "up".
+            turns = -(self.agent_dir + 1)
+            image = np.rot90(self._encoded[x : x + n, y : y + n], turns, axes=(0, 1))
+            see = np.rot90(self._see[x : x + n, y : y + n], turns, axes=(0, 1)).tolist()
+            mask = [[False] * n for _ in range(n)]
+            mask[n // 2][n - 1] = True
+            for j in range(n - 1, -1, -1):  # MiniGrid's process_vis, on booleans
+                for i in range(n - 1):
+                    if mask[i][j] and see[i][j]:
+                        mask[i + 1][j] = True
+                        if j > 0:
+                            mask[i + 1][j - 1] = mask[i][j - 1] = True
+                for i in range(n - 1, 0, -1):
+                    if mask[i][j] and see[i][j]:
+                        mask[i - 1][j] = True
+                        if j > 0:
+                            mask[i - 1][j - 1] = mask[i][j - 1] = True
+            image = image * np.array(mask, dtype=np.uint8)[:, :, None]
+            image[n // 2, n - 1] = self.carrying.encode() if self.carrying is not None else empty
+            return image
+
+    _VIEW_CLASS = ViewDoorKeyEnv
+    return _VIEW_CLASS
+
+
 class DoorKeyVector(gym.Env):
     """MiniGrid's DoorKey (`MiniGrid-DoorKey-<size>x<size>-v0`) with a vector reward of its three events.
 
@@ -130,7 +221,7 @@ class DoorKeyVector(gym.Env):
             raise ValueError(
                 f"render_mode must be one of {self.metadata['render_modes']}, got {render_mode!r}"
             )
-        door_key_env = _require_minigrid()
+        door_key_env = view_doorkey_class()
         from minigrid.core.actions import Actions
         from minigrid.core.constants import COLOR_TO_IDX, OBJECT_TO_IDX, STATE_TO_IDX
 
