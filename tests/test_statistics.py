@@ -13,6 +13,7 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from prefmorl_cli.analysis.statistics import (
+    _RNG_KEYWORD,
     bootstrap_ci,
     compare_table,
     curve_band,
@@ -377,17 +378,18 @@ BAR = {"normal": 0.93, "lognormal": 0.90}
 SHIFTS = {"normal": (0.0, 1.0, 2.0), "lognormal": (0.0, 0.25, 0.5)}
 
 
-def _draw(distribution: str, shift: float, n: int, rng: np.random.Generator):
-    """X and Y stacks of `SIMULATIONS` sets of n seeds, and the true mean of X, mean(X) - mean(Y)
-    and P(X > Y). X is twice as spread as Y, so the two variances differ as Welch allows."""
-    size = (SIMULATIONS, n)
+def _draw(distribution: str, shift: float, n: int, rng: np.random.Generator, m: int | None = None):
+    """X and Y stacks of `SIMULATIONS` sets of n (and m, default n) seeds, and the true mean of X,
+    mean(X) - mean(Y) and P(X > Y). X is twice as spread as Y, so the variances differ as Welch allows."""
+    size, other = (SIMULATIONS, n), (SIMULATIONS, m or n)
     if distribution == "normal":
-        x, y = rng.normal(8.0 + shift, 1.0, size), rng.normal(8.0, 0.5, size)
+        x, y = rng.normal(8.0 + shift, 1.0, size), rng.normal(8.0, 0.5, other)
         mean_x, mean_y = 8.0 + shift, 8.0
         improvement = stats.norm.cdf(shift / np.hypot(1.0, 0.5))
     else:
         # Skewed scores: log X ~ N(log 8 + shift, 0.5), log Y ~ N(log 8, 0.25); P(X > Y) is that of the logs.
-        x, y = np.exp(rng.normal(np.log(8.0) + shift, 0.5, size)), np.exp(rng.normal(np.log(8.0), 0.25, size))
+        x = np.exp(rng.normal(np.log(8.0) + shift, 0.5, size))
+        y = np.exp(rng.normal(np.log(8.0), 0.25, other))
         mean_x, mean_y = np.exp(np.log(8.0) + shift + 0.5**2 / 2), np.exp(np.log(8.0) + 0.25**2 / 2)
         improvement = stats.norm.cdf(shift / np.hypot(0.5, 0.25))
     return x, y, {"mean": mean_x, "difference": mean_x - mean_y, "improvement": improvement}
@@ -398,12 +400,13 @@ def _covered(interval, truth) -> float:
     return float(np.mean((low <= truth) & (truth <= high)))
 
 
-def coverage(distribution: str, n: int, seed: int = 0) -> dict[str, float]:
-    """The least coverage over the shifts of the mean's, the difference's and P(X > Y)'s intervals."""
+def coverage(distribution: str, n: int, seed: int = 0, m: int | None = None) -> dict[str, float]:
+    """The least coverage over the shifts of the mean's, the difference's and P(X > Y)'s intervals
+    (n seeds of X, m of Y)."""
     rng = np.random.default_rng(seed)
     worst = {"mean": 1.0, "difference": 1.0, "improvement": 1.0}
     for shift in SHIFTS[distribution]:
-        x, y, truth = _draw(distribution, shift, n, rng)
+        x, y, truth = _draw(distribution, shift, n, rng, m)
         measured = {
             "mean": _covered(mean_ci(x, NOMINAL), truth["mean"]),
             "difference": _covered(difference_ci(x, y, NOMINAL)[1:], truth["difference"]),
@@ -422,6 +425,13 @@ def test_every_interval_compare_prints_covers_the_truth_at_its_nominal_level(dis
     assert measured["mean"] < 0.99 and measured["difference"] < 0.99, measured
 
 
+@pytest.mark.parametrize(("n", "m"), [(10, 3), (3, 10)])
+def test_the_intervals_cover_when_a_configuration_has_more_seeds_than_its_baseline(n, m):
+    for distribution in BAR:
+        measured = coverage(distribution, n, m=m)
+        assert all(value >= BAR[distribution] for value in measured.values()), (distribution, measured)
+
+
 def percentile_bootstrap_coverage(distribution: str, n: int, seed: int = 0, resamples: int = 1_000):
     """Coverage of the percentile-bootstrap intervals of the mean and the difference, as `compare`
     drew them before: the same draws as `coverage`, at no shift (the mean's coverage does not
@@ -433,7 +443,7 @@ def percentile_bootstrap_coverage(distribution: str, n: int, seed: int = 0, resa
         "n_resamples": resamples,
         "method": "percentile",
         "axis": -1,
-        "rng": np.random.default_rng(seed),
+        _RNG_KEYWORD: np.random.default_rng(seed),
     }
     mean = stats.bootstrap((x,), np.mean, **options).confidence_interval
 
