@@ -92,8 +92,9 @@ def difference_ci(x: ArrayLike, y: ArrayLike, confidence: float = 0.95) -> tuple
     """The difference mean(x) - mean(y) and its Welch interval (or those of each pair of a stack).
 
     The two samples are independent runs with variances of their own (different seeds are
-    different runs, not pairs). The interval is (nan, nan) when either sample has fewer than two
-    values, and zero-width when both are constant.
+    different runs, not pairs). Welch's interval is weakest when the sample with fewer seeds has
+    the larger spread (3 noisy seeds against 10 steady ones cover a little under 93%). The interval
+    is (nan, nan) when either sample has fewer than two values, and zero-width when both are constant.
     """
     a, b = _stack(x), _stack(y)
     _check_confidence(confidence)
