@@ -251,7 +251,7 @@ def test_compare_marks_and_footnotes_a_row_reported_on_the_seeds_its_preset_was_
     rows = {line.split(" | ")[0]: line for line in chosen.output.splitlines() if line.startswith("| ")}
     # The pmorl runs were chosen on; the preset's dqn baseline was not (the study chose for pmorl).
     assert "| tuned | 3 \N{DAGGER} |" in rows["| pmorl"] and "| tuned | 3 |" in rows["| dqn"]
-    assert "\N{DAGGER} chosen on the seeds and episodes it is reported on" in chosen.output
+    assert "\N{DAGGER} has runs on the seeds and episodes its preset was chosen on" in chosen.output
     assert "tuned on seeds 0-4 and eval_seed 1000000" in chosen.output
     assert "\N{DAGGER}" not in fresh.output and "| 3 |" in fresh.output
     # csv: the preset is named in a column of its own.

@@ -395,8 +395,8 @@ def legend(frame: pd.DataFrame) -> list[str]:
         chosen = "; ".join(f"{name} on {_seeds(PRESET_SELECTION[name].seeds)} and eval_seed "
                            f"{PRESET_SELECTION[name].eval_seed}" for name in names)  # fmt: skip
         lines.append(
-            f"{SELECTED_MARK} chosen on the seeds and episodes it is reported on, so optimistic: {chosen}. "
-            "Report a preset on seeds its choice did not see."
+            f"{SELECTED_MARK} has runs on the seeds and episodes its preset was chosen on, so its numbers "
+            f"are optimistic: {chosen}. Report a preset on seeds its choice did not see."
         )
     return lines
 
