@@ -12,9 +12,10 @@ and at n = 3-10 the interval method decides whether a "95%" interval means 95%:
   configuration beats a run of the other (`probability_of_improvement`), is the Mann-Whitney U
   statistic divided by n m (ties count one half). Its interval is the score (Wilson) interval for
   the largest variance the estimate can have whatever the two distributions, p (1 - p) / min(n, m)
-  (van Dantzig 1951; Birnbaum and Klose 1957): conservative, but a bootstrap over 3-5 seeds, or
-  the Hanley-McNeil variance, covers far less than it claims. Below 3 seeds per side even this
-  bound's normal approximation falls short, so P has no interval there.
+  for continuous scores (van Dantzig 1951; Birnbaum 1956 built intervals on it): conservative, but
+  a bootstrap over 3-5 seeds, or a score interval on the Hanley-McNeil variance, covers far less
+  than it claims. Below 3 seeds a side even this bound's normal approximation falls short, so P
+  has no interval there.
 - The interquartile mean (IQM, `iqm`) is reported without an interval. Below 8 values the 25%-trimmed
   mean drops at most one value from each end, so it is nearly the median of a handful of values,
   and no interval with honest coverage exists in general at these n: the percentile bootstrap
