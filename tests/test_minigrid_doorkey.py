@@ -330,3 +330,40 @@ def test_registering_refuses_expert_objectives_that_do_not_fit(fields, message):
     bad = dataclasses.replace(get_task("minigrid-doorkey"), name="doorkey-bad", **fields)
     with pytest.raises(ValueError, match=message):
         register_task(bad)
+
+
+@pytest.mark.parametrize("seed", [0, [5, 9, 11]])
+def test_batch_steps_exactly_as_gymnasiums_sync_vector_env(seed):
+    from prefmorl_cli.envs.minigrid_doorkey import DoorKeyBatch
+    from prefmorl_cli.tasks import GymVectorEnv, get_task
+
+    task = get_task("minigrid-doorkey")
+    kwargs = {"size": 5, "max_steps": 30}
+    batch = task.make_vector_env(3, autoreset_mode="SameStep", **kwargs)
+    assert isinstance(batch, DoorKeyBatch)
+    gym_venv = GymVectorEnv([lambda: task.env(kwargs)] * 3, reward_dim=4)
+    obs_a, _ = batch.reset(seed=seed)
+    obs_b, _ = gym_venv.reset(seed=seed)
+    assert np.array_equal(obs_a, obs_b) and obs_a.dtype == np.float32
+    ends = 0
+    for actions in np.random.default_rng(1).integers(0, 5, (200, 3)):
+        a, b = batch.step(actions), gym_venv.step(actions)
+        for x, y in zip(a[:4], b[:4], strict=True):
+            assert np.array_equal(x, y) and x.dtype == y.dtype
+        assert ("final_obs" in a[4]) == ("final_obs" in b[4])
+        ends += int((a[2] | a[3]).sum())
+        if "final_obs" in a[4]:
+            assert np.array_equal(a[4]["final_obs"], b[4]["final_obs"])
+    assert ends >= 3 * (200 // 30)  # every env ended (and was reset on the same step) at least 6 times
+    gym_venv.close()
+
+
+def test_batch_refuses_other_autoreset_modes_and_seed_counts():
+    from prefmorl_cli.envs.minigrid_doorkey import DoorKeyBatch
+
+    with pytest.raises(ValueError, match="SAME_STEP autoreset only"):
+        DoorKeyBatch(2, autoreset_mode="NextStep")
+    with pytest.raises(ValueError, match="num_envs must be a positive integer"):
+        DoorKeyBatch(0)
+    with pytest.raises(ValueError, match="need 2 seeds"):
+        DoorKeyBatch(2).reset(seed=[1, 2, 3])

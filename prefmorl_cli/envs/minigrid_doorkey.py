@@ -357,3 +357,76 @@ def register_doorkey_envs() -> None:
                 entry_point="prefmorl_cli.envs.minigrid_doorkey:ScalarDoorKey",
                 kwargs={"size": size},
             )
+
+
+class DoorKeyBatch:
+    """`num_envs` DoorKey envs stepped together, with Gymnasium's SAME_STEP autoreset.
+
+    The same steps as Gymnasium's `SyncVectorEnv` over `DoorKeyVector` (and as prefmorl's
+    `tasks.vector.GymVectorEnv`): float32 observations (N, 151), float32 rewards (N, k), the step
+    that ends an episode returns the next episode's first observation, and `info["final_obs"]` is
+    one (N, 151) array holding the last observation of the envs that finished (the current one
+    elsewhere). It skips Gymnasium's merging of every env's `info` into arrays, which the learner
+    never reads.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        *,
+        autoreset_mode: Any = "SameStep",
+        size: int = 5,
+        max_steps: int | None = None,
+        minigrid_component: bool = False,
+    ) -> None:
+        mode = getattr(autoreset_mode, "value", autoreset_mode)
+        if mode != "SameStep":
+            raise ValueError(f"DoorKeyBatch steps with SAME_STEP autoreset only, got {autoreset_mode!r}")
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
+        self.envs = [
+            DoorKeyVector(size=size, max_steps=max_steps, minigrid_component=minigrid_component)
+            for _ in range(num_envs)
+        ]
+        self.num_envs = num_envs
+        self.single_observation_space = self.envs[0].observation_space
+        self.single_action_space = self.envs[0].action_space
+        self.reward_dim = self.envs[0].reward_dim
+
+    def reset(
+        self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
+    ) -> tuple[np.ndarray, dict[str, Any]]:
+        if seed is None or isinstance(seed, int):
+            # Gymnasium's vector convention: one int seeds env i with seed + i.
+            seeds: list[int | None] = [None if seed is None else seed + i for i in range(self.num_envs)]
+        else:
+            seeds = list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"need {self.num_envs} seeds, one per env, got {len(seeds)}")
+        obs = np.stack([env.reset(seed=s)[0] for env, s in zip(self.envs, seeds, strict=True)])
+        return obs, {}
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        actions = np.asarray(actions).reshape(self.num_envs).tolist()
+        obs = np.empty((self.num_envs, OBS_DIM), dtype=np.float32)
+        reward = np.empty((self.num_envs, self.reward_dim), dtype=np.float32)
+        terminated = np.zeros(self.num_envs, dtype=bool)
+        truncated = np.zeros(self.num_envs, dtype=bool)
+        final_obs = None
+        for i, (env, action) in enumerate(zip(self.envs, actions, strict=True)):
+            obs[i], reward[i], terminated[i], truncated[i], _ = env.step(action)
+            if terminated[i] or truncated[i]:
+                if final_obs is None:
+                    final_obs = obs.copy()  # rows filled later are overwritten below
+                final_obs[i] = obs[i]
+                obs[i] = env.reset()[0]
+        info: dict[str, Any] = {}
+        if final_obs is not None:
+            done = terminated | truncated
+            final_obs[~done] = obs[~done]
+            info["final_obs"] = final_obs
+        return obs, reward, terminated, truncated, info
+
+    def close(self) -> None:
+        for env in self.envs:
+            env.close()

@@ -9,6 +9,8 @@ the share of evaluation episodes that reach the goal.
 
 from __future__ import annotations
 
+from typing import Any
+
 import numpy as np
 
 from prefmorl_cli.envs.minigrid_doorkey import (
@@ -18,6 +20,7 @@ from prefmorl_cli.envs.minigrid_doorkey import (
     MINIGRID_REWARD,
     NUM_OBJECTIVES,
     OBJECTIVE_NAMES,
+    DoorKeyBatch,
     DoorKeyVector,
 )
 from prefmorl_cli.tasks.base import Task, register_task
@@ -32,6 +35,15 @@ def make_env(size: int = 5, max_steps: int | None = None) -> DoorKeyVector:
     return DoorKeyVector(size=size, max_steps=max_steps, minigrid_component=True)
 
 
+def make_vector_env(
+    num_envs: int, *, autoreset_mode: Any = "SameStep", size: int = 5, max_steps: int | None = None
+) -> DoorKeyBatch:
+    """`num_envs` of `make_env`'s envs stepped together (the steps of Gymnasium's SyncVectorEnv)."""
+    return DoorKeyBatch(
+        num_envs, autoreset_mode=autoreset_mode, size=size, max_steps=max_steps, minigrid_component=True
+    )
+
+
 def succeeded(returns: np.ndarray, terminated: bool) -> bool:
     """An episode succeeds when it reaches the goal (the only way a DoorKey episode terminates)."""
     return bool(returns[GOAL] > 0)
@@ -41,6 +53,7 @@ TASK = register_task(
     Task(
         name=NAME,
         make_env=make_env,
+        make_vector_env=make_vector_env,
         objective_names=(*OBJECTIVE_NAMES, MINIGRID_REWARD),
         primary=GOAL,
         helpers=(KEY, DOOR),
