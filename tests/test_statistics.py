@@ -462,4 +462,4 @@ def percentile_bootstrap_coverage(distribution: str, n: int, seed: int = 0, resa
 @pytest.mark.parametrize("distribution", ["normal", "lognormal"])
 def test_the_percentile_bootstrap_over_five_seeds_falls_short_of_the_coverage_bar(distribution):
     measured = percentile_bootstrap_coverage(distribution, 5)
-    assert measured["mean"] < 0.90 and measured["difference"] < 0.93, measured
+    assert all(value < BAR[distribution] for value in measured.values()), measured
