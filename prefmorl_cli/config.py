@@ -3,15 +3,36 @@
 The CLI builds a `TrainConfig`, the run store saves `to_dict(config)` verbatim in the run's
 manifest, and every later command rebuilds it with `from_dict`, which refuses unknown keys so
 that a typo or a stale manifest is an error instead of a silently ignored setting.
+
+Every field declares its domain next to its default (its docstring stays on the line below),
+and nowhere else:
+
+    gamma: float = field(default=0.9, metadata=domain(gt=0, le=1))
+
+The type comes from the annotation: `int` refuses bools and floats, `float` takes ints and must be
+finite (never NaN, never infinite), `bool` takes only bools, a `Literal` is the list of choices,
+`X | None` also takes None, and a tuple checks its length and every item. `domain` adds bounds
+(`gt`, `ge`, `lt`, `le`; on a tuple they bound every item), `choices` (the allowed values),
+`length=(min, max)` for a variable-length tuple and `finite=False` for a float that may be
+infinite. Relations between fields are `Rule`s in the class's `RULES` (paths relative to that
+class: `TrainConfig.RULES` relates sections). A new section is a frozen dataclass whose fields
+all carry a `domain(...)`, added as a field of `TrainConfig`; `validate` then checks it too.
+
+`validate(config)` checks every field and then every rule before anything touches the runs folder,
+and raises `ConfigError` for the first problem. The error keeps the dotted path of the setting
+(`dqn.gamma`), and `error.render(name)` words it the way the user wrote it: a CLI flag
+(`--gamma must be in (0, 1], got 1.5`) or a sweep file's block and path.
 """
 
 from __future__ import annotations
 
 import dataclasses
+import math
 import types
 import typing
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
-from typing import Any, Literal, TypeVar
+from typing import Any, ClassVar, Literal, TypeVar
 
 Method = Literal["pmorl", "dqn", "expert"]
 METHODS: tuple[str, ...] = typing.get_args(Method)
@@ -27,148 +48,359 @@ EVALUATION_SEED = 1_000_000
 #: so that the reported numbers are never those the choice was made with.
 VALIDATION_SEED = 2_000_000
 
+#: Largest int a stored table column (int64) or a seed holds.
+INT64_MAX = 2**63 - 1
+#: Most env steps a run may take (years of training at this code's speed).
+MAX_STEPS = 10_000_000_000
+#: Most episodes one evaluation plays (they are stepped together, one env each).
+MAX_EPISODES = 100_000
+
+
+@dataclass(frozen=True)
+class Domain:
+    """The values a config field may take beyond its annotated type; see the module docstring."""
+
+    gt: float | None = None
+    ge: float | None = None
+    lt: float | None = None
+    le: float | None = None
+    choices: tuple[Any, ...] | None = None
+    length: tuple[int, int] | None = None
+    finite: bool = True
+
+
+def domain(**bounds: Any) -> dict[str, Domain]:
+    """Field metadata declaring the field's domain: `field(default=..., metadata=domain(ge=1))`."""
+    return {"domain": Domain(**bounds)}
+
+
+@dataclass(frozen=True)
+class Rule:
+    """A relation between fields of one config class: `holds(*values)` must be true.
+
+    `paths` are the fields it reads (relative to the class that declares the rule), the first being
+    the one blamed; `says` completes "<first setting> ...", with `{n1}` the name of the second
+    setting as the user wrote it, `{v0}` and `{v1}` their values (and so on).
+    """
+
+    paths: tuple[str, ...]
+    holds: Callable[..., bool]
+    says: str
+
+
+class ConfigError(ValueError):
+    """A setting outside its domain. `path` is its dotted path in `TrainConfig` (`dqn.gamma`).
+
+    `str(error)` names settings by that path (as the Python API and sweep files spell them);
+    `render(name)` by `name(path)`, e.g. the CLI flag.
+    """
+
+    def __init__(self, path: str, says: str, refs: Mapping[str, str] | None = None) -> None:
+        self.path, self.says, self.refs = path, says, dict(refs or {})
+        super().__init__(self.render(lambda p: p))
+
+    def render(self, name: Callable[[str], str]) -> str:
+        """The one-line message with every setting named by `name(dotted path)`."""
+        names = {key: name(path) for key, path in self.refs.items()}
+        return f"{name(self.path)} {self.says.format(**names)}"
+
+
+def show(value: Any) -> str:
+    """A value as a message shows it: a tuple as `a,b` (as the CLI takes it), a str quoted."""
+    if isinstance(value, tuple | list):
+        return ",".join(show(v) for v in value)
+    if isinstance(value, str):
+        return repr(value)
+    return str(value)
+
+
+def _bound(value: float) -> str:
+    return f"{value:,}" if isinstance(value, int) and abs(value) >= 10_000 else f"{value:g}"
+
+
+def _range_text(d: Domain, value: float) -> str:
+    """The bounds `value` breaks: both as an interval when they are small, else the one it breaks."""
+    low = d.gt if d.gt is not None else d.ge
+    high = d.lt if d.lt is not None else d.le
+    if low is not None and high is not None and abs(high) < 10_000:
+        left = "(" if d.gt is not None else "["
+        right = ")" if d.lt is not None else "]"
+        return f"in {left}{_bound(low)}, {_bound(high)}{right}"
+    if low is not None and not _in_range(value, dataclasses.replace(d, lt=None, le=None)):
+        return f"{'>' if d.gt is not None else '>='} {_bound(low)}"
+    return f"{'<' if d.lt is not None else '<='} {_bound(high)}"
+
+
+def _in_range(value: float, d: Domain) -> bool:
+    return not (
+        (d.gt is not None and not value > d.gt)
+        or (d.ge is not None and not value >= d.ge)
+        or (d.lt is not None and not value < d.lt)
+        or (d.le is not None and not value <= d.le)
+    )
+
+
+_KIND = {int: "an integer", float: "a number", bool: "true or false", str: "a string"}
+
+
+def _requirement(hint: Any, d: Domain, value: Any) -> str | None:
+    """What `value` fails to be for type `hint` in domain `d` ("must be ..."), or None if it fits."""
+    origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin in (typing.Union, types.UnionType):
+        if value is None and type(None) in args:
+            return None
+        hint = next(a for a in args if a is not type(None))
+        origin, args = typing.get_origin(hint), typing.get_args(hint)
+    if origin is Literal:
+        ok = value in args and not isinstance(value, bool)
+        return None if ok else f"must be one of {', '.join(map(str, args))}"
+    if hint is bool:
+        ok = isinstance(value, bool)
+    elif hint is int:
+        ok = isinstance(value, int) and not isinstance(value, bool)
+    elif hint is float:
+        ok = isinstance(value, int | float) and not isinstance(value, bool)
+    else:
+        ok = isinstance(value, hint)
+    if not ok:
+        return f"must be {_KIND.get(hint, getattr(hint, '__name__', str(hint)))}"
+    if hint is float and (math.isnan(value) or (d.finite and math.isinf(value))):
+        return "must be a finite number"
+    if d.choices is not None and value not in d.choices:
+        return f"must be one of {', '.join(map(show, d.choices))}"
+    if hint in (int, float) and not _in_range(value, d):
+        return f"must be {_range_text(d, value)}"
+    return None
+
+
+def _field_problem(hint: Any, d: Domain, value: Any) -> str | None:
+    """Why a field's `value` is outside its type and domain (the text after its name), or None."""
+    if d.choices is not None and value in d.choices and not isinstance(value, bool):
+        return None  # e.g. None among the choices of a `float | None`
+    if typing.get_origin(hint) is not tuple:
+        needs = _requirement(hint, d, value)
+        if needs is not None and d.choices is not None:
+            needs = f"must be one of {', '.join(map(show, d.choices))}"
+        return None if needs is None else f"{needs}, got {show(value)}"
+    args = typing.get_args(hint)
+    kind = _KIND.get(args[0], "a value").split(" ", 1)[1]
+    if not isinstance(value, tuple | list):
+        return f"must be a list of {kind}s, got {show(value)}"
+    fixed = args[-1] is not Ellipsis
+    low, high = (len(args), len(args)) if fixed else (d.length or (0, None))
+    if len(value) < low or (high is not None and len(value) > high):
+        count = str(low) if low == high else f"{low} to {high}" if high is not None else f"at least {low}"
+        return f"must hold {count} value{'' if high == 1 else 's'}, got {show(value) or 'none'}"
+    item_domain = dataclasses.replace(d, length=None)
+    for item in value:
+        needs = _requirement(args[0], item_domain, item)
+        if needs is not None:
+            return f"values {needs.replace('must be', 'must each be', 1)}, got {show(value)}"
+    return None
+
+
+def _check(config: Any, prefix: str) -> None:
+    cls = type(config)
+    hints = typing.get_type_hints(cls)
+    for f in dataclasses.fields(config):
+        path = prefix + f.name
+        value = getattr(config, f.name)
+        hint = hints[f.name]
+        if dataclasses.is_dataclass(hint):
+            if not isinstance(value, hint):
+                raise ConfigError(path, f"must be a {hint.__name__}, got {type(value).__name__}")
+            _check(value, f"{path}.")
+            continue
+        problem = _field_problem(hint, f.metadata.get("domain", Domain()), value)
+        if problem:
+            raise ConfigError(path, problem)
+    for rule in getattr(cls, "RULES", ()):
+        values = [_get(config, p) for p in rule.paths]
+        if not rule.holds(*values):
+            refs = {f"n{i}": prefix + p for i, p in enumerate(rule.paths)}
+            text = rule.says.format(
+                **{f"n{i}": f"{{n{i}}}" for i in range(len(values))},
+                **{f"v{i}": show(v) for i, v in enumerate(values)},
+            )
+            raise ConfigError(prefix + rule.paths[0], text, refs)
+
+
+def _get(config: Any, path: str) -> Any:
+    for part in path.split("."):
+        config = getattr(config, part)
+    return config
+
 
 @dataclass(frozen=True)
 class EnvConfig:
     """The Efficient Delivery world; the defaults are the benchmark."""
 
-    size: int = 10
+    size: int = field(default=10, metadata=domain(ge=3, le=1000))
     """Side of the square grid."""
-    station: tuple[int, int] = (0, 0)
+    station: tuple[int, int] = field(default=(0, 0), metadata=domain(ge=0))
     """(row, col) of the charging station."""
-    episode_length: int = 100
+    episode_length: int = field(default=100, metadata=domain(ge=1, le=1_000_000))
     """Steps after which an episode is truncated."""
-    battery_capacity: int = 30
+    battery_capacity: int = field(default=30, metadata=domain(ge=1, le=1_000_000))
     """Battery units when full; every step costs one."""
-    boost_steps: int = 8
+    boost_steps: int = field(default=8, metadata=domain(ge=0, le=1_000_000))
     """Boosted steps granted by an accelerator pickup."""
-    boost_speed: int = 2
+    boost_speed: int = field(default=2, metadata=domain(ge=1))
     """Cells moved per boosted step."""
+
+    RULES: ClassVar[tuple[Rule, ...]] = (
+        Rule(("station", "size"), lambda station, size: max(station) < size,
+             "must be a cell of the grid: row and col below {n1} ({v1}), got {v0}"),
+        Rule(("boost_speed", "size"), lambda speed, size: speed <= size, "must be <= {n1} ({v1}), got {v0}"),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
 class DQNConfig:
     """Deep Q-learning on the scalarised reward."""
 
-    gamma: float = 0.9
+    gamma: float = field(default=0.9, metadata=domain(gt=0, le=1))
     """Discount factor."""
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: tuple[int, ...] = field(default=(64, 64), metadata=domain(ge=1, le=4096, length=(1, 16)))
     """Hidden layer widths of the Q-network MLP."""
-    learning_rate: float = 5e-4
+    learning_rate: float = field(default=5e-4, metadata=domain(gt=0))
     """Adam step size."""
-    batch_size: int = 128
+    batch_size: int = field(default=128, metadata=domain(ge=1, le=65_536))
     """Transitions per gradient step."""
-    buffer_size: int = 100_000
+    buffer_size: int = field(default=100_000, metadata=domain(ge=1, le=10_000_000))
     """Replay buffer capacity in transitions."""
-    learning_starts: int = 5_000
+    learning_starts: int = field(default=5_000, metadata=domain(ge=0))
     """Env steps collected before the first gradient step."""
-    train_freq: int = 4
+    train_freq: int = field(default=4, metadata=domain(ge=1))
     """Env transitions (summed over the batched envs) per gradient step."""
-    target_update_interval: int = 1_000
+    target_update_interval: int = field(default=1_000, metadata=domain(ge=1))
     """Gradient steps between target-network updates."""
-    tau: float = 1.0
+    tau: float = field(default=1.0, metadata=domain(gt=0, le=1))
     """Target update rate: 1.0 is a hard copy every interval, < 1 a Polyak average every interval."""
-    double_dqn: bool = True
+    double_dqn: bool = field(default=True, metadata=domain())
     """Pick the bootstrap action with the online network (Double DQN)."""
-    max_grad_norm: float = 10.0
+    max_grad_norm: float = field(default=10.0, metadata=domain(gt=0))
     """Gradient-norm clip."""
-    epsilon_start: float = 1.0
+    epsilon_start: float = field(default=1.0, metadata=domain(ge=0, le=1))
     """Exploration rate at step 0."""
-    epsilon_end: float = 0.05
+    epsilon_end: float = field(default=0.05, metadata=domain(ge=0, le=1))
     """Exploration rate after the schedule."""
-    exploration_fraction: float = 0.4
+    exploration_fraction: float = field(default=0.4, metadata=domain(ge=0, le=1))
     """Share of the run over which epsilon decays linearly."""
-    bootstrap_on_truncation: bool = False
+    bootstrap_on_truncation: bool = field(default=False, metadata=domain())
     """Bootstrap at the time limit; only right when the clock is not part of the observation."""
-    backend: Backend = "numpy"
+    backend: Backend = field(default="numpy", metadata=domain())
     """Q-learning arithmetic: numpy (fast; seeds of a sweep train as one ensemble) or torch (reference)."""
-    n_step: int = 1
+    n_step: int = field(default=1, metadata=domain(ge=1))
     """Rewards summed into each TD target (n-step return, cut at the episode's end); 1 = one-step."""
-    prioritized_replay: bool = False
+    prioritized_replay: bool = field(default=False, metadata=domain())
     """Sample transitions in proportion to |TD error|^alpha instead of uniformly, with importance
     weights (proportional prioritised replay, Schaul et al. 2016); one-step targets only."""
-    priority_alpha: float = 0.6
+    priority_alpha: float = field(default=0.6, metadata=domain(ge=0))
     """How strongly priorities skew replay sampling: 0 = uniform, 1 = proportional to |TD error|."""
-    priority_beta: float = 0.4
+    priority_beta: float = field(default=0.4, metadata=domain(ge=0, le=1))
     """Importance-weight exponent of prioritised replay at step 0, annealed linearly to 1 at the end
     of the run (1 undoes the sampling bias fully)."""
+
+    RULES: ClassVar[tuple[Rule, ...]] = (
+        Rule(("learning_starts", "batch_size"), lambda starts, batch: starts >= batch,
+             "must be >= {n1} ({v1}), got {v0}"),
+        Rule(("buffer_size", "batch_size"), lambda size, batch: size >= batch,
+             "must be >= {n1} ({v1}), got {v0}"),
+        Rule(("prioritized_replay", "n_step"), lambda prioritized, n: not prioritized or n == 1,
+             "needs one-step targets, got {n1} {v1}"),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
 class LearnerConfig:
     """The trajectory buffer and the weight network W(s, a) fitted on TPD pairs."""
 
-    hidden: tuple[int, ...] = (64, 64)
+    hidden: tuple[int, ...] = field(default=(64, 64), metadata=domain(ge=1, le=4096, length=(1, 16)))
     """Hidden layer widths of the weight MLP."""
-    learning_rate: float = 1e-3
+    learning_rate: float = field(default=1e-3, metadata=domain(gt=0))
     """Adam step size."""
-    buffer_capacity: int = 300
+    buffer_capacity: int = field(default=300, metadata=domain(ge=1, le=1_000_000))
     """Trajectories kept (M)."""
-    top_k: int = 100
+    top_k: int = field(default=100, metadata=domain(ge=1))
     """Best trajectories by TPD rank that are never evicted (K); the rest are first in, first out."""
-    episodes_per_round: int = 10
+    episodes_per_round: int = field(default=10, metadata=domain(ge=1))
     """New finished episodes between two rounds of W updates."""
-    updates_per_round: int = 20
+    updates_per_round: int = field(default=20, metadata=domain(ge=1))
     """W gradient steps per round."""
-    pairs_per_update: int = 64
+    pairs_per_update: int = field(default=64, metadata=domain(ge=1, le=65_536))
     """TPD pairs drawn from the buffer per W gradient step."""
-    holdout_fraction: float = 0.25
+    holdout_fraction: float = field(default=0.25, metadata=domain(ge=0, lt=1))
     """Share of each update's pairs held out to report accuracy."""
-    incomparable_label: float | None = None
+    incomparable_label: float | None = field(default=None, metadata=domain(choices=(None, 0.5)))
     """Label of pairs that neither dominates: None skips them, 0.5 keeps them as a tie."""
-    weight_inputs: Literal["state-action", "state", "constant"] = "state-action"
+    weight_inputs: Literal["state-action", "state", "constant"] = field(
+        default="state-action", metadata=domain()
+    )
     """What W sees: state-action = W(s, a) (the paper), state = W(s), constant = one learned vector."""
-    retention: Literal["topk", "fifo"] = "topk"
+    retention: Literal["topk", "fifo"] = field(default="topk", metadata=domain())
     """Trajectory buffer eviction: topk protects the top_k best (the paper), fifo drops the oldest."""
-    comparison: Literal["tpd", "primary"] = "tpd"
+    comparison: Literal["tpd", "primary"] = field(default="tpd", metadata=domain())
     """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is unlabelled."""
-    weight_decay: float = 0.0
+    weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
-    label_smoothing: float = 0.0
+    label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
     """Pulls each pair label toward 1/2 by this much (y -> y (1 - 2 e) + e), so no weight saturates."""
-    helper_weight_max: float = 1.0
+    helper_weight_max: float = field(default=1.0, metadata=domain(gt=0))
     """Upper end of every helper objective's weight (the primary's stays in [0, 1]); the paper's is 1."""
-    return_scale: float = 1.0
+    return_scale: float = field(default=1.0, metadata=domain(gt=0))
     """Multiplies R_hat(a) - R_hat(b) in the Bradley-Terry sigmoid; below 1 a confident order needs a
     larger return gap, so weights that order pairs are pushed further toward their caps."""
-    segment_length: int = 0
+    segment_length: int = field(default=0, metadata=domain(ge=0))
     """0: pairs of whole trajectories (the paper). L > 0: pairs of time-aligned windows of L steps
     from a random step t, labelled by TPD of the returns from t to the episode's end; R_hat sums only
     the window, so W must price each event by what it leads to later (a recharge by the deliveries
     it makes possible)."""
-    backend: Backend = "torch"
+    backend: Backend = field(default="torch", metadata=domain())
     """Bradley-Terry fit arithmetic: torch (what every stored result used) or numpy (faster, same steps
     up to float32 rounding)."""
+
+    RULES: ClassVar[tuple[Rule, ...]] = (
+        Rule(("top_k", "buffer_capacity"), lambda k, capacity: k <= capacity,
+             "must be <= {n1} ({v1}), got {v0}"),
+    )  # fmt: skip
 
 
 @dataclass(frozen=True)
 class TrainConfig:
     """One training run."""
 
-    method: Method = "pmorl"
+    method: Method = field(default="pmorl", metadata=domain())
     """pmorl: learned weights; dqn: delivery only; expert: fixed hand-set weights."""
-    objectives: int = 3
+    objectives: int = field(default=3, metadata=domain(choices=tuple(OBJECTIVE_SETS)))
     """Objectives given to pmorl: 3 = all, 2 = delivery + charging, 1 = delivery only."""
-    seed: int = 0
+    seed: int = field(default=0, metadata=domain(ge=0, le=INT64_MAX))
     """Seeds every generator of the run."""
-    total_steps: int = 300_000
+    total_steps: int = field(default=300_000, metadata=domain(ge=1, le=MAX_STEPS))
     """Env steps, summed over the batched envs."""
-    num_envs: int = 8
+    num_envs: int = field(default=8, metadata=domain(ge=1, le=4096))
     """Envs stepped together."""
-    expert_weights: tuple[float, ...] = (1.0, 0.5, 0.5)
+    expert_weights: tuple[float, ...] = field(default=(1.0, 0.5, 0.5), metadata=domain(length=(1, 3)))
     """Weights of the expert method, one per objective (delivery, charging, acceleration)."""
-    eval_every: int = 25_000
+    eval_every: int = field(default=25_000, metadata=domain(ge=1))
     """Env steps between greedy evaluations (and one at the end)."""
-    eval_episodes: int = 100
+    eval_episodes: int = field(default=100, metadata=domain(ge=1, le=MAX_EPISODES))
     """Episodes per greedy evaluation."""
-    eval_seed: int = EVALUATION_SEED
+    eval_seed: int = field(default=EVALUATION_SEED, metadata=domain(ge=0, le=INT64_MAX))
     """First env seed of the fixed evaluation episodes (seeds eval_seed, eval_seed + 1, ...);
     2,000,000 (the validation episodes) marks a run to choose among (best-fixed), not to report."""
-    checkpoint_every: int = 25_000
+    checkpoint_every: int = field(default=25_000, metadata=domain(ge=1))
     """Env steps between the checkpoints an interrupted run resumes from (results do not depend on it)."""
     env: EnvConfig = field(default_factory=EnvConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
+
+    RULES: ClassVar[tuple[Rule, ...]] = (
+        Rule(("dqn.n_step", "env.episode_length"), lambda n, length: n <= length,
+             "must be <= {n1} ({v1}), got {v0}"),
+        Rule(("learner.segment_length", "env.episode_length"), lambda n, length: n <= length,
+             "must be <= {n1} ({v1}), got {v0}"),
+    )  # fmt: skip
 
     @property
     def objective_indices(self) -> tuple[int, ...]:
@@ -274,53 +506,11 @@ def identity(config: TrainConfig) -> dict[str, Any]:
 
 
 def validate(config: TrainConfig) -> None:
-    """Raise ValueError with a one-line message when a setting is out of range."""
-    if config.method not in METHODS:
-        raise ValueError(f"unknown method {config.method!r}; choose one of {', '.join(METHODS)}")
-    if config.objectives not in OBJECTIVE_SETS:
-        raise ValueError(f"objectives must be 1, 2 or 3, got {config.objectives}")
-    if not 0.0 < config.dqn.gamma <= 1.0:
-        raise ValueError(f"gamma must be in (0, 1], got {config.dqn.gamma}")
-    if config.total_steps <= 0:
-        raise ValueError(f"steps must be positive, got {config.total_steps}")
-    if config.dqn.backend not in BACKENDS:
-        raise ValueError(f"backend must be one of {', '.join(BACKENDS)}, got {config.dqn.backend!r}")
-    if config.learner.backend not in BACKENDS:
-        raise ValueError(f"w_backend must be one of {', '.join(BACKENDS)}, got {config.learner.backend!r}")
-    if config.checkpoint_every <= 0:
-        raise ValueError(f"checkpoint_every must be positive, got {config.checkpoint_every}")
-    if config.dqn.n_step < 1:
-        raise ValueError(f"n_step must be at least 1, got {config.dqn.n_step}")
-    if not config.dqn.priority_alpha >= 0:
-        raise ValueError(f"priority_alpha must be >= 0, got {config.dqn.priority_alpha}")
-    if not 0.0 <= config.dqn.priority_beta <= 1.0:
-        raise ValueError(f"priority_beta must be in [0, 1], got {config.dqn.priority_beta}")
-    if config.dqn.prioritized_replay and config.dqn.n_step > 1:
-        raise ValueError(f"prioritized_replay needs one-step targets, got n_step {config.dqn.n_step}")
-    if config.learner.weight_decay < 0:
-        raise ValueError(f"weight_decay must be >= 0, got {config.learner.weight_decay}")
-    if not config.learner.helper_weight_max > 0:
-        raise ValueError(f"helper_weight_max must be positive, got {config.learner.helper_weight_max}")
-    if not config.learner.return_scale > 0:
-        raise ValueError(f"return_scale must be positive, got {config.learner.return_scale}")
-    if config.learner.segment_length < 0:
-        raise ValueError(f"segment_length must be >= 0, got {config.learner.segment_length}")
-    if not 0.0 <= config.learner.label_smoothing < 0.5:
-        raise ValueError(f"label_smoothing must be in [0, 0.5), got {config.learner.label_smoothing}")
-    if config.num_envs <= 0:
-        raise ValueError(f"num_envs must be positive, got {config.num_envs}")
-    if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:
-        raise ValueError("expert_weights needs 1 to 3 values (delivery, charging, acceleration)")
-    if not 0 < config.learner.top_k <= config.learner.buffer_capacity:
-        raise ValueError("top_k must be in (0, buffer_capacity]")
-    if config.learner.incomparable_label not in (None, 0.5):
-        raise ValueError("incomparable_label must be None (skip) or 0.5")
-    learner_hints = typing.get_type_hints(LearnerConfig)
-    for name in ("weight_inputs", "retention", "comparison"):
-        # The field's Literal annotation is the one list of choices, for the CLI and this check alike.
-        choices, value = typing.get_args(learner_hints[name]), getattr(config.learner, name)
-        if value not in choices:
-            raise ValueError(f"{name} must be one of {', '.join(choices)}, got {value!r}")
+    """Raise ConfigError (a ValueError) for the first setting outside its domain or rule.
+
+    Every field's type and `domain`, then every class's `RULES`; see the module docstring.
+    """
+    _check(config, "")
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -150,7 +150,7 @@ def test_a_name_holding_another_config_is_refused_unless_overwrite(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--method", "sarsa"], "unknown method"),
+        (["--method", "sarsa"], "--method must be one of pmorl, dqn, expert"),
         (["--objectives", "4"], "objectives"),
         (["--gamma", "0"], "gamma"),
         (["--gamma", "1.5"], "gamma"),

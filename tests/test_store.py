@@ -190,7 +190,7 @@ def test_unsafe_run_ids_are_refused(tmp_path, bad):
 
 
 def test_an_invalid_config_is_refused_before_anything_is_written(tmp_path):
-    with pytest.raises(StoreError, match="invalid config: gamma"):
+    with pytest.raises(StoreError, match=r"invalid config: dqn.gamma must be in \(0, 1\], got 2.0"):
         create_run(tmp_path / "runs", TrainConfig(dqn=DQNConfig(gamma=2.0)), run_id="bad")
     assert not (tmp_path / "runs" / "bad").exists()
 

@@ -92,7 +92,7 @@ def test_the_same_run_named_twice_is_run_once():
     [
         ("[base]\ndqn.gama = 0.9\n", "unknown setting 'dqn.gama'"),
         ("[[grid]]\nmethod = 'sarsa'\n", "method must be one of"),
-        ("[[grid]]\nseed = 'zero'\n", "seed takes a int"),
+        ("[[grid]]\nseed = 'zero'\n", "grid block 1: seed must be an integer, got 'zero'"),
         ("[[grid]]\ndqn.gamma = 1.5\n", "gamma must be in"),
         ("[[grid]]\nseed = []\n", "no runs"),
         ("[grid]\nseed = 1\n", "array of tables"),

@@ -301,7 +301,7 @@ def test_prioritized_replay_settings_out_of_range_are_refused():
     from prefmorl_cli.config import validate
 
     base = DQNConfig(prioritized_replay=True)
-    with pytest.raises(ValueError, match="prioritized_replay needs one-step targets, got n_step 3"):
+    with pytest.raises(ValueError, match="dqn.prioritized_replay needs one-step targets, got dqn.n_step 3"):
         validate(TrainConfig(dqn=dataclasses.replace(base, n_step=3)))
     with pytest.raises(ValueError, match="priority_alpha"):
         validate(TrainConfig(dqn=dataclasses.replace(base, priority_alpha=-0.1)))

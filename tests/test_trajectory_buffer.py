@@ -268,7 +268,7 @@ def test_the_run_config_decides_the_retention_of_the_sessions_trajectory_buffer(
 
 
 def test_an_unknown_retention_is_refused_with_a_one_line_message() -> None:
-    with pytest.raises(ValueError, match=r"^retention must be one of topk, fifo, got 'lifo'$"):
+    with pytest.raises(ValueError, match=r"^learner.retention must be one of topk, fifo, got 'lifo'$"):
         validate(TrainConfig(learner=LearnerConfig(retention="lifo")))  # type: ignore[arg-type]
 
 

@@ -13,12 +13,15 @@ import typer
 from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 from prefmorl_cli import __version__
+from prefmorl_cli.cli.errors import OneLineErrors
 from prefmorl_cli.cli.options import with_config_options
 from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
 
 app = typer.Typer(
+    cls=OneLineErrors,
     help="Preference multi-objective RL: learn state-dependent weights of helper objectives from "
     "trajectory preferences, and train a DQN on them.",
     no_args_is_help=True,
@@ -56,7 +59,8 @@ def clear_errors() -> Iterator[None]:
     try:
         yield
     except (StoreError, RunFailed, ValueError, FileNotFoundError, PermissionError) as error:
-        err_console.print(f"[bold red]error:[/] {error}", highlight=False, soft_wrap=True)
+        # No markup: a message may hold brackets ("[base]") that rich would take for tags.
+        err_console.print(Text.assemble(("error:", "bold red"), f" {error}"), highlight=False, soft_wrap=True)
         raise typer.Exit(1) from None
     except KeyboardInterrupt:
         err_console.print("[bold red]interrupted[/]")

@@ -17,6 +17,7 @@ from typing import Any
 import typer
 
 from prefmorl_cli import config as cfg
+from prefmorl_cli.cli.errors import SettingError
 
 #: (dataclass, flag prefix, TrainConfig attribute holding it or None for TrainConfig itself)
 SECTIONS: tuple[tuple[type, str, str | None], ...] = (
@@ -127,6 +128,20 @@ def _parse(flag: Flag, raw: Any) -> Any:
     return raw
 
 
+@cache
+def _flag_names() -> dict[str, str]:
+    return {
+        (flag.field if flag.section is None else f"{flag.section}.{flag.field}"): "--"
+        + flag.param.replace("_", "-")
+        for flag in flags()
+    }
+
+
+def flag_name(path: str) -> str:
+    """The CLI flag of the setting at a dotted config path (`dqn.gamma` -> `--gamma`)."""
+    return _flag_names().get(path, path)
+
+
 def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], Callable]:
     """Give a command one option per config field (after its own `extra` parameters).
 
@@ -151,7 +166,12 @@ def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], 
                 for name in kwargs
                 if getattr(context.get_parameter_source(name), "name", None) not in ("DEFAULT", "DEFAULT_MAP")
             }
-            return func(config=build_config(all_flags, kwargs, preset, given), **own)
+            config = build_config(all_flags, kwargs, preset, given)
+            try:
+                cfg.validate(config)  # before the command touches the runs folder or a lock
+            except cfg.ConfigError as error:
+                raise SettingError(error.render(flag_name)) from None
+            return func(config=config, **own)
 
         command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]
         command.__doc__ = func.__doc__

@@ -42,7 +42,15 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from prefmorl_cli.config import TrainConfig, from_dict, preset_settings, to_dict, validate, with_settings
+from prefmorl_cli.config import (
+    ConfigError,
+    TrainConfig,
+    from_dict,
+    preset_settings,
+    to_dict,
+    validate,
+    with_settings,
+)
 
 ENGINES: tuple[str, ...] = ("local", "ray")
 LOGS = ".sweep-logs"
@@ -84,21 +92,40 @@ def load_sweep(path: Path) -> Sweep:
 
 
 def expand(data: Mapping[str, Any]) -> list[TrainConfig]:
-    """The configs of a parsed sweep file (see the module docstring); duplicates are dropped."""
+    """The configs of a parsed sweep file (see the module docstring); duplicates are dropped.
+
+    A problem is a ValueError naming where it is (`[base]` or `grid block N`) and the setting's
+    dotted path, checked by `config.validate` as every config is.
+    """
     unknown = sorted(set(data) - {"name", "base", "grid"})
     if unknown:
         raise ValueError(f"unknown top-level key(s) {', '.join(unknown)}; expected name, [base], [[grid]]")
-    base = _flatten(data.get("base", {}), "base")
+    if "name" in data and not isinstance(data["name"], str):
+        raise ValueError(f"name must be a string, got {data['name']!r}")
+    if not data.get("base") and "grid" not in data:
+        raise ValueError("no settings: give a [base] table and/or [[grid]] blocks (see sweeps/fig3.toml)")
+    base = _flatten(data.get("base", {}), "[base]")
+    for path in base:
+        _in_block("[base]", lambda path=path: _field_hint(path))
     blocks = data.get("grid", [{}])
     if not isinstance(blocks, list) or not all(isinstance(b, dict) for b in blocks):
         raise ValueError("grid must be an array of tables: [[grid]] blocks")
     configs: list[TrainConfig] = []
     seen: set[str] = set()
     for number, block in enumerate(blocks, start=1):
-        settings = {**base, **_flatten(block, f"grid block {number}")}
-        axes = {path: _values(path, value) for path, value in settings.items()}
+        where = f"grid block {number}" if "grid" in data else "[base]"
+        own = _flatten(block, where)
+        settings = {**base, **own}
+        axes = _in_block(where, lambda settings=settings: {p: _values(p, v) for p, v in settings.items()})
         for combination in itertools.product(*axes.values()):
-            config = _config(dict(zip(axes, combination, strict=True)))
+            try:
+                config = _config(dict(zip(axes, combination, strict=True)))
+            except ConfigError as error:
+                # Blame the table that gave the value: the block's own, else [base]'s.
+                origin = "[base]" if error.path in base and error.path not in own else where
+                raise ValueError(f"{origin}: {error}") from None
+            except ValueError as error:
+                raise ValueError(f"{where}: {error}") from None
             key = json.dumps(to_dict(config), sort_keys=True)
             if key not in seen:
                 seen.add(key)
@@ -106,6 +133,13 @@ def expand(data: Mapping[str, Any]) -> list[TrainConfig]:
     if not configs:
         raise ValueError("the sweep has no runs (an axis is an empty list)")
     return configs
+
+
+def _in_block(where: str, step: Callable[[], Any]) -> Any:
+    try:
+        return step()
+    except ValueError as error:
+        raise ValueError(f"{where}: {error}") from None
 
 
 def _flatten(table: Any, where: str, prefix: str = "") -> dict[str, Any]:
@@ -154,39 +188,12 @@ def _config(settings: Mapping[str, Any]) -> TrainConfig:
     start = TrainConfig()
     if "preset" in settings:
         preset = settings.pop("preset")
-        _check_type("preset", str, preset)
+        if not isinstance(preset, str):
+            raise ValueError(f"preset must be a string, got {preset!r}")
         start = with_settings(start, preset_settings(preset))  # the block's own settings override it
-    for path, value in settings.items():
-        _check_type(path, _field_hint(path), value)
     config = with_settings(start, settings)
-    validate(config)
+    validate(config)  # types, domains and relations, as for every config
     return config
-
-
-def _check_type(path: str, hint: Any, value: Any) -> None:
-    origin, args = typing.get_origin(hint), typing.get_args(hint)
-    if origin is typing.Literal:
-        if value not in args:
-            raise ValueError(f"{path} must be one of {', '.join(map(str, args))}, got {value!r}")
-        return
-    if type(None) in args:
-        if value is None or (isinstance(value, str) and value.lower() == "none"):
-            raise ValueError(f"{path}: TOML has no null; leave the setting out for its default")
-        hint = next(a for a in args if a is not type(None))
-    if origin is tuple:
-        if not isinstance(value, list):
-            raise ValueError(f"{path} takes a list of values, got {value!r}")
-        for item in value:
-            _check_type(path, args[0], item)
-        return
-    ok = {
-        bool: isinstance(value, bool),
-        int: isinstance(value, int) and not isinstance(value, bool),
-        float: isinstance(value, int | float) and not isinstance(value, bool),
-        str: isinstance(value, str),
-    }.get(hint, True)
-    if not ok:
-        raise ValueError(f"{path} takes a {getattr(hint, '__name__', hint)}, got {value!r}")
 
 
 # -- one run ---------------------------------------------------------------------------------------
