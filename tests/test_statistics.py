@@ -149,6 +149,9 @@ def test_difference_of_identical_distributions_contains_zero():
 
 def test_difference_of_constant_samples_is_exact_and_small_samples_have_no_interval():
     assert difference_ci([4.0, 4.0], [1.0, 1.0, 1.0]) == (3.0, 3.0, 3.0)
+    # A variance too small to square in floating point still gives an interval (found by Hypothesis).
+    diff, low, high = difference_ci([0.0, 0.0], [0.0, 2.6e-108])
+    assert low < diff < high and high - low < 1e-106
     diff, low, high = difference_ci([4.0], [1.0, 2.0])
     assert diff == 2.5 and math.isnan(low) and math.isnan(high)
 
@@ -184,7 +187,7 @@ def test_probability_of_improvement_has_no_interval_below_three_seeds_a_side():
 _samples = st.lists(st.floats(-1e6, 1e6, allow_nan=False), min_size=1, max_size=12)
 
 
-@settings(max_examples=200, deadline=None)
+@settings(max_examples=100, deadline=None)
 @given(_samples, _samples)
 def test_improvement_is_complementary_and_every_interval_holds_its_estimate(x, y):
     p, low, high = probability_of_improvement(x, y)

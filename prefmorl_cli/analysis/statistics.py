@@ -111,9 +111,11 @@ def difference_ci(x: ArrayLike, y: ArrayLike, confidence: float = 0.95) -> tuple
     vb = b.var(axis=-1, ddof=1) / nb
     se2 = np.broadcast_to(va + vb, shape)
     spread = se2 > 0
-    # Welch-Satterthwaite degrees of freedom; with no spread at all the interval is the point.
+    # Welch-Satterthwaite degrees of freedom, from each side's share of the variance so that tiny
+    # variances cannot underflow when squared; with no spread at all the interval is the point.
     with np.errstate(divide="ignore", invalid="ignore"):
-        df = se2**2 / (va**2 / (na - 1) + vb**2 / (nb - 1))
+        share_a, share_b = va / se2, vb / se2
+        df = 1.0 / (share_a**2 / (na - 1) + share_b**2 / (nb - 1))
     half = np.where(spread, _t_quantile(confidence, np.where(spread, df, 1.0)) * np.sqrt(se2), 0.0)
     return _out(diff), _out(diff - half), _out(diff + half)
 
