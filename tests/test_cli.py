@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import typing
 
 import pandas as pd
 import pytest
@@ -55,9 +56,10 @@ def test_bench_refuses_an_unknown_format_before_timing_anything(command, monkeyp
 
     for name in ("bench_env", "bench_train", "bench_sb3"):
         monkeypatch.setattr(bench, name, never)
-    result = runner.invoke(app, ["bench", *command, "--format", "html"])
-    assert result.exit_code == 1
-    assert "--format must be table or markdown" in result.output
+    result = runner.invoke(app, ["bench", *command, "--format", "html"], env={"COLUMNS": "200"})
+    assert result.exit_code == 2  # Typer's usage error, before the command runs
+    assert "Invalid value for '--format'" in result.output
+    assert "'html' is not one of 'table', 'markdown'" in result.output
     assert "Traceback" not in result.output
 
 
@@ -150,7 +152,9 @@ def test_a_name_holding_another_config_is_refused_unless_overwrite(tmp_path):
 @pytest.mark.parametrize(
     "args, message",
     [
-        (["--method", "sarsa"], "--method must be one of pmorl, dqn, expert"),
+        (["--method", "sarsa"], "'sarsa' is not one of 'pmorl', 'dqn', 'expert'"),
+        (["--backend", "jax"], "Invalid value for '--backend'"),
+        (["--w-retention", "lifo"], "Invalid value for '--w-retention'"),
         (["--objectives", "4"], "objectives"),
         (["--gamma", "0"], "gamma"),
         (["--gamma", "1.5"], "gamma"),
@@ -158,7 +162,8 @@ def test_a_name_holding_another_config_is_refused_unless_overwrite(tmp_path):
     ],
 )
 def test_bad_settings_give_one_line_errors_and_create_nothing(tmp_path, args, message):
-    result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path / "runs"), *args])
+    wide = {"COLUMNS": "200"}
+    result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path / "runs"), *args], env=wide)
     assert result.exit_code != 0
     assert message in result.output
     assert "Traceback" not in result.output
@@ -224,9 +229,74 @@ def test_runs_lists_every_run_and_compare_and_plot_read_them(tmp_path):
         assert out.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
-def test_plot_refuses_an_unknown_figure(tmp_path):
-    result = runner.invoke(app, ["plot", "fig9", "--runs-dir", str(tmp_path)])
-    assert result.exit_code == 1 and "unknown figure" in result.output
+def test_plot_refuses_an_unknown_figure_with_a_usage_error_naming_the_choices(tmp_path):
+    result = runner.invoke(app, ["plot", "fig9", "--runs-dir", str(tmp_path)], env={"COLUMNS": "200"})
+    assert result.exit_code == 2 and "'fig9' is not one of 'fig3a', 'fig3b'" in result.output
+    assert "Traceback" not in result.output and not any(tmp_path.iterdir())
+
+
+def test_the_plot_choices_are_the_figures_compare_draws():
+    from prefmorl_cli.analysis.compare import FIGURES
+    from prefmorl_cli.cli.app import Figure
+
+    assert typing.get_args(Figure) == (*FIGURES, "all")
+
+
+def _literal_fields() -> list[tuple[str, tuple]]:
+    """(flag, choices) of every config field typed as a Literal, found from the dataclasses."""
+    from prefmorl_cli.cli.options import flags
+
+    return [
+        ("--" + f.param.replace("_", "-"), typing.get_args(f.hint))
+        for f in flags()
+        if typing.get_origin(f.hint) is typing.Literal
+    ]
+
+
+def test_help_lists_the_choices_of_every_enumerated_option():
+    fields = dict(_literal_fields())
+    assert {"--method", "--backend", "--w-backend", "--w-weight-inputs", "--w-retention"} <= set(fields)
+    assert fields["--objectives"] == (1, 2, 3)
+    train = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
+    assert train.exit_code == 0
+    for flag, choices in fields.items():
+        line = next(line for line in train.output.splitlines() if f" {flag} " in line)
+        assert "<" + "|".join(str(c) for c in choices) + ">" in line, line
+    for command, shown in (
+        (["compare"], "<table|csv|markdown>"),
+        (["sweep"], "<local|ray>"),
+        (["eval"], "<none|ansi>"),
+        (["plot"], "<fig3a|fig3b|weights|ablations|all>"),
+        (["bench", "train"], "<table|markdown>"),
+    ):
+        result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})
+        assert result.exit_code == 0 and shown in result.output, command
+
+
+def test_choice_options_hand_the_config_the_plain_values_it_had_before(tmp_path, monkeypatch):
+    from prefmorl_cli.config import TrainConfig, with_settings
+    from prefmorl_cli.experiment import runner as run_module
+    from prefmorl_cli.experiment.store import run_id_for
+
+    seen = []
+
+    def record(config, *args, **kwargs):
+        seen.append(config)
+        raise ValueError("recorded")
+
+    monkeypatch.setattr(run_module, "train_and_store", record)
+    args = ["--method", "expert", "--objectives", "2", "--backend", "torch", "--w-backend", "numpy"]
+    args += ["--w-weight-inputs", "state", "--w-retention", "fifo", "--w-comparison", "primary"]
+    result = runner.invoke(app, ["train", "--runs-dir", str(tmp_path), *args])
+    assert result.exit_code == 1 and "recorded" in result.output
+    expected = with_settings(
+        TrainConfig(),
+        {"method": "expert", "objectives": 2, "dqn.backend": "torch", "learner.backend": "numpy",
+         "learner.weight_inputs": "state", "learner.retention": "fifo", "learner.comparison": "primary"},
+    )  # fmt: skip
+    (config,) = seen
+    assert config == expected and type(config.method) is str and type(config.objectives) is int
+    assert run_id_for(config) == run_id_for(expected)
 
 
 def test_same_seed_gives_the_same_stored_metrics(tmp_path):

@@ -180,8 +180,8 @@ def test_a_bad_engine_or_sweep_file_is_a_one_line_error(tmp_path):
     runner = CliRunner()
     missing = runner.invoke(app, ["sweep", str(tmp_path / "nope.toml")])
     assert missing.exit_code == 1 and "no such sweep file" in missing.output
-    engine = runner.invoke(app, ["sweep", str(write(tmp_path)), "--engine", "spark"])
-    assert engine.exit_code == 1 and "unknown engine" in engine.output
+    engine = runner.invoke(app, ["sweep", str(write(tmp_path)), "--engine", "spark"], env={"COLUMNS": "200"})
+    assert engine.exit_code == 2 and "'spark' is not one of 'local', 'ray'" in engine.output
     assert "Traceback" not in missing.output + engine.output
 
 

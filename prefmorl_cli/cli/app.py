@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import typer
 from rich.console import Console
@@ -19,6 +19,7 @@ from prefmorl_cli import __version__
 from prefmorl_cli.cli.errors import OneLineErrors
 from prefmorl_cli.cli.options import with_config_options
 from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
+from prefmorl_cli.experiment.sweeps import ENGINES
 
 app = typer.Typer(
     cls=OneLineErrors,
@@ -33,6 +34,16 @@ app.add_typer(bench_app, name="bench")
 console = Console()
 err_console = Console(stderr=True)
 RUNS_DIR_HELP = "Folder that holds one sub-folder per run."
+
+# Options with a fixed set of values are Literals: Typer lists the choices in --help and refuses any
+# other value with a usage error before the command starts. The figure names are analysis.compare's
+# FIGURES (a test holds them equal): importing that module here would slow every command's start.
+Figure = Literal["fig3a", "fig3b", "weights", "ablations", "all"]
+TableFormat = Literal["table", "csv", "markdown"]
+BenchFormat = Literal["table", "markdown"]
+Engine = Literal[ENGINES]  # type: ignore[valid-type]
+# "" is the old spelling of "none", still accepted.
+Render = Literal["none", "ansi", ""]
 
 
 def _version(value: bool) -> None:
@@ -195,7 +206,9 @@ def eval_command(
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
     episodes: int = typer.Option(100, min=1, help="Evaluation episodes."),
     seed: int = typer.Option(None, help="First episode seed (default: the run's evaluation seed)."),
-    render: str = typer.Option("", help="'ansi': play one episode in the terminal."),
+    render: Render = typer.Option(
+        "none", metavar="<none|ansi>", help="ansi: play one episode in the terminal."
+    ),
     gif: Path = typer.Option(None, help="Write an animation of one episode to this GIF file."),
     planner: bool = typer.Option(
         False, "--planner", help="Evaluate the scripted planner instead of an agent."
@@ -210,8 +223,6 @@ def eval_command(
 
     _set_threads()
     with clear_errors():
-        if render not in ("", "ansi"):
-            raise ValueError(f"--render must be 'ansi', got {render!r}")
         if run is None and not planner:
             raise ValueError("name a RUN to evaluate, or pass --planner")
         stored = resolve_runs(runs_dir, [str(run)])[0] if run is not None else None
@@ -277,7 +288,7 @@ def runs_command(runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=
 @app.command("sweep")
 def sweep_command(
     spec: Path = typer.Argument(..., help="Sweep file (TOML): the grid of settings, see sweeps/fig3.toml."),
-    engine: str = typer.Option("local", help="local: a subprocess per run; ray: Ray tasks."),
+    engine: Engine = typer.Option("local", help="local: a subprocess per run; ray: Ray tasks."),
     workers: int = typer.Option(None, help="Runs at once (default: the number of cores)."),
     address: str = typer.Option(None, help="Ray cluster address ('auto' for the one this machine is in)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
@@ -373,7 +384,7 @@ def compare_command(
         None, "--sweep", help="Take the runs of this sweep file (repeatable), as if named one by one."
     ),
     group_by: str = typer.Option("method,objectives,gamma,variant", help="Comma-separated grouping keys."),
-    fmt: str = typer.Option("table", "--format", help="table, csv or markdown."),
+    fmt: TableFormat = typer.Option("table", "--format", help="table, or csv or markdown for machines."),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Add the mean as % of the planner's."),
     skip_bad: bool = typer.Option(
         False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
@@ -395,8 +406,6 @@ def compare_command(
     from prefmorl_cli.analysis.compare import compare_runs, render_table, to_markdown
 
     with clear_errors():
-        if fmt not in ("table", "csv", "markdown"):
-            raise ValueError(f"--format must be table, csv or markdown, got {fmt!r}")
         keys = [k.strip() for k in group_by.split(",") if k.strip()]
         key, sep, value = baseline.partition("=")
         if not sep or not key.strip() or not value.strip():
@@ -422,8 +431,8 @@ def compare_command(
 
 @app.command("plot")
 def plot_command(
-    figure: str = typer.Argument(
-        ..., help="fig3a, fig3b, weights, ablations, or all (fig3a, fig3b and weights into runs/figures/)."
+    figure: Figure = typer.Argument(
+        ..., help="The figure to draw; all: fig3a, fig3b and weights into runs/figures/."
     ),
     runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
@@ -494,12 +503,6 @@ BENCH_FORMAT = typer.Option(
 )
 
 
-def check_bench_format(fmt: str) -> None:
-    """Refuse a bad --format before a benchmark spends minutes timing, not after."""
-    if fmt not in ("table", "markdown"):
-        raise ValueError(f"--format must be table or markdown, got {fmt!r}")
-
-
 def print_bench(title: str, columns: list[str], rows: list[list[str]], fmt: str) -> None:
     """A benchmark's figures as a rich table, or as a markdown pipe table with its title above."""
     if fmt == "markdown":
@@ -518,13 +521,12 @@ def print_bench(title: str, columns: list[str], rows: list[list[str]], fmt: str)
 def bench_env_command(
     steps: int = typer.Option(200_000, min=1_000, help="Env steps per configuration."),
     seed: int = typer.Option(0, help="Seed of the random actions and env spawns."),
-    fmt: str = BENCH_FORMAT,
+    fmt: BenchFormat = BENCH_FORMAT,
 ) -> None:
     """Env steps per second with random actions: single env (made, unwrapped) and the batched env."""
     from prefmorl_cli.bench import bench_env
 
     with clear_errors():
-        check_bench_format(fmt)
         results = bench_env(steps=steps, seed=seed)
         baseline = results[0].steps_per_second
         rows = [
@@ -547,13 +549,12 @@ def bench_sb3_command(
     steps: int = typer.Option(50_000, min=1_000, help="Env steps each trainer gets."),
     seed: int = typer.Option(0, help="Seed of both trainers."),
     episodes: int = typer.Option(100, min=1, help="Greedy evaluation episodes (the same seeds for both)."),
-    fmt: str = BENCH_FORMAT,
+    fmt: BenchFormat = BENCH_FORMAT,
 ) -> None:
     """Stable-Baselines3's DQN against prefmorl's dqn method on the same budget and evaluation episodes."""
     from prefmorl_cli.bench import bench_sb3
 
     with clear_errors():
-        check_bench_format(fmt)
         try:
             results = bench_sb3(steps=steps, seed=seed, eval_episodes=episodes)
         except ImportError:
@@ -579,13 +580,12 @@ def bench_train_command(
     members: int = typer.Option(
         5, min=1, help="Seeds trained together in the last case, as make reproduce does."
     ),
-    fmt: str = BENCH_FORMAT,
+    fmt: BenchFormat = BENCH_FORMAT,
 ) -> None:
     """Training speed: env steps/s per core, wall time, peak memory, and where the time goes."""
     from prefmorl_cli.bench import PHASES, bench_train, reproduce_job
 
     with clear_errors():
-        check_bench_format(fmt)
         try:
             results = bench_train(steps=steps, seed=seed, members=members)
         except RuntimeError as error:

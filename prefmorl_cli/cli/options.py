@@ -12,7 +12,7 @@ import inspect
 import typing
 from collections.abc import Callable
 from functools import cache
-from typing import Any
+from typing import Any, Literal
 
 import typer
 
@@ -28,6 +28,10 @@ SECTIONS: tuple[tuple[type, str, str | None], ...] = (
 )
 #: Flags renamed from their field names for the user's sake.
 RENAMED = {"total_steps": "steps"}
+#: Plain-typed fields that take only a few values: the flag offers them as choices, as a Literal does.
+CHOICES: dict[tuple[str | None, str], Any] = {
+    (None, "objectives"): Literal[tuple(cfg.OBJECTIVE_SETS)],  # type: ignore[valid-type]
+}
 PANELS = {
     None: "Run",
     "dqn": "DQN",
@@ -72,7 +76,8 @@ def flags() -> list[Flag]:
                 continue
             name = prefix.replace("-", "_") + RENAMED.get(f.name, f.name)
             default = f.default if f.default is not dataclasses.MISSING else f.default_factory()  # type: ignore[misc]
-            out.append(Flag(name, section, f.name, hints[f.name], default))
+            hint = CHOICES.get((section, f.name), hints[f.name])
+            out.append(Flag(name, section, f.name, hint, default))
     return out
 
 
@@ -86,7 +91,12 @@ def _option(flag: Flag, docs: dict[str, str]) -> inspect.Parameter:
             default, f"{cli_name}/--no-{cli_name[2:]}", help=help_text, rich_help_panel=panel
         )
         annotation: Any = bool
-    elif typing.get_origin(hint) is tuple or _is_optional(hint) or typing.get_origin(hint) is typing.Literal:
+    elif typing.get_origin(hint) is Literal:
+        # Typer offers a Literal's values as choices, lists them in --help, refuses any other with a
+        # usage error, and hands the command the plain value: the config (and so the run id) is as before.
+        option = typer.Option(default, cli_name, help=help_text, rich_help_panel=panel)
+        annotation = hint
+    elif typing.get_origin(hint) is tuple or _is_optional(hint):
         shown = _show(default)
         option = typer.Option(shown, cli_name, help=help_text, rich_help_panel=panel)
         annotation = str
