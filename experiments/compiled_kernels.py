@@ -31,7 +31,7 @@ import torch  # noqa: E402
 from numba import literal_unroll, njit  # noqa: E402
 
 from prefmorl_cli.agents.dqn import DQN  # noqa: E402
-from prefmorl_cli.agents.numpy_ensemble import QEnsemble  # noqa: E402
+from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch, QEnsemble  # noqa: E402
 from prefmorl_cli.bench import _seconds_per_call  # noqa: E402
 from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
 from prefmorl_cli.experiment.runner import one_thread  # noqa: E402
@@ -261,8 +261,9 @@ def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
     truncated = np.zeros((members, batch), dtype=bool)
     gamma, lr, clip = np.float32(config.gamma), config.learning_rate, config.max_grad_norm
     batch_args = (obs, actions, rewards, next_obs, dones)
+    ensemble_batch = EnsembleBatch(obs, actions, rewards, next_obs, dones, truncated)
 
-    ensemble.update(obs, actions, rewards, next_obs, dones, truncated)
+    ensemble.update(ensemble_batch)
     q_update(online, target, grads, exp_avg, exp_avg_sq, *batch_args, gamma, lr, 1, clip)
     # Adam's first step moves every parameter by about lr times its gradient's sign, so the
     # gradients are compared too (through the ensemble's gradient buffer), not only the parameters.
@@ -283,7 +284,7 @@ def q_case(members: int, batch: int, rng: np.random.Generator) -> None:
             online, target, grads, exp_avg, exp_avg_sq, *batch_args, gamma, lr, next(steps), clip
         )
     )
-    numpy_step = microseconds(lambda: ensemble.update(obs, actions, rewards, next_obs, dones, truncated))
+    numpy_step = microseconds(lambda: ensemble.update(ensemble_batch))
     print(
         f"Q update, {members} member(s), batch {batch}: QEnsemble.update {numpy_step:,.0f} us, "
         f"compiled {compiled:,.0f} us (relative gaps after one step: parameters {gap:.1e}, "

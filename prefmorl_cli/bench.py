@@ -2,20 +2,28 @@
 
 from __future__ import annotations
 
+import functools
 import time
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator, Sequence
 from contextlib import contextmanager
 from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
-from types import SimpleNamespace
 from typing import Any
 
 import gymnasium as gym
 import numpy as np
 import torch
 
+from prefmorl_cli.agents.dqn import DQN
+from prefmorl_cli.agents.numpy_ensemble import QEnsemble
+from prefmorl_cli.agents.replay_buffer import ReplayBuffer
 from prefmorl_cli.config import DQNConfig, EnvConfig, TrainConfig, to_dict
 from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID, DeliveryVectorEnv, EfficientDelivery
+from prefmorl_cli.experiment import runner
+from prefmorl_cli.preference import weight_learner
+from prefmorl_cli.preference.trajectory_buffer import TrajectoryBuffer
+from prefmorl_cli.preference.weight_learner import WeightLearner
+from prefmorl_cli.training import loop
 from prefmorl_cli.training.evaluation import EvalSummary, Policy, evaluate
 from prefmorl_cli.training.loop import train
 
@@ -176,7 +184,7 @@ def train_sb3_dqn(
 
 
 def bench_sb3(
-    steps: int, seed: int, eval_episodes: int = 100, eval_seed: int = 1_000_000, threads: int | None = 1
+    *, steps: int, seed: int, eval_episodes: int = 100, eval_seed: int = 1_000_000, threads: int | None = 1
 ) -> list[LibraryBenchResult]:
     """Stable-Baselines3's DQN and prefmorl's dqn method on the same env-step budget and seed.
 
@@ -206,6 +214,48 @@ def bench_sb3(
             "prefmorl dqn", steps, ours_seconds, evaluate(ours.agent.greedy, env, eval_episodes, eval_seed)
         ),
     ]
+
+
+# -- wrapping the training code's calls -------------------------------------------------------------
+
+Wrap = Callable[[Callable[..., Any]], Callable[..., Any]]
+"""Turns a function into the one that stands in for it inside a `wrapped` block."""
+
+
+@contextmanager
+def wrapped(calls: Sequence[tuple[Any, Callable[..., Any], Wrap]]) -> Iterator[None]:
+    """Inside the block, `owner.<function's name>` is `wrap(function)` for every (owner, function, wrap).
+
+    `owner` is where the training code looks the function up: a class for a method, the calling
+    module for a function it imported. The functions are given as objects, not names, so that a
+    renamed one fails where the bench names it; and the owner must hold that very function under its
+    own name (possibly wrapped by an enclosing block), else AttributeError: a function the training
+    code reaches some other way would silently never be timed or counted.
+    """
+    patched: list[tuple[Any, str, Any]] = []
+    try:
+        for owner, function, wrap in calls:
+            name = function.__name__
+            current = vars(owner).get(name)
+            if not _reaches(current, function):
+                raise AttributeError(
+                    f"{getattr(owner, '__name__', owner)!s} has no {name} that is {function.__qualname__}"
+                )
+            setattr(owner, name, functools.wraps(function)(wrap(current)))
+            patched.append((owner, name, current))
+        yield
+    finally:
+        for owner, name, current in reversed(patched):
+            setattr(owner, name, current)
+
+
+def _reaches(current: Any, function: Callable[..., Any]) -> bool:
+    """Whether `current` is `function` or wraps it (`__wrapped__`, as `functools.wraps` sets)."""
+    while current is not None:
+        if current is function:
+            return True
+        current = getattr(current, "__wrapped__", None)
+    return False
 
 
 # -- the matrix-product floor ------------------------------------------------------------------------
@@ -242,67 +292,67 @@ def _tally(counts: dict[tuple[int, int], int], members: int, rows: int) -> None:
     counts[members, rows] = counts.get((members, rows), 0) + 1
 
 
+def _count_q_update(work: JobWork, agent: Any, batch: Any, *rest: Any) -> None:
+    obs = batch.obs  # (K, B, obs_dim) of an ensemble's batch, (B, obs_dim) of a torch DQN's
+    members, size = (agent.members, obs.shape[1]) if obs.ndim == 3 else (1, obs.shape[0])
+    _tally(work.q_updates, members, size)
+
+
+def _count_q_forward(work: JobWork, agent: Any, obs: Any, *rest: Any) -> None:
+    obs = np.asarray(obs)
+    members, rows = (obs.shape[0], obs.shape[1]) if obs.ndim == 3 else (1, len(obs))
+    _tally(work.q_forwards, members, rows)
+
+
+def _count_w_step(work: JobWork, learner: Any, steps: Any, pairs: Any, *rest: Any) -> None:
+    work.w_steps += 1
+    work.w_rows += int(pairs.rows.size)
+
+
+def _count_reward(work: JobWork, network: Any, obs: Any, *rest: Any) -> None:
+    work.reward_calls += 1
+    work.reward_rows += len(obs)
+
+
+def _count_w_pass(work: JobWork, learner: Any, obs: Any, *rest: Any) -> None:
+    work.w_passes += 1
+    work.w_pass_rows += len(obs)
+
+
+#: The calls `counting_work` counts, as (owner, function, counter): see `wrapped` for the owner.
+COUNTED_CALLS: tuple[tuple[Any, Callable[..., Any], Callable[..., None]], ...] = (
+    (QEnsemble, QEnsemble.update, _count_q_update),
+    (QEnsemble, QEnsemble.q_values, _count_q_forward),
+    (DQN, DQN.update, _count_q_update),
+    (DQN, DQN.q_values_numpy, _count_q_forward),
+    (WeightLearner, WeightLearner._step, _count_w_step),
+    (WeightLearner, WeightLearner.weights, _count_w_pass),
+    # The replay reward's W pass: `loop.numpy_reward` calls it by the name the loop imported it as.
+    (loop, weight_learner.numpy_weights, _count_reward),
+)
+
+
 @contextmanager
 def counting_work() -> Iterator[JobWork]:
     """Count, inside the block, the passes `job_products` turns into matrix products.
 
-    The counted methods are wrapped for the block only: each wrapper tallies its call's shapes and
+    The counted calls are wrapped for the block only: each wrapper tallies its call's shapes and
     calls the original, so the numbers trained are those of an uncounted run.
     """
-    from prefmorl_cli.agents import dqn
-    from prefmorl_cli.agents import numpy_ensemble as ensemble
-    from prefmorl_cli.preference import weight_learner as weights
-    from prefmorl_cli.training import loop as train
-
     work = JobWork()
-
-    def q_update(agent: Any, obs: Any, *rest: Any) -> None:
-        members, batch = (agent.members, obs.shape[1]) if obs.ndim == 3 else (1, obs.shape[0])
-        _tally(work.q_updates, members, batch)
-
-    def q_forward(agent: Any, obs: Any, *rest: Any) -> None:
-        obs = np.asarray(obs)
-        members, rows = (obs.shape[0], obs.shape[1]) if obs.ndim == 3 else (1, len(obs))
-        _tally(work.q_forwards, members, rows)
-
-    def w_step(learner: Any, steps: Any, pairs: Any, *rest: Any) -> None:
-        work.w_steps += 1
-        work.w_rows += int(pairs.rows.size)
-
-    def reward(network: Any, obs: Any, *rest: Any) -> None:
-        work.reward_calls += 1
-        work.reward_rows += len(obs)
-
-    def w_pass(learner: Any, obs: Any, *rest: Any) -> None:
-        work.w_passes += 1
-        work.w_pass_rows += len(obs)
-
-    counted = [
-        (ensemble.QEnsemble, "update", q_update),
-        (ensemble.QEnsemble, "q_values", q_forward),
-        (dqn.DQN, "update", lambda agent, batch, *rest: q_update(agent, batch.obs)),
-        (dqn.DQN, "q_values_numpy", q_forward),
-        (weights.WeightLearner, "_step", w_step),
-        (weights.WeightLearner, "weights", w_pass),
-        # The replay reward's W pass: `train.numpy_reward` calls it by this module-level name.
-        (train, "numpy_weights", reward),
-    ]
-    originals = [(owner, name, owner.__dict__[name]) for owner, name, _ in counted]
-    for owner, name, count in counted:
-        setattr(owner, name, _counted(getattr(owner, name), count))
-    try:
+    with wrapped([(owner, function, _counter(work, count)) for owner, function, count in COUNTED_CALLS]):
         yield work
-    finally:
-        for owner, name, original in originals:
-            setattr(owner, name, original)
 
 
-def _counted(original: Any, count: Any) -> Any:
-    def counted(*args: Any, **kwargs: Any) -> Any:
-        count(*args)
-        return original(*args, **kwargs)
+def _counter(work: JobWork, count: Callable[..., None]) -> Wrap:
+    def wrap(original: Callable[..., Any]) -> Callable[..., Any]:
+        def counted(*args: Any, **kwargs: Any) -> Any:
+            count(work, *args)
+            return original(*args, **kwargs)
 
-    return counted
+        return counted
+
+    return wrap
 
 
 @dataclass(frozen=True)
@@ -475,6 +525,30 @@ class TrainBenchResult:
         return self.members * self.steps / seconds if seconds > 0 else float("inf")
 
 
+#: Where `bench train` splits a run's time: (owner, function, phase), each a call the training code
+#: makes through `owner` (see `wrapped`) whose time counts to `phase`. tests/test_bench.py checks that
+#: short runs make every one of these calls, so that none can silently stop being timed.
+PHASE_CALLS: tuple[tuple[Any, Callable[..., Any], str], ...] = (
+    (DeliveryVectorEnv, DeliveryVectorEnv.step, "env"),
+    (DQN, DQN.act, "act"),
+    (QEnsemble, QEnsemble.act, "act"),
+    (ReplayBuffer, ReplayBuffer.sample, "dqn"),
+    (WeightLearner, WeightLearner.reward, "dqn"),
+    (DQN, DQN.update, "dqn"),
+    (QEnsemble, QEnsemble.update, "dqn"),
+    (loop, loop.fit_weights, "w_fit"),
+    (loop, loop.evaluate, "eval"),
+    (loop.EpisodeRecorder, loop.EpisodeRecorder.record, "records"),
+    (TrajectoryBuffer, TrajectoryBuffer.add, "records"),
+    (runner, runner.commit_checkpoint, "checkpoints"),
+)
+#: The loop's reward-function factories: what they build is the per-batch call, timed as "dqn".
+REWARD_FACTORIES: tuple[tuple[Any, Callable[..., Any]], ...] = (
+    (loop, loop.fixed_reward),
+    (loop, loop.numpy_reward),
+)
+
+
 class _PhaseTimer:
     """Exclusive wall time per phase: a phase entered inside another pauses the outer one."""
 
@@ -482,18 +556,36 @@ class _PhaseTimer:
         self.totals = dict.fromkeys(PHASES, 0.0)
         self._stack: list[tuple[str, float]] = []
 
-    def wrap(self, owner: Any, name: str, phase: str) -> None:
-        original = getattr(owner, name)
-        timer = self
+    def timing(self, phase: str) -> Wrap:
+        """A `Wrap` whose function counts its time to `phase`."""
 
-        def timed(*args: Any, **kwargs: Any) -> Any:
-            timer._enter(phase)
-            try:
-                return original(*args, **kwargs)
-            finally:
-                timer._leave()
+        def wrap(original: Callable[..., Any]) -> Callable[..., Any]:
+            def timed(*args: Any, **kwargs: Any) -> Any:
+                self._enter(phase)
+                try:
+                    return original(*args, **kwargs)
+                finally:
+                    self._leave()
 
-        setattr(owner, name, timed)
+            return timed
+
+        return wrap
+
+    def timing_results(self, phase: str) -> Wrap:
+        """A `Wrap` of a factory: the functions it builds count their time to `phase`."""
+
+        def wrap(factory: Callable[..., Any]) -> Callable[..., Any]:
+            def build(*args: Any, **kwargs: Any) -> Any:
+                return self.timing(phase)(factory(*args, **kwargs))
+
+            return build
+
+        return wrap
+
+    def calls(self) -> list[tuple[Any, Callable[..., Any], Wrap]]:
+        """What `wrapped` takes to time every phase of a training run."""
+        timed = [(owner, function, self.timing(phase)) for owner, function, phase in PHASE_CALLS]
+        return timed + [(owner, factory, self.timing_results("dqn")) for owner, factory in REWARD_FACTORIES]
 
     def _enter(self, phase: str) -> None:
         now = time.perf_counter()
@@ -510,43 +602,6 @@ class _PhaseTimer:
             self._stack[-1] = (self._stack[-1][0], now)
 
 
-def _instrument(timer: _PhaseTimer) -> None:
-    from prefmorl_cli.agents import dqn
-    from prefmorl_cli.agents import numpy_ensemble as ensemble
-    from prefmorl_cli.agents import replay_buffer as buffer
-    from prefmorl_cli.experiment import runner
-    from prefmorl_cli.preference import trajectory_buffer as trajectories
-    from prefmorl_cli.preference import weight_learner as weights
-    from prefmorl_cli.training import loop as train
-
-    timer.wrap(DeliveryVectorEnv, "step", "env")
-    timer.wrap(dqn.DQN, "act", "act")
-    timer.wrap(ensemble.QEnsemble, "act", "act")
-    for owner, name in (
-        (buffer.ReplayBuffer, "sample"),
-        (weights.WeightLearner, "reward"),
-        (dqn.DQN, "update"),
-        (ensemble.QEnsemble, "update"),
-    ):
-        timer.wrap(owner, name, "dqn")
-    timer.wrap(train, "fit_weights", "w_fit")
-    timer.wrap(train, "evaluate", "eval")
-    timer.wrap(train.EpisodeRecorder, "record", "records")
-    timer.wrap(trajectories.TrajectoryBuffer, "add", "records")
-    timer.wrap(runner, "commit_checkpoint", "checkpoints")
-
-
-def _timing_results(build: Any, timer: _PhaseTimer) -> Any:
-    """`build` (a reward-function factory) whose products are timed as DQN-update work."""
-
-    def timed_build(*args: Any, **kwargs: Any) -> Any:
-        holder = SimpleNamespace(fn=build(*args, **kwargs))
-        timer.wrap(holder, "fn", "dqn")
-        return holder.fn
-
-    return timed_build
-
-
 def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any]:
     """Train `configs` (seeds of one setting) as a sweep worker does, timing each phase.
 
@@ -555,16 +610,11 @@ def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any
     import resource
 
     from prefmorl_cli.config import from_dict
-    from prefmorl_cli.experiment import runner
-    from prefmorl_cli.training import loop as train
 
     runner.one_thread()
     timer = _PhaseTimer()
-    _instrument(timer)
-    for name in ("fixed_reward", "numpy_reward"):  # what they build is the per-batch call to time
-        setattr(train, name, _timing_results(getattr(train, name), timer))
     train_configs = [from_dict(TrainConfig, c) for c in configs]
-    with counting_work() as work:
+    with wrapped(timer.calls()), counting_work() as work:
         start = time.perf_counter()
         runner.train_and_store_many(train_configs, Path(runs_dir))
         seconds = time.perf_counter() - start

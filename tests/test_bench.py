@@ -12,6 +12,7 @@ import torch
 
 from prefmorl_cli.agents.numpy_ensemble import QEnsemble
 from prefmorl_cli.bench import (
+    COUNTED_CALLS,
     JobWork,
     LibraryBenchResult,
     Product,
@@ -126,6 +127,7 @@ def test_a_job_without_w_work_multiplies_nothing_for_w() -> None:
 def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() -> None:
     config = TrainConfig(total_steps=6_000, eval_every=6_000, eval_episodes=3, seed=4)
     configs = [config, dataclasses.replace(config, seed=5)]
+    before = [vars(owner)[function.__name__] for owner, function, _ in COUNTED_CALLS]
     with counting_work() as work:
         counted = train_together(configs)
     plain = train_together(configs)
@@ -142,7 +144,7 @@ def test_counted_work_matches_what_the_run_did_and_leaves_its_numbers_alone() ->
     assert 0 < work.w_rows and 0 < work.reward_rows <= 128 * work.reward_calls
     assert (2, 8) in work.q_forwards  # acting: both members' 8 envs in one pass
     # The wrappers are gone after the block.
-    assert QEnsemble.update.__qualname__ == "QEnsemble.update"
+    assert [vars(owner)[function.__name__] for owner, function, _ in COUNTED_CALLS] == before
     assert train.numpy_weights is weights.numpy_weights
 
 
@@ -162,3 +164,59 @@ def test_timed_products_keep_the_calls_and_take_the_faster_kernel() -> None:
         timed[2].numpy_seconds,
         timed[2].torch_seconds,
     )
+
+
+# -- how the bench wraps the training code -------------------------------------------------------
+
+
+def _tiny(**changes) -> TrainConfig:
+    small = TrainConfig(
+        total_steps=1_600, num_envs=4, eval_every=800, eval_episodes=2, checkpoint_every=400,
+        dqn=DQNConfig(hidden=(8,), batch_size=16, learning_starts=400),
+        learner=LearnerConfig(hidden=(8,), episodes_per_round=2, updates_per_round=1),
+    )  # fmt: skip
+    return dataclasses.replace(small, **changes)
+
+
+def test_short_runs_make_every_call_the_bench_times_or_counts(tmp_path) -> None:
+    """A call the training code stops making (or makes some other way) would be timed as zero."""
+    from prefmorl_cli.bench import PHASE_CALLS, REWARD_FACTORIES, wrapped
+    from prefmorl_cli.experiment.runner import train_and_store
+
+    targets = [(owner, function) for owner, function, _ in (*PHASE_CALLS, *COUNTED_CALLS)]
+    targets += list(REWARD_FACTORIES)
+    made: set[str] = set()
+
+    def spy(original):
+        def call(*args, **kwargs):
+            made.add(original.__qualname__)
+            return original(*args, **kwargs)
+
+        return call
+
+    numpy_dqn = dataclasses.replace(_tiny().dqn, backend="numpy")
+    torch_dqn = dataclasses.replace(_tiny().dqn, backend="torch")
+    with wrapped([(owner, function, spy) for owner, function in dict.fromkeys(targets)]):
+        for config in (
+            _tiny(dqn=numpy_dqn),  # pmorl on the ensemble: the NumPy reward
+            _tiny(dqn=torch_dqn),  # pmorl on the torch DQN: W's own reward
+            _tiny(method="dqn", dqn=torch_dqn),  # fixed weights
+        ):
+            train_and_store(config, tmp_path)
+    assert {function.__qualname__ for _, function in targets} - made == set()
+
+
+def test_wrapping_refuses_an_owner_that_does_not_make_the_call() -> None:
+    from prefmorl_cli.bench import wrapped
+
+    # DQN holds no `evaluate`: wrapping the call there would time nothing.
+    with pytest.raises(AttributeError, match="has no evaluate"):
+        with wrapped([(train.DQN, train.evaluate, lambda f: f)]):
+            pass
+    assert "evaluate" not in vars(train.DQN)
+    # A refused entry undoes the ones wrapped before it.
+    before = vars(QEnsemble)["update"]
+    with pytest.raises(AttributeError):
+        with wrapped([(QEnsemble, QEnsemble.update, lambda f: f), (train, QEnsemble.act, lambda f: f)]):
+            pass
+    assert vars(QEnsemble)["update"] is before

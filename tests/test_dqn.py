@@ -120,7 +120,14 @@ def test_dqn_learns_the_optimal_policy_and_q_values_of_a_chain_mdp() -> None:
         nxt, rewards, terminated = _chain_step(states, actions)
         clock += 1
         truncated = (clock >= horizon) & ~terminated
-        buffer.add(_one_hot(states), actions, rewards[:, None], _one_hot(nxt), terminated, truncated)
+        buffer.add(
+            obs=_one_hot(states),
+            actions=actions,
+            objectives=rewards[:, None],
+            next_obs=_one_hot(nxt),
+            terminated=terminated,
+            truncated=truncated,
+        )
         done = terminated | truncated
         states = np.where(done, rng.integers(1, CHAIN - 1, size=n_envs), nxt)
         clock[done] = 0

@@ -11,7 +11,7 @@ import pytest
 import torch
 
 from prefmorl_cli.agents.dqn import DQN
-from prefmorl_cli.agents.numpy_ensemble import QEnsemble
+from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch, QEnsemble
 from prefmorl_cli.agents.replay_buffer import ReplayBatch
 from prefmorl_cli.config import DQNConfig
 
@@ -19,7 +19,6 @@ OBS_DIM = 10
 N_ACTIONS = 4
 BATCH = 128
 BASE = DQNConfig(hidden=(64, 64), target_update_interval=20)
-FIELDS = ("obs", "actions", "rewards", "next_obs", "terminated", "truncated")
 
 
 def _agent(config: DQNConfig, seed: int) -> DQN:
@@ -55,8 +54,8 @@ def _member(batch: dict[str, np.ndarray], k: int) -> dict[str, np.ndarray]:
     return {name: value[k : k + 1] for name, value in batch.items()}
 
 
-def _update(ensemble: QEnsemble, batch: dict[str, np.ndarray]) -> None:
-    ensemble.update(*(batch[name] for name in FIELDS))
+def _update(ensemble: QEnsemble, batch: dict[str, np.ndarray], **extra: np.ndarray) -> None:
+    ensemble.update(EnsembleBatch(**batch, **extra))
 
 
 def _trained_pair(
@@ -342,9 +341,9 @@ def test_per_transition_discounts_match_the_torch_dqn_and_replace_gamma() -> Non
         discounts = (BASE.gamma ** rng.integers(1, 4, size=BATCH)).astype(np.float32)
         replay = ReplayBatch(batch["obs"], batch["actions"], np.zeros((BATCH, 3), np.float32),
                              batch["next_obs"], batch["terminated"], batch["truncated"])  # fmt: skip
-        agent.update(replay, batch["rewards"], discounts)
+        agent.update(replay, batch["rewards"], discounts=discounts)
         plain.update(replay, batch["rewards"])
-        ensemble.update(*(batch[name][None] for name in FIELDS), discounts[None])
+        _update(ensemble, {name: value[None] for name, value in batch.items()}, discounts=discounts[None])
     assert _max_difference(agent, ensemble) < 2e-6
     pairs = zip(agent.online.parameters(), plain.online.parameters(), strict=True)
     assert max(float((a - b).detach().abs().max()) for a, b in pairs) > 1e-3
@@ -360,7 +359,7 @@ def test_all_ones_sample_weights_give_bit_identical_updates_to_no_weights() -> N
     ones = np.ones((2, batch_size), dtype=np.float32)
     for batch in _batches(2, 25, (2, batch_size)):
         _update(plain, batch)
-        weighted.update(*(batch[name] for name in FIELDS), sample_weights=ones)
+        _update(weighted, batch, sample_weights=ones)
         np.testing.assert_array_equal(plain.last_td(), weighted.last_td())
         np.testing.assert_array_equal(plain.last_losses(), weighted.last_losses())
     for k in range(2):
@@ -377,7 +376,7 @@ def test_weighted_updates_match_the_torch_dqn_and_change_the_step() -> None:
                              batch["next_obs"], batch["terminated"], batch["truncated"])  # fmt: skip
         info = agent.update(replay, batch["rewards"], weights=weights)
         plain.update(replay, batch["rewards"])
-        ensemble.update(*(batch[name][None] for name in FIELDS), sample_weights=weights[None])
+        _update(ensemble, {name: value[None] for name, value in batch.items()}, sample_weights=weights[None])
         np.testing.assert_allclose(ensemble.last_td()[0], agent.last_td(), rtol=1e-5, atol=1e-5)
     assert ensemble.last_losses()[0] == pytest.approx(info["loss"], rel=1e-5)
     state = ensemble.member_state_dict(0)
@@ -404,5 +403,5 @@ def test_update_rejects_sample_weights_that_would_broadcast() -> None:
     ensemble = QEnsemble.from_agents([_agent(SMALL_CONFIG, seed) for seed in range(2)])
     batch = _good_batch()
     with pytest.raises(ValueError, match="sample_weights: expected shape"):
-        ensemble.update(*(batch[name] for name in FIELDS), sample_weights=np.ones((2, 8, 1), np.float32))
+        _update(ensemble, batch, sample_weights=np.ones((2, 8, 1), np.float32))
     assert list(ensemble.steps) == [0, 0]

@@ -221,12 +221,12 @@ def _two_env_buffer(capacity: int, steps: int, ends: dict[tuple[int, int], str])
         terminated = np.array([ends.get((t, e)) == "terminated" for e in (0, 1)])
         truncated = np.array([ends.get((t, e)) == "truncated" for e in (0, 1)])
         buffer.add(
-            np.repeat(ids[:, None], OBS_DIM, axis=1),
-            np.array([t % 4, (t + 1) % 4]),
-            np.repeat(ids[:, None], N_OBJ, axis=1),
-            np.repeat(ids[:, None] + 100, OBS_DIM, axis=1),
-            terminated,
-            truncated,
+            obs=np.repeat(ids[:, None], OBS_DIM, axis=1),
+            actions=np.array([t % 4, (t + 1) % 4]),
+            objectives=np.repeat(ids[:, None], N_OBJ, axis=1),
+            next_obs=np.repeat(ids[:, None] + 100, OBS_DIM, axis=1),
+            terminated=terminated,
+            truncated=truncated,
         )
     return buffer
 

@@ -147,6 +147,7 @@ class DQN:
         self,
         batch: ReplayBatch,
         rewards: np.ndarray,
+        *,
         discounts: np.ndarray | None = None,
         weights: np.ndarray | None = None,
     ) -> dict[str, float]:

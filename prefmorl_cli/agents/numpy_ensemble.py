@@ -27,7 +27,7 @@ import copy
 from collections import OrderedDict
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -40,6 +40,28 @@ _BETA2 = 0.999
 _EPS = 1e-8
 _ALIGN_BYTES = 64
 _ALIGN_FLOATS = _ALIGN_BYTES // 4
+
+
+class EnsembleBatch(NamedTuple):
+    """What one `QEnsemble.update` trains on: each member's batch of B transitions, stacked (K, B, ...)."""
+
+    obs: np.ndarray
+    """(K, B, obs_dim) float32."""
+    actions: np.ndarray
+    """(K, B) integer actions."""
+    rewards: np.ndarray
+    """(K, B) the scalar rewards the targets add (m-step returns for n-step windows)."""
+    next_obs: np.ndarray
+    """(K, B, obs_dim) float32: the state bootstrapped from."""
+    terminated: np.ndarray
+    """(K, B) bool."""
+    truncated: np.ndarray
+    """(K, B) bool."""
+    discounts: np.ndarray | None = None
+    """(K, B) float: replaces gamma per transition (gamma ** m for m-step returns); None: gamma."""
+    sample_weights: np.ndarray | None = None
+    """(K, B) float: importance weights of prioritised batches, each multiplying its sample's Huber
+    gradient as `DQN.update(..., weights=...)` does; None: uniform."""
 
 
 @dataclass(frozen=True)
@@ -225,41 +247,30 @@ class QEnsemble:
 
     # --- learning ----------------------------------------------------------------------------
 
-    def update(
-        self,
-        obs: np.ndarray,
-        actions: np.ndarray,
-        rewards: np.ndarray,
-        next_obs: np.ndarray,
-        terminated: np.ndarray,
-        truncated: np.ndarray,
-        discounts: np.ndarray | None = None,
-        sample_weights: np.ndarray | None = None,
-    ) -> None:
-        """One gradient step of every member on its own batch; every array has leading dims (K, B).
-
-        `discounts` replaces gamma per transition (gamma ** m for m-step returns in `rewards`).
-        `sample_weights` are importance weights of prioritised batches: each sample's Huber gradient
-        is multiplied by its weight, as `DQN.update(..., weights=...)` does.
+    def update(self, batch: EnsembleBatch) -> None:
+        """One gradient step of every member on its own batch of `batch` (leading dims (K, B)).
 
         The loss, mean Q(s, a) and TD errors of this step are available afterwards from
         `last_losses`, `last_q_means` and `last_td`, computed only when asked for.
         """
-        obs = self._checked_obs("obs", obs)
-        batch = obs.shape[1]
-        next_obs = self._checked_obs("next_obs", next_obs, batch)
-        shape = (self.members, batch)
-        actions = _checked("actions", actions, shape, "iu", "integer actions")
-        if batch and (actions.min() < 0 or actions.max() >= self.n_actions):
+        obs = self._checked_obs("obs", batch.obs)
+        size = obs.shape[1]
+        next_obs = self._checked_obs("next_obs", batch.next_obs, size)
+        shape = (self.members, size)
+        actions = _checked("actions", batch.actions, shape, "iu", "integer actions")
+        if size and (actions.min() < 0 or actions.max() >= self.n_actions):
             raise ValueError(
                 f"actions: expected values in [0, {self.n_actions}), got {actions.min()}..{actions.max()}"
             )
-        rewards = _checked("rewards", rewards, shape, "fiu", "real rewards").astype(np.float32, copy=False)
-        terminated = _checked("terminated", terminated, shape, "b", "bool")
-        truncated = _checked("truncated", truncated, shape, "b", "bool")
+        rewards = _checked("rewards", batch.rewards, shape, "fiu", "real rewards")
+        rewards = rewards.astype(np.float32, copy=False)
+        terminated = _checked("terminated", batch.terminated, shape, "b", "bool")
+        truncated = _checked("truncated", batch.truncated, shape, "b", "bool")
         dones = terminated if self.config.bootstrap_on_truncation else terminated | truncated
+        discounts = batch.discounts
         if discounts is not None:
             discounts = _checked("discounts", discounts, shape, "f", "real discounts").astype(np.float32)
+        sample_weights = batch.sample_weights
         if sample_weights is not None:
             sample_weights = _checked("sample_weights", sample_weights, shape, "f", "real weights")
             sample_weights = sample_weights.astype(np.float32)
@@ -267,11 +278,11 @@ class QEnsemble:
         # The online net sees s and s' in one pass: half the matmul calls of two passes.
         outputs = self._online.forward(np.concatenate((obs, next_obs), axis=1))
         q_all = outputs[-1]
-        targets = self._td_targets(q_all[:, batch:], next_obs, rewards, dones, discounts)
-        index = self._action_index(actions, 2 * batch)
+        targets = self._td_targets(q_all[:, size:], next_obs, rewards, dones, discounts)
+        index = self._action_index(actions, 2 * size)
         q_taken = q_all.reshape(-1)[index].reshape(shape)
         td = q_taken - targets
-        self._backward(outputs, self._huber_grad(td, actions, sample_weights), batch)
+        self._backward(outputs, self._huber_grad(td, actions, sample_weights), size)
         self._clip_grad_norm()
         self._adam_step()
         self._steps += 1

@@ -117,6 +117,7 @@ class ReplayBuffer:
 
     def add(
         self,
+        *,
         obs: np.ndarray,
         actions: np.ndarray,
         objectives: np.ndarray,
@@ -124,7 +125,8 @@ class ReplayBuffer:
         terminated: np.ndarray,
         truncated: np.ndarray,
     ) -> None:
-        """Store N transitions given as arrays with leading dimension N."""
+        """Store N transitions given as arrays with leading dimension N (by name: six arrays of
+        similar shapes given in the wrong order would otherwise store silently)."""
         values = {
             "obs": np.asarray(obs),
             "actions": np.asarray(actions),

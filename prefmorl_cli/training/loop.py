@@ -5,7 +5,7 @@ from __future__ import annotations
 import copy
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
 import pandas as pd
@@ -18,6 +18,9 @@ from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import WeightLearner, numpy_weights
 from prefmorl_cli.training.evaluation import evaluate, make_env
+
+if TYPE_CHECKING:
+    from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
 
 N_ACTIONS = 4
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -79,10 +82,12 @@ def train(
         if s.env_steps >= config.dqn.learning_starts:
             s.due_updates += config.num_envs / config.dqn.train_freq
             while s.due_updates >= 1.0:
-                batch, rewards, discounts, weights, slots = s.sample(config.dqn.batch_size, s.reward_fn)
-                s.agent.update(batch, rewards, discounts, weights)
-                if slots is not None:
-                    s.replay.update_priorities(slots, s.agent.last_td())
+                sample = s.sample(config.dqn.batch_size, s.reward_fn)
+                s.agent.update(
+                    sample.batch, sample.rewards, discounts=sample.discounts, weights=sample.weights
+                )
+                if sample.slots is not None:
+                    s.replay.update_priorities(sample.slots, s.agent.last_td())
                 s.due_updates -= 1.0
         if s.eval_due():
             s.evaluate()
@@ -135,8 +140,8 @@ def train_together(
         if lead.env_steps >= config.dqn.learning_starts:
             due = lead.due_updates + config.num_envs / config.dqn.train_freq
             while due >= 1.0:
-                arrays, slots = sample_together(sessions, rewards, config.dqn.batch_size)
-                q.update(*arrays)
+                batch, slots = sample_together(sessions, rewards, config.dqn.batch_size)
+                q.update(batch)
                 if slots is not None:
                     for session, member_slots, td in zip(sessions, slots, q.last_td(), strict=True):
                         session.replay.update_priorities(member_slots, td)
@@ -178,12 +183,14 @@ def schedule(config: TrainConfig) -> dict[str, Any]:
 
 def sample_together(
     sessions: Sequence[Session], rewards: Sequence[RewardFn], batch_size: int
-) -> tuple[tuple[np.ndarray | None, ...], list[np.ndarray] | None]:
+) -> tuple[EnsembleBatch, list[np.ndarray] | None]:
     """One replay batch per member, each from its own buffer and generator, stacked (K, B, ...).
 
-    Returns the arguments of `QEnsemble.update` and, for prioritised replay, each member's sampled
+    Returns the batch of `QEnsemble.update` and, for prioritised replay, each member's sampled
     slots (None for uniform replay), to which the members' TD errors go back after the step.
     """
+    from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
+
     count = len(sessions)
     # Members sample straight into one stacked batch: stacking K batches afterwards would copy
     # every array twice and cost a call per field.
@@ -198,26 +205,25 @@ def sample_together(
     slots: list[np.ndarray | None] = []
     for k, (session, fn) in enumerate(zip(sessions, rewards, strict=True)):
         out = ReplayBatch(**{name: array[k] for name, array in stacked.items()})
-        batch, step_rewards[k], member_discounts, member_weights, member_slots = session.sample(
-            batch_size, fn, out=out
-        )
-        if batch is not out:  # n-step windows are gathered by their own sampler
+        sample = session.sample(batch_size, fn, out=out)
+        step_rewards[k] = sample.rewards
+        if sample.batch is not out:  # n-step windows are gathered by their own sampler
             for name, array in stacked.items():
-                array[k] = getattr(batch, name)
-        discounts.append(member_discounts)
-        weights.append(member_weights)
-        slots.append(member_slots)
-    arrays = (
-        stacked["obs"],
-        stacked["actions"],
-        step_rewards,
-        stacked["next_obs"],
-        stacked["terminated"],
-        stacked["truncated"],
-        None if discounts[0] is None else np.stack(discounts),
-        None if weights[0] is None else np.stack(weights),
+                array[k] = getattr(sample.batch, name)
+        discounts.append(sample.discounts)
+        weights.append(sample.weights)
+        slots.append(sample.slots)
+    batch = EnsembleBatch(
+        obs=stacked["obs"],
+        actions=stacked["actions"],
+        rewards=step_rewards,
+        next_obs=stacked["next_obs"],
+        terminated=stacked["terminated"],
+        truncated=stacked["truncated"],
+        discounts=None if discounts[0] is None else np.stack(discounts),
+        sample_weights=None if weights[0] is None else np.stack(weights),
     )
-    return arrays, None if slots[0] is None else slots  # type: ignore[return-value]
+    return batch, None if slots[0] is None else slots  # type: ignore[return-value]
 
 
 def n_step_returns(window: NStepBatch, reward: RewardFn, gamma: float) -> tuple[np.ndarray, np.ndarray]:
@@ -249,6 +255,21 @@ def numpy_reward(session: Session) -> RewardFn:
         return out
 
     return reward
+
+
+class Sample(NamedTuple):
+    """A replay batch as a Q-learning step takes it (`Session.sample`)."""
+
+    batch: ReplayBatch
+    """The sampled transitions (for n-step windows: the last step's next_obs and ends)."""
+    rewards: np.ndarray
+    """(B,) float32: their rewards under the reward function (m-step returns for n-step windows)."""
+    discounts: np.ndarray | None
+    """(B,) float32 gamma ** m of n-step windows; None: one-step targets (gamma)."""
+    weights: np.ndarray | None
+    """(B,) float32 importance weights of prioritised replay; None: uniform."""
+    slots: np.ndarray | None
+    """The sampled slots of prioritised replay, to give the TD errors back to; None: uniform."""
 
 
 class Session:
@@ -299,7 +320,14 @@ class Session:
         done = terminated | truncated
         # SAME_STEP autoreset: a finished env already shows its next episode; store the true last state.
         final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
-        self.replay.add(self.obs, actions, reward[:, objectives], final_obs, terminated, truncated)
+        self.replay.add(
+            obs=self.obs,
+            actions=actions,
+            objectives=reward[:, objectives],
+            next_obs=final_obs,
+            terminated=terminated,
+            truncated=truncated,
+        )
         for episode in self.episodes.record(self.obs, actions, reward, objectives, done, terminated):
             result.episodes.append({"env_step": self.env_steps, "epsilon": epsilon, **episode.metrics})
             if self.trajectories is not None:
@@ -311,10 +339,8 @@ class Session:
             result.weight_updates.extend(records)
         self.obs = next_obs
 
-    def sample(
-        self, batch_size: int, reward: RewardFn, out: ReplayBatch | None = None
-    ) -> tuple[ReplayBatch, np.ndarray, np.ndarray | None, np.ndarray | None, np.ndarray | None]:
-        """A replay batch, its rewards under `reward`, per-transition discounts (None: gamma), and
+    def sample(self, batch_size: int, reward: RewardFn, out: ReplayBatch | None = None) -> Sample:
+        """A replay batch with its rewards under `reward`, per-transition discounts (None: gamma), and
         for prioritised replay the importance weights and the sampled slots (None, None: uniform).
 
         One-step batches are gathered into `out` when it is given (`ReplayBuffer.sample`); n-step
@@ -325,12 +351,15 @@ class Session:
             batch, slots, weights = self.replay.sample_prioritized(
                 batch_size, self.replay_rng, dqn.priority_alpha, self.priority_beta(), out=out
             )
-            return batch, reward(batch.obs, batch.actions, batch.objectives), None, weights, slots
+            rewards = reward(batch.obs, batch.actions, batch.objectives)
+            return Sample(batch, rewards, discounts=None, weights=weights, slots=slots)
         if dqn.n_step == 1:
             batch = self.replay.sample(batch_size, self.replay_rng, out=out)
-            return batch, reward(batch.obs, batch.actions, batch.objectives), None, None, None
+            rewards = reward(batch.obs, batch.actions, batch.objectives)
+            return Sample(batch, rewards, discounts=None, weights=None, slots=None)
         window = self.replay.sample_n_step(batch_size, self.replay_rng, dqn.n_step, self.config.num_envs)
-        return window.batch, *n_step_returns(window, reward, dqn.gamma), None, None
+        returns, discounts = n_step_returns(window, reward, dqn.gamma)
+        return Sample(window.batch, returns, discounts=discounts, weights=None, slots=None)
 
     def priority_beta(self) -> float:
         """Prioritised replay's importance-weight exponent now: priority_beta at step 0, 1 at the end."""
