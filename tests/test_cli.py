@@ -263,7 +263,8 @@ def test_help_lists_the_choices_of_every_enumerated_option():
         line = next(line for line in train.output.splitlines() if f" {flag} " in line)
         assert "<" + "|".join(str(c) for c in choices) + ">" in line, line
     for command, shown in (
-        (["compare"], "<table|csv|markdown>"),
+        (["compare"], "<table|long|csv|markdown>"),
+        (["runs"], "<table|long|csv|markdown>"),
         (["sweep"], "<local|ray>"),
         (["eval"], "<none|ansi>"),
         (["plot"], "<fig3a|fig3b|weights|ablations|all>"),
@@ -460,3 +461,77 @@ def test_compare_and_plot_take_the_runs_of_a_sweep_file(tmp_path):
         app, ["compare", "--runs-dir", str(tmp_path), "--sweep", str(tmp_path / "no.toml")]
     )
     assert missing.exit_code == 1 and "no such sweep file" in missing.output
+
+
+#: A run of a few hundred steps, named by a preset so that its variant is short.
+TINY_PRESET = {
+    "total_steps": 400, "num_envs": 4, "eval_every": 400, "eval_episodes": 2, "dqn.learning_starts": 100,
+    "dqn.hidden": (8,), "dqn.batch_size": 16, "learner.hidden": (8,), "learner.episodes_per_round": 2,
+    "learner.updates_per_round": 1,
+}  # fmt: skip
+NARROW = {"COLUMNS": "80"}
+
+
+def _train_preset(runs_dir, *args: str) -> None:
+    for method in ("pmorl", "dqn"):
+        result = runner.invoke(
+            app, ["train", "--preset", "tiny", "--method", method, "--runs-dir", str(runs_dir), *args]
+        )
+        assert result.exit_code == 0, result.output
+
+
+def test_runs_and_compare_at_80_columns_in_a_pipe_print_whole_run_ids_and_variants(tmp_path, monkeypatch):
+    from prefmorl_cli import config
+
+    monkeypatch.setitem(config.PRESETS, "tiny", TINY_PRESET)
+    _train_preset(tmp_path, "--n-step", "3", "--w-top-k", "50")
+    ids = sorted(path.name for path in tmp_path.iterdir() if not path.name.startswith("."))
+    variant = "tiny + dqn.n_step=3, learner.top_k=50"
+    listing = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path)], env=NARROW, terminal_width=80)
+    assert listing.exit_code == 0, listing.output
+    lines = listing.output.splitlines()
+    for run_id in ids:
+        assert f"run         {run_id}" in lines  # too wide for a table: one block per run
+    assert lines.count(f"variant     {variant}") == 2 and lines.count("status      finished") == 2
+    compared = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path)], env=NARROW, terminal_width=80)
+    assert compared.exit_code == 0, compared.output
+    lines = compared.output.splitlines()
+    assert {"method        pmorl", "method        dqn"} <= set(lines)
+    assert lines.count(f"variant       {variant}") == 2
+
+
+def test_runs_and_compare_that_fit_80_columns_are_tables_no_line_wider(tmp_path, monkeypatch):
+    from prefmorl_cli import config
+
+    monkeypatch.setitem(config.PRESETS, "tiny", TINY_PRESET)
+    _train_preset(tmp_path)
+    ids = sorted(path.name for path in tmp_path.iterdir() if not path.name.startswith("."))
+    for command in ("runs", "compare"):
+        result = runner.invoke(app, [command, "--runs-dir", str(tmp_path)], env=NARROW, terminal_width=80)
+        assert result.exit_code == 0, result.output
+        lines = result.output.splitlines()
+        assert max(len(line) for line in lines) <= 80
+        header = next(line.split() for line in lines if line.split()[:1] in (["run"], ["method"]))
+        assert "variant" in header  # a table with its header, not one block per row
+        rows = [line.split() for line in lines if line.split()[:1] in (["pmorl"], ["dqn"]) or "-obj" in line]
+        assert len(rows) == 2 and all("tiny" in row for row in rows)
+    listing = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path)], env=NARROW).output.splitlines()
+    for run_id in ids:
+        method = run_id.split("-")[0]
+        assert [run_id, "finished", method, "tiny", "400"] in [line.split()[:5] for line in listing]
+
+
+def test_runs_writes_csv_and_markdown_for_machines(tmp_path, monkeypatch):
+    from prefmorl_cli import config
+
+    monkeypatch.setitem(config.PRESETS, "tiny", TINY_PRESET)
+    _train_preset(tmp_path)
+    csv = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path), "--format", "csv"], env=NARROW)
+    frame = pd.read_csv(pd.io.common.StringIO(csv.output))
+    assert sorted(frame["run_id"]) == sorted(p.name for p in tmp_path.iterdir() if not p.name.startswith("."))
+    assert set(frame["status"]) == {"finished"} and set(frame["variant"]) == {"tiny"}
+    assert set(frame["steps"]) == {400} and set(frame["objectives"]) == {1, 3}
+    markdown = runner.invoke(app, ["runs", "--runs-dir", str(tmp_path), "--format", "markdown"], env=NARROW)
+    lines = markdown.output.splitlines()
+    assert lines[0] == "| run | status | method | variant | objectives | gamma | seed | steps | deliveries |"
+    assert len(lines) == 4 and all(line.count("|") == 10 for line in lines)

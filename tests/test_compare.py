@@ -112,11 +112,11 @@ def trained_pool(tmp_path):
 
 
 def test_compare_folds_the_validation_runs_into_one_best_fixed_row(trained_pool):
-    table = compare_runs(trained_pool, [], ["method", "objectives", "gamma"], planner=False)
+    table = compare_runs(trained_pool, group_by=["method", "objectives", "gamma"], planner=False)
     assert table["method"].tolist() == ["best-fixed", "dqn"]
     assert table.set_index("method").loc["best-fixed", "seeds"] == 2
     told = []
-    compare_runs(trained_pool, [], ["method"], planner=False, tell=told.append)
+    compare_runs(trained_pool, group_by=["method"], planner=False, say=told.append)
     assert len(told) == 1 and "chosen among 2 weightings" in told[0]
 
 
@@ -143,7 +143,7 @@ def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
 
     monkeypatch.setattr(plots, "fig3a", capture)
     monkeypatch.setattr(plots, "save_figure", lambda figure, path: None)
-    make_figure("fig3a", trained_pool, trained_pool / "f.png")
+    make_figure("fig3a", trained_pool, out=trained_pool / "f.png")
     assert drawn["labels"] == {"dqn (delivery only)"}
 
 

@@ -10,7 +10,6 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from rich.table import Table
 
 from prefmorl_cli.config import (
     EVALUATION_SEED,
@@ -150,7 +149,7 @@ Say = Callable[[str], None]
 
 
 def select_runs(
-    runs_dir: Path, names: Sequence[str], skip_bad: bool = False, say: Say | None = None
+    runs_dir: Path, names: Sequence[str], *, skip_bad: bool = False, say: Say | None = None
 ) -> list[Run]:
     """The named runs, each of which must be finished and readable; or every such run under `runs_dir`.
 
@@ -182,29 +181,36 @@ def select_runs(
     return runs
 
 
+#: What `compare_runs` groups by unless told otherwise.
+GROUP_BY: tuple[str, ...] = ("method", "objectives", "gamma", "variant")
+
+
 def compare_runs(
     runs_dir: Path,
-    names: Sequence[str],
-    group_by: Sequence[str],
+    *,
+    names: Sequence[str] = (),
+    group_by: Sequence[str] = GROUP_BY,
     planner: bool = True,
     skip_bad: bool = False,
-    say: Say | None = None,
     best_fixed: bool = True,
-    tell: Say | None = None,
     baseline: tuple[str, str] = ("method", "dqn"),
+    say: Say | None = None,
 ) -> pd.DataFrame:
-    """The compare table of the runs; with `planner`, the mean as % of the scripted planner's.
+    """The compare table of the named runs (default: every finished run under `runs_dir`).
 
-    With `best_fixed`, the expert runs evaluated on the validation episodes are one row,
+    Groups by `group_by`; each group's difference is to the runs whose `baseline` (key, value)
+    holds. With `planner`, the mean as % of the scripted
+    planner's. With `best_fixed`, the expert runs evaluated on the validation episodes are one row,
     `best-fixed`: the weighting they choose (`choose_best_fixed`), scored on the evaluation
-    episodes. Without it they are rows of their own, scored on the validation episodes. `say`
-    gets the runs left out, `tell` the weighting chosen. Column `selected_on` names, per row, the
-    presets chosen on the seeds and evaluation episodes of some of its runs (`selected_on`).
+    episodes; without it they are rows of their own, scored on the validation episodes. A named run
+    that is unfinished or corrupt is an error unless `skip_bad`. `say` gets one line for each run
+    left out and for each weighting chosen. Column `selected_on` names, per row, the presets chosen
+    on the seeds and evaluation episodes of some of its runs (`selected_on`).
     """
     from prefmorl_cli.analysis.statistics import compare_table
 
-    tell = tell or (lambda message: None)
-    runs = select_runs(runs_dir, names, skip_bad, say)
+    say = say or (lambda message: None)
+    runs = select_runs(runs_dir, names, skip_bad=skip_bad, say=say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
     rows = [run_facts(run) for run in runs if not (best_fixed and is_validation(run.config))]
@@ -214,7 +220,7 @@ def compare_runs(
         for choice in choose_best_fixed(pool):
             weights = ", ".join(f"{w:g}" for w in choice.weights)
             where = f"gamma {choice.gamma:g}, {_grid_variant(choice.runs[0])}"
-            tell(
+            say(
                 f"best-fixed: ({weights}) chosen among {choice.candidates} weightings by mean validation "
                 f"deliveries {choice.validation:.2f} over {len(choice.runs)} seeds ({where})"
             )
@@ -426,28 +432,14 @@ def _interval(value: float, low: float, high: float) -> str:
     return f"{value:.2f} [{low:.2f}, {high:.2f}]"
 
 
-def render_table(frame: pd.DataFrame) -> Table:
-    """The compare table for a terminal, with `legend` as its caption."""
-    table = Table(
-        title="final greedy-evaluation deliveries per episode",
-        caption="\n".join(legend(frame)),
-        caption_justify="left",
-    )
-    shown = readable(frame)
-    for column in shown.columns:
-        table.add_column(str(column), justify="right")
-    for row in shown.itertuples(index=False):
-        table.add_row(*[_cell(v) for v in row])
-    return table
+#: The title the compare table is printed under (`legend` says what its intervals are).
+TITLE = "final greedy-evaluation deliveries per episode"
 
 
-def to_markdown(frame: pd.DataFrame) -> str:
-    """The compare table in Markdown, followed by `legend`."""
+def table_cells(frame: pd.DataFrame) -> tuple[list[str], list[list[str]]]:
+    """The compare table as text: its column names and each row's cells, as `readable` shows them."""
     shown = readable(frame)
-    header = "| " + " | ".join(str(c) for c in shown.columns) + " |"
-    rule = "|" + "|".join("---" for _ in shown.columns) + "|"
-    rows = ["| " + " | ".join(_cell(v) for v in row) + " |" for row in shown.itertuples(index=False)]
-    return "\n".join([header, rule, *rows, "", *legend(frame)])
+    return [str(c) for c in shown.columns], [[_cell(v) for v in row] for row in shown.itertuples(index=False)]
 
 
 def _cell(value: object) -> str:
@@ -499,22 +491,26 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
 def make_figure(
     name: str,
     runs_dir: Path,
-    out: Path | None,
+    *,
+    out: Path | None = None,
     run_name: str | None = None,
     names: Sequence[str] = (),
     skip_bad: bool = False,
     say: Say | None = None,
 ) -> Path:
-    """Draw figure `name` from the named runs (default: every finished one) into `out`."""
+    """Draw figure `name` from the named runs (default: every finished one) into `out` (default:
+    `runs_dir/figures/<name>.png`); `run_name` is the run `weights` draws (default: the first pmorl
+    run). A named run that is unfinished or corrupt is an error unless `skip_bad`; `say` gets the
+    runs left out."""
     from prefmorl_cli.analysis import figures as plots
 
     if name not in FIGURES:
         raise ValueError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}")
     path = out if out is not None else runs_dir / "figures" / f"{name}.png"
     if name == "weights":
-        figure = _weights_figure(runs_dir, run_name, names, skip_bad, say)
+        figure = _weights_figure(runs_dir, run_name, names, skip_bad=skip_bad, say=say)
     elif name == "ablations":
-        runs = select_runs(runs_dir, names, skip_bad, say)
+        runs = select_runs(runs_dir, names, skip_bad=skip_bad, say=say)
         final = ablation_table(runs)
         if final["variant"].nunique() < 2:
             raise StoreError(
@@ -525,7 +521,9 @@ def make_figure(
         figure = plots.ablations(final, planner=planner_reference(reference.config))
     else:
         # Validation runs are scored on other episodes than the rest: their curves do not compare.
-        runs = [r for r in select_runs(runs_dir, names, skip_bad, say) if not is_validation(r.config)]
+        runs = [
+            r for r in select_runs(runs_dir, names, skip_bad=skip_bad, say=say) if not is_validation(r.config)
+        ]
         if not runs:
             raise StoreError(f"no finished runs in {runs_dir}")
         data = curves(runs)
@@ -580,7 +578,7 @@ def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:
 
 
 def _weights_figure(
-    runs_dir: Path, run_name: str | None, names: Sequence[str], skip_bad: bool, say: Say | None
+    runs_dir: Path, run_name: str | None, names: Sequence[str], *, skip_bad: bool, say: Say | None
 ):
     from prefmorl_cli.analysis import figures as plots
     from prefmorl_cli.experiment.runner import load_agent
@@ -588,7 +586,9 @@ def _weights_figure(
     if run_name:
         (run,) = select_runs(runs_dir, [run_name])  # the one run asked for: never skipped
     else:
-        learned = [r for r in select_runs(runs_dir, names, skip_bad, say) if r.config.method == "pmorl"]
+        learned = [
+            r for r in select_runs(runs_dir, names, skip_bad=skip_bad, say=say) if r.config.method == "pmorl"
+        ]
         if not learned:
             raise StoreError(f"no finished pmorl run in {runs_dir} to draw weights from")
         # The paper's main setting first: all objectives, gamma 0.9, the lowest seed.

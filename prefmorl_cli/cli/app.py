@@ -39,7 +39,7 @@ RUNS_DIR_HELP = "Folder that holds one sub-folder per run."
 # other value with a usage error before the command starts. The figure names are analysis.compare's
 # FIGURES (a test holds them equal): importing that module here would slow every command's start.
 Figure = Literal["fig3a", "fig3b", "weights", "ablations", "all"]
-TableFormat = Literal["table", "csv", "markdown"]
+TableFormat = Literal["table", "long", "csv", "markdown"]
 BenchFormat = Literal["table", "markdown"]
 Engine = Literal[ENGINES]  # type: ignore[valid-type]
 # "" is the old spelling of "none", still accepted.
@@ -243,46 +243,105 @@ def eval_command(
         if render == "ansi" or gif is not None:
             from prefmorl_cli.cli.playback import play_episode
 
-            play_episode(policy, config.env, first_seed, render == "ansi", gif, console, planner=player)
+            play_episode(
+                policy,
+                config.env,
+                first_seed,
+                ansi=render == "ansi",
+                gif=gif,
+                console=console,
+                planner=player,
+            )
     title = f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}"
     early = (crash_before, early_crash_rate(frame, crash_before))
     console.print(eval_table(title, summarise(frame).to_dict(), early))
 
 
+#: The columns of `prefmorl runs`; the first four are never cut. The table leaves out what the run id
+#: says (objectives, gamma, seed: `pmorl-obj3-g0.9-s0-...`), so that it fits 80 columns.
+RUNS_COLUMNS = ("run", "status", "method", "variant", "objectives", "gamma", "seed", "steps", "deliveries")
+RUNS_IN_ID = frozenset(("objectives", "gamma", "seed"))
+RUNS_CSV = (
+    "run_id", "status", "health", "method", "variant", "objectives", "gamma", "seed", "steps", "env_step",
+    "deliveries", "error",
+)  # fmt: skip
+
+
 @app.command("runs")
-def runs_command(runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP)) -> None:
-    """List the runs: status (running, finished, failed, killed, crashed), health, progress, deliveries."""
+def runs_command(
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    fmt: TableFormat = typer.Option(
+        "table",
+        "--format",
+        help="table (one block per run if it does not fit the width), long, or csv or markdown.",
+    ),
+) -> None:
+    """List the runs: status (running, finished, failed, killed, crashed, corrupt), variant, progress
+    and final deliveries; the error of a run that failed or does not read."""
+    from prefmorl_cli.cli.tables import Rows, show, to_csv
     from prefmorl_cli.experiment.store import list_runs
 
     with clear_errors():
-        rows = list_runs(runs_dir)
-    table = Table(title=f"runs in {runs_dir}")
-    columns = ("run", "status", "health", "method", "objectives", "gamma", "seed", "steps", "deliveries")
-    for column in columns:
-        table.add_column(
-            column, justify="left" if column in ("run", "status", "health", "method") else "right"
-        )
-    for row in rows:
-        deliveries = "-" if row.final_deliveries is None else f"{row.final_deliveries:.2f}"
-        status = row.status if row.error is None else f"{row.status}: {row.error}"
+        listed = list_runs(runs_dir)
+        variants = [_variant_of(row) for row in listed]
+    if fmt == "csv":
+        records = [
+            [row.run_id, row.status, row.health, row.method, variant, row.objectives, row.gamma, row.seed,
+             row.steps, row.env_step, row.final_deliveries, row.error]
+            for row, variant in zip(listed, variants, strict=True)
+        ]  # fmt: skip
+        typer.echo(to_csv(RUNS_CSV, records), nl=False)
+        return
+    cells = []
+    errors = any(row.error is not None for row in listed)
+    for row, variant in zip(listed, variants, strict=True):
         if row.steps is None:
             steps = "-"
         elif row.env_step is not None and row.env_step < row.steps:
-            steps = f"{row.env_step:,}/{row.steps:,}"
+            steps = f"{row.env_step:,} / {row.steps:,}"  # spaced: it may wrap there
         else:
             steps = f"{row.steps:,}"
-        table.add_row(
+        # A finished run whose files do not read is not what "finished" promises.
+        status = row.status
+        if row.health == "corrupt" and status != "corrupt":
+            status += ", corrupt"
+        cell = [
             row.run_id,
             status,
-            row.health,
             row.method or "-",
+            variant,
             "-" if row.objectives is None else str(row.objectives),
             "-" if row.gamma is None else f"{row.gamma:g}",
             "-" if row.seed is None else str(row.seed),
             steps,
-            deliveries,
-        )
-    console.print(table)
+            "-" if row.final_deliveries is None else f"{row.final_deliveries:.2f}",
+        ]
+        if errors:
+            cell.append(row.error or "")
+        cells.append(cell)
+    columns = RUNS_COLUMNS + (("error",) if errors else ())
+    rows = Rows(
+        f"runs in {runs_dir}",
+        columns,
+        cells,
+        keys=frozenset(RUNS_COLUMNS[:4]),
+        left=frozenset(("run", "status", "method", "variant", "error")) & set(columns),
+        not_in_table=RUNS_IN_ID,
+    )
+    show(rows, console, fmt)
+
+
+def _variant_of(row: Any) -> str:
+    """The run's variant (how its config differs from the defaults), "-" when its config is unreadable."""
+    from prefmorl_cli.analysis.compare import variant
+    from prefmorl_cli.experiment.store import StoreError, open_run
+
+    if row.health == "corrupt":
+        return "-"
+    try:
+        return variant(open_run(row.path).config)
+    except (StoreError, ValueError):
+        return "-"
 
 
 @app.command("sweep")
@@ -303,7 +362,9 @@ def sweep_command(
         try:
             sweep = load_sweep(spec)
             if dry_run:
-                console.print(sweep_plan(sweep.configs, runs_dir))
+                from prefmorl_cli.cli.tables import show
+
+                show(sweep_plan(sweep.configs, runs_dir), console)
                 return
             with sweep_progress(sweep.name, len(sweep.configs)) as report:
                 state = run_sweep(sweep.configs, runs_dir, engine, workers, address, report)
@@ -314,20 +375,22 @@ def sweep_command(
         raise typer.Exit(1)
 
 
-def sweep_plan(configs: list, runs_dir: Path) -> Table:
+def sweep_plan(configs: list, runs_dir: Path) -> Any:
+    """The runs of a sweep and whether each is done, as `tables.Rows` whose run ids are never cut."""
+    from prefmorl_cli.cli.tables import Rows
     from prefmorl_cli.experiment.runner import finished_run
     from prefmorl_cli.experiment.store import run_id_for
 
-    table = Table(title=f"{len(configs)} runs")
-    for column in ("run", "method", "objectives", "gamma", "seed", "steps", "done"):
-        table.add_column(column)
-    for c in configs:
-        done = finished_run(c, runs_dir) is not None
-        table.add_row(
-            run_id_for(c), c.method, str(len(c.objective_indices)), f"{c.dqn.gamma:g}", str(c.seed),
-            f"{c.total_steps:,}", "yes" if done else "no",
-        )  # fmt: skip
-    return table
+    cells = [
+        [run_id_for(c), c.method, str(len(c.objective_indices)), f"{c.dqn.gamma:g}", str(c.seed),
+         f"{c.total_steps:,}", "yes" if finished_run(c, runs_dir) is not None else "no"]
+        for c in configs
+    ]  # fmt: skip
+    columns = ("run", "method", "objectives", "gamma", "seed", "steps", "done")
+    keys = frozenset(("run", "method"))
+    return Rows(
+        f"{len(configs)} runs", columns, cells, keys=keys, left=keys | {"done"}, not_in_table=RUNS_IN_ID
+    )
 
 
 def sweep_summary(state: Any) -> Table:
@@ -384,7 +447,11 @@ def compare_command(
         None, "--sweep", help="Take the runs of this sweep file (repeatable), as if named one by one."
     ),
     group_by: str = typer.Option("method,objectives,gamma,variant", help="Comma-separated grouping keys."),
-    fmt: TableFormat = typer.Option("table", "--format", help="table, or csv or markdown for machines."),
+    fmt: TableFormat = typer.Option(
+        "table",
+        "--format",
+        help="table (one block per group if it does not fit the width), long, or csv or markdown.",
+    ),
     planner: bool = typer.Option(True, "--planner/--no-planner", help="Add the mean as % of the planner's."),
     skip_bad: bool = typer.Option(
         False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
@@ -403,7 +470,8 @@ def compare_command(
     difference to the dqn baseline with Welch's interval, the probability that a run beats a baseline
     run with its interval, and the mean as % of the scripted planner's. A row marked with a dagger
     holds runs of a preset chosen on those same seeds and evaluation episodes."""
-    from prefmorl_cli.analysis.compare import compare_runs, render_table, to_markdown
+    from prefmorl_cli.analysis.compare import TITLE, compare_runs, legend, table_cells
+    from prefmorl_cli.cli.tables import Rows, show
 
     with clear_errors():
         keys = [k.strip() for k in group_by.split(",") if k.strip()]
@@ -412,21 +480,21 @@ def compare_command(
             raise ValueError(f"--baseline takes KEY=VALUE, e.g. method=dqn, got {baseline!r}")
         frame = compare_runs(
             runs_dir,
-            _named_runs(runs, sweeps),
-            keys,
-            planner,
-            skip_bad,
-            _warn,
-            best_fixed,
-            _note,
-            (key.strip(), value.strip()),
+            names=_named_runs(runs, sweeps),
+            group_by=keys,
+            planner=planner,
+            skip_bad=skip_bad,
+            best_fixed=best_fixed,
+            baseline=(key.strip(), value.strip()),
+            say=_note,
         )
-    if fmt == "table":
-        console.print(render_table(frame))
-    elif fmt == "csv":
+    if fmt == "csv":
         typer.echo(frame.to_csv(index=False), nl=False)
-    else:
-        typer.echo(to_markdown(frame))
+        return
+    columns, cells = table_cells(frame)
+    # The keys that name a group stay whole; the other keys and the estimates may wrap.
+    names = frozenset(keys) & {"method", "variant", "run_id"}
+    show(Rows(TITLE, columns, cells, keys=names, left=names, notes=tuple(legend(frame))), console, fmt)
 
 
 @app.command("plot")
@@ -453,7 +521,15 @@ def plot_command(
         if figure == "all" and out is not None:
             raise ValueError("--out names one file: draw one figure, or leave --out out with 'all'")
         for name in FIGURE_3 if figure == "all" else (figure,):
-            path = make_figure(name, runs_dir, out, run or None, _named_runs(runs, sweeps), skip_bad, _warn)
+            path = make_figure(
+                name,
+                runs_dir,
+                out=out,
+                run_name=run or None,
+                names=_named_runs(runs, sweeps),
+                skip_bad=skip_bad,
+                say=_warn,
+            )
             console.print(f"wrote {path}")
 
 

@@ -21,6 +21,7 @@ def play_episode(
     policy: Policy | None,
     env_config: EnvConfig,
     seed: int,
+    *,
     ansi: bool = False,
     gif: Path | None = None,
     console: Console | None = None,
