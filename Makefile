@@ -27,14 +27,13 @@ test-all: install
 
 JOBS ?= $(shell nproc)
 DEMO := runs/demo
-DEMO_FLAGS := --steps 20000 --eval-every 10000 --eval-episodes 50 --runs-dir $(DEMO)
 
-# A short pmorl and dqn run, their comparison and Figure 3(a), in a couple of minutes.
+# The paper's point in a few minutes: pmorl (3 objectives) and dqn at the full budget, side by side
+# on two cores (sweeps/demo.toml), their comparison and Figure 3(a). Run again, it skips both runs.
 demo: install
-	$(BIN)/prefmorl train --method pmorl --objectives 3 --gamma 0.9 $(DEMO_FLAGS)
-	$(BIN)/prefmorl train --method dqn --gamma 0.9 $(DEMO_FLAGS)
-	$(BIN)/prefmorl compare --runs-dir $(DEMO)
-	$(BIN)/prefmorl plot fig3a --runs-dir $(DEMO) --out $(DEMO)/figures/fig3a.png
+	$(BIN)/prefmorl sweep sweeps/demo.toml --runs-dir $(DEMO) --workers 2
+	$(BIN)/prefmorl compare --runs-dir $(DEMO) --sweep sweeps/demo.toml
+	$(BIN)/prefmorl plot fig3a --runs-dir $(DEMO) --sweep sweeps/demo.toml --out $(DEMO)/figures/fig3a.png
 
 # The paper's Figure 3 at the default budget: every run of sweeps/fig3.toml, $(JOBS) at a time
 # (finished runs are skipped, interrupted ones resume); then the comparison and the figures.
