@@ -57,7 +57,8 @@ def rich_table(rows: Rows, drop: frozenset[str] = frozenset()) -> Table:
     without the columns in `drop`.
 
     A key column's minimum width is its widest cell, so that `fits` counts it whole (rich measures
-    a cell's minimum as its longest word, wrapped or not).
+    a cell's minimum as its longest word, wrapped or not). A header shows its underscores as
+    spaces, so that `diff_vs_dqn` may wrap there.
     """
     # Two spaces between columns and none at the edges: the most of the width for the cells.
     table = Table(
@@ -69,7 +70,7 @@ def rich_table(rows: Rows, drop: frozenset[str] = frozenset()) -> Table:
         key = column in rows.keys
         widest = max(cell_len(text) for text in [column, *(row[i] for row in rows.rows)])
         table.add_column(
-            column,
+            column if key else column.replace("_", " "),
             justify="left" if column in rows.left else "right",
             no_wrap=key,
             min_width=widest if key else None,
