@@ -18,7 +18,6 @@ from typing import Literal
 from rich import box
 from rich.cells import cell_len
 from rich.console import Console
-from rich.measure import Measurement
 from rich.table import Table
 
 #: How a table is printed: a rich table (the long format when it does not fit), always the long
@@ -52,28 +51,29 @@ class Rows:
                 raise ValueError(f"a row has {len(row)} cells for {len(self.columns)} columns")
 
 
-def rich_table(rows: Rows, drop: frozenset[str] = frozenset()) -> Table:
-    """The rows as a rich table whose key columns never wrap (`no_wrap`) and whose others fold;
-    without the columns in `drop`.
+#: Columns of the rich table are this many characters apart (padding, then the box's divider).
+GAP = 2
 
-    A key column's minimum width is its widest cell, so that `fits` counts it whole (rich measures
-    a cell's minimum as its longest word, wrapped or not). A header shows its underscores as
-    spaces, so that `diff_vs_dqn` may wrap there.
+
+def rich_table(rows: Rows, drop: frozenset[str] = frozenset(), widths: Sequence[int] | None = None) -> Table:
+    """The rows as a rich table, without the columns in `drop`, whose key columns never wrap
+    (`no_wrap`) and whose others fold; `widths` fixes each shown column's width (`column_widths`).
+
+    A header shows its underscores as spaces, so that `diff_vs_dqn` may wrap there.
     """
-    # Two spaces between columns and none at the edges: the most of the width for the cells.
+    # Two characters between columns and none at the edges: the most of the width for the cells.
     table = Table(
         title=rows.title, box=box.SIMPLE_HEAD, show_edge=False, padding=(0, 1, 0, 0), pad_edge=False
     )
-    shown = [i for i, column in enumerate(rows.columns) if column not in drop]
-    for i in shown:
+    shown = _shown(rows, drop)
+    for j, i in enumerate(shown):
         column = rows.columns[i]
         key = column in rows.keys
-        widest = max(cell_len(text) for text in [column, *(row[i] for row in rows.rows)])
         table.add_column(
-            column if key else column.replace("_", " "),
+            _header(rows, i),
             justify="left" if column in rows.left else "right",
             no_wrap=key,
-            min_width=widest if key else None,
+            width=None if widths is None else widths[j],
             overflow="ellipsis" if key else "fold",
         )
     for row in rows.rows:
@@ -81,11 +81,41 @@ def rich_table(rows: Rows, drop: frozenset[str] = frozenset()) -> Table:
     return table
 
 
-def fits(table: Table, console: Console) -> bool:
-    """Whether `table` fits the console's width with every column at least its widest word (a key
-    column: its widest cell), so that rich need not cut or squeeze anything."""
-    unbounded = console.options.update_width(10**6)  # a measurement is clamped to the width it is given
-    return Measurement.get(console, unbounded, table).minimum <= console.width
+def _shown(rows: Rows, drop: frozenset[str]) -> list[int]:
+    return [i for i, column in enumerate(rows.columns) if column not in drop]
+
+
+def _header(rows: Rows, i: int) -> str:
+    column = rows.columns[i]
+    return column if column in rows.keys else column.replace("_", " ")
+
+
+def column_widths(rows: Rows, drop: frozenset[str], width: int) -> list[int] | None:
+    """Widths of the shown columns' cells for a table at most `width` wide, or None if none fits.
+
+    Every column gets at least its longest word (a key column: its widest cell, whole); the room
+    left goes first to the columns that need the least of it to show their cells on one line, so
+    that as few columns as possible wrap. (Rich's own shrinking would fold the widest column
+    first, below its longest word, even where a narrower one could wrap instead.)
+    """
+    shown = _shown(rows, drop)
+    widest, least = [], []
+    for i in shown:
+        texts = [_header(rows, i), *(row[i] for row in rows.rows)]
+        lines = [line for text in texts for line in text.splitlines()] or [""]
+        full = max(cell_len(line) for line in lines)
+        words = [cell_len(word) for line in lines for word in line.split()] or [1]
+        widest.append(full)
+        least.append(full if rows.columns[i] in rows.keys else max(words))
+    room = width - GAP * (len(shown) - 1)
+    if sum(least) > room:
+        return None
+    widths, extra = list(least), room - sum(least)
+    for j in sorted(range(len(shown)), key=lambda j: widest[j] - least[j]):
+        give = min(extra, widest[j] - widths[j])
+        widths[j] += give
+        extra -= give
+    return widths
 
 
 def long_format(rows: Rows) -> str:
@@ -123,9 +153,9 @@ def show(rows: Rows, console: Console, fmt: Format = "table") -> None:
         return
     if fmt == "table":
         for drop in (frozenset(), rows.not_in_table):
-            table = rich_table(rows, drop)
-            if fits(table, console):
-                console.print(table)
+            widths = column_widths(rows, drop, console.width)
+            if widths is not None:
+                console.print(rich_table(rows, drop, widths))
                 break
         else:
             fmt = "long"
