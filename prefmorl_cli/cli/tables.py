@@ -161,6 +161,8 @@ def show(rows: Rows, console: Console, fmt: Format = "table") -> None:
             fmt = "long"
     if fmt == "long":
         # soft_wrap: lines longer than the console are left whole, never cut or broken.
-        console.print(long_format(rows), highlight=False, soft_wrap=True, markup=False)
+        console.print(
+            long_format(rows) + ("\n" if rows.notes else ""), highlight=False, soft_wrap=True, markup=False
+        )
     for note in rows.notes:  # prose: wrapped at the console's width between words
         console.print(note, highlight=False, markup=False)
