@@ -173,7 +173,7 @@ def _requirement(hint: Any, d: Domain, value: Any) -> str | None:
     return None
 
 
-def _field_problem(hint: Any, d: Domain, value: Any) -> str | None:
+def value_problem(hint: Any, d: Domain, value: Any) -> str | None:
     """Why a field's `value` is outside its type and domain (the text after its name), or None."""
     if d.choices is not None and value in d.choices and not isinstance(value, bool):
         return None  # e.g. None among the choices of a `float | None`
@@ -211,7 +211,7 @@ def _check(config: Any, prefix: str) -> None:
                 raise ConfigError(path, f"must be a {hint.__name__}, got {type(value).__name__}")
             _check(value, f"{path}.")
             continue
-        problem = _field_problem(hint, f.metadata.get("domain", Domain()), value)
+        problem = value_problem(hint, f.metadata.get("domain", Domain()), value)
         if problem:
             raise ConfigError(path, problem)
     for rule in getattr(cls, "RULES", ()):

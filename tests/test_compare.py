@@ -101,7 +101,7 @@ def test_expert_runs_on_evaluation_episodes_are_not_candidates(tmp_path):
 def trained_pool(tmp_path):
     """Tiny trained runs: a dqn baseline (two seeds) and two weightings x two seeds on validation."""
     tiny = ["--steps", "600", "--eval-every", "600", "--eval-episodes", "10", "--hidden", "8",
-            "--learning-starts", "100", "--runs-dir", str(tmp_path)]  # fmt: skip
+            "--learning-starts", "100", "--batch-size", "32", "--runs-dir", str(tmp_path)]  # fmt: skip
     for seed in ("0", "1"):
         assert runner.invoke(app, ["train", *tiny, "--method", "dqn", "--seed", seed]).exit_code == 0
         for weights in ("1,0,0", "1,0.5,0.5"):

@@ -11,6 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from prefmorl_cli.arguments import check_output_file
 from prefmorl_cli.config import (
     EVALUATION_SEED,
     OBJECTIVE_NAMES,
@@ -240,6 +241,9 @@ def compare_runs(
             f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
         )
     key, value = baseline  # compare_table refuses a baseline key that is not a grouping key
+    if key in facts.columns and not (facts[key].astype(str) == str(value)).any():
+        present = ", ".join(sorted(set(facts[key].astype(str))))
+        raise ValueError(f"--baseline {key}={value} matches none of the runs; their {key}: {present}")
     table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key)
     chosen = facts.groupby(list(group_by))["selected_on"].agg(
         lambda names: ", ".join(sorted(set(names) - {""}))
@@ -506,7 +510,10 @@ def make_figure(
 
     if name not in FIGURES:
         raise ValueError(f"unknown figure {name!r}; choose one of {', '.join(FIGURES)}")
-    path = out if out is not None else runs_dir / "figures" / f"{name}.png"
+    if out is not None:  # checked before any run is read: the file written is the one reported
+        path = check_output_file("--out", out, tuple(plots.SAVE_FORMATS), ".png")
+    else:
+        path = runs_dir / "figures" / f"{name}.png"
     if name == "weights":
         figure = _weights_figure(runs_dir, run_name, names, skip_bad=skip_bad, say=say)
     elif name == "ablations":
@@ -539,8 +546,7 @@ def make_figure(
                 raise StoreError(f"fig3b needs finished pmorl (3 objectives) or dqn runs in {runs_dir}")
             figure = plots.fig3b(data)
     path.parent.mkdir(parents=True, exist_ok=True)
-    plots.save_figure(figure, path)
-    return path
+    return plots.save_figure(figure, path)
 
 
 def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:

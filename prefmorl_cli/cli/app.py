@@ -16,6 +16,7 @@ from rich.table import Table
 from rich.text import Text
 
 from prefmorl_cli import __version__
+from prefmorl_cli.arguments import check_arguments, check_folder, check_output_file
 from prefmorl_cli.cli.errors import OneLineErrors
 from prefmorl_cli.cli.options import with_config_options
 from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
@@ -177,7 +178,9 @@ def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
         TextColumn("ETA"),
         TimeRemainingColumn(),
     )
-    with Progress(*columns, console=console, transient=False) as bar:
+    # Drawn from the first step on, so that a run refused before it trains prints its one line only.
+    bar = Progress(*columns, console=console, transient=False)
+    try:
         task = bar.add_task("train", total=total, rate=0.0, deliveries="-")
         start = time.perf_counter()
         last = [0.0]
@@ -186,6 +189,7 @@ def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
         def update(env_steps: int, latest_eval: dict) -> None:
             now = time.perf_counter()
             if not first:
+                bar.start()
                 first.append(env_steps)
                 bar.update(task, completed=env_steps)
             if now - last[0] < 0.2 and env_steps < total:  # rich redraws ~10x/s anyway
@@ -196,6 +200,8 @@ def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
             bar.update(task, completed=env_steps, rate=rate, deliveries=deliveries)
 
         yield update
+    finally:
+        bar.stop()
 
 
 @app.command("eval")
@@ -223,6 +229,9 @@ def eval_command(
 
     _set_threads()
     with clear_errors():
+        check_arguments(seed=seed, episodes=episodes, crash_before=crash_before)
+        if gif is not None:
+            check_output_file("--gif", gif, (".gif",))
         if run is None and not planner:
             raise ValueError("name a RUN to evaluate, or pass --planner")
         stored = resolve_runs(runs_dir, [str(run)])[0] if run is not None else None
@@ -282,6 +291,7 @@ def runs_command(
     from prefmorl_cli.experiment.store import list_runs
 
     with clear_errors():
+        check_folder("--runs-dir", runs_dir, must_exist=True)
         listed = list_runs(runs_dir)
         variants = [_variant_of(row) for row in listed]
     if fmt == "csv":
@@ -359,6 +369,8 @@ def sweep_command(
     from prefmorl_cli.experiment.sweeps import SweepError, load_sweep, run_sweep
 
     with clear_errors():
+        check_folder("--runs-dir", runs_dir)
+        check_arguments(workers=workers)
         try:
             sweep = load_sweep(spec)
             if dry_run:
@@ -554,6 +566,9 @@ def horizon_command(
     from prefmorl_cli.reference.horizon import play, solve
 
     with clear_errors():
+        check_arguments(
+            gamma=gamma, charge_weight=charge_weight, charge_below=charge_below, episodes=episodes, seed=seed
+        )
         if len(charge_weight) != len(charge_below):
             raise ValueError("give --charge-weight and --charge-below the same number of times")
         env = EnvConfig()
@@ -603,6 +618,7 @@ def bench_env_command(
     from prefmorl_cli.bench import bench_env
 
     with clear_errors():
+        check_arguments(steps=steps, seed=seed)
         results = bench_env(steps=steps, seed=seed)
         baseline = results[0].steps_per_second
         rows = [
@@ -631,6 +647,7 @@ def bench_sb3_command(
     from prefmorl_cli.bench import bench_sb3
 
     with clear_errors():
+        check_arguments(steps=steps, seed=seed, episodes=episodes)
         try:
             results = bench_sb3(steps=steps, seed=seed, eval_episodes=episodes)
         except ImportError:
@@ -662,6 +679,7 @@ def bench_train_command(
     from prefmorl_cli.bench import PHASES, bench_train, reproduce_job
 
     with clear_errors():
+        check_arguments(steps=steps, seed=seed, members=members)
         try:
             results = bench_train(steps=steps, seed=seed, members=members)
         except RuntimeError as error:

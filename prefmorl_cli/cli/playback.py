@@ -64,7 +64,8 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: int = 6) -> None:
         raise ValueError(f"--gif needs a .gif file name, got {path.name}")
     scale = 2
     images = [Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8))) for f in frames]
-    path.parent.mkdir(parents=True, exist_ok=True)
+    if not path.parent.is_dir():  # an output argument names a file in a folder that exists
+        raise ValueError(f"--gif: the folder {path.parent} does not exist")
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     images[0].save(
         tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0

@@ -107,6 +107,8 @@ def train_and_store(
     validate(config)  # bad settings never create a folder
     say = say or (lambda message: None)
     run_id = run_id or run_id_for(config)
+    if not overwrite:
+        _stored(config, Path(runs_dir), run_id)  # a damaged run is refused before its lock is touched
     with RunLock(Path(runs_dir), run_id), sigterm_as_interrupt():
         run = _prepare(config, Path(runs_dir), run_id, overwrite)
         if run.status == "finished":
@@ -231,9 +233,18 @@ def _mark_failed(run: Run, error: Exception) -> str:
 
 def _prepare(config: TrainConfig, runs_dir: Path, run_id: str, overwrite: bool) -> Run:
     """The run folder to work in (created if new): the caller holds the run's lock."""
-    path = runs_dir / run_id
-    if overwrite or not (path / MANIFEST).exists():
+    run = None if overwrite else _stored(config, runs_dir, run_id)
+    if run is None:
         return create_run(runs_dir, config, run_id=run_id, overwrite=overwrite)
+    return run
+
+
+def _stored(config: TrainConfig, runs_dir: Path, run_id: str) -> Run | None:
+    """The stored run under `run_id` if it holds this config and, if finished, reads back; None if
+    there is none. StoreError for a damaged run or another config (only reads)."""
+    path = runs_dir / run_id
+    if not (path / MANIFEST).exists():
+        return None
     try:
         run = open_run(path)
         stored = run.config

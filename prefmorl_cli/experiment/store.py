@@ -152,6 +152,8 @@ SCHEMAS: dict[str, pa.Schema] = {
 ID_COLUMNS: dict[str, tuple[str, ...]] = {"weights": ("env_step", "update"), "evals": ("env_step",)}
 
 _SAFE_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,199}")
+#: The form of the ids `run_id_for` derives (a run named otherwise, `--name`, is not checked by it).
+_DERIVED_ID = re.compile(r"[a-z]+-obj\d+-g[0-9.e+-]+-s\d+-[0-9a-f]{8}")
 _GIT_TIMEOUT_S = 2.0
 
 
@@ -356,6 +358,11 @@ class Run:
             validate(config)
         except (TypeError, ValueError) as exc:
             raise self._error(f"{MANIFEST} has an invalid config ({_one_line(exc)})") from None
+        if _DERIVED_ID.fullmatch(self.run_id):
+            # The id was derived from the config: a config edited since would pass for the run.
+            expected = run_id_for(config)
+            if expected != self.run_id:
+                raise self._error(f"{MANIFEST} holds a config whose run id is {expected}, not this run's")
         return config
 
     @property
@@ -792,7 +799,8 @@ def run_row(folder: Path) -> RunRow:
 def finished_problem(run: Run) -> str | None:
     """Why a finished run cannot be read back (a table or its agent missing or corrupt), or None.
 
-    Only the Parquet footers are read and the checkpoint's presence checked, so listing stays fast.
+    Only the Parquet footers are read; the agent is loaded as every reader loads it
+    (`torch.load(weights_only=True)`), so a run listed as ok is one `eval` can play.
     """
     for name in RUN_TABLES:
         path = run.table_path(name)
@@ -804,8 +812,10 @@ def finished_problem(run: Run) -> str | None:
             return f"{run.path}: {path.name} is corrupt ({_one_line(exc)})"
         if not schema.equals(SCHEMAS[name]):
             return f"{run.path}: {path.name} does not have the table's schema"
-    if not (run.path / CHECKPOINT).is_file():
-        return f"{run.path}: {CHECKPOINT} is missing"
+    try:
+        run.load_checkpoint()
+    except StoreError as exc:
+        return str(exc)
     return None
 
 

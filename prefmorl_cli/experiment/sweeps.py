@@ -42,6 +42,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from prefmorl_cli.arguments import check_arguments, check_folder
 from prefmorl_cli.config import (
     ConfigError,
     TrainConfig,
@@ -292,9 +293,12 @@ def run_sweep(
 
     if engine not in ENGINES:
         raise SweepError(f"unknown engine {engine!r}; choose one of {', '.join(ENGINES)}")
-    workers = workers or os.cpu_count() or 1
-    if workers < 1:
-        raise SweepError(f"--workers must be at least 1, got {workers}")
+    try:
+        check_arguments(workers=workers)
+        check_folder("--runs-dir", Path(runs_dir))
+    except ValueError as exc:
+        raise SweepError(str(exc)) from None
+    workers = workers if workers is not None else os.cpu_count() or 1
     runs_dir = Path(runs_dir).resolve()
     state = SweepState(total=len(configs))
     todo = []

@@ -14,11 +14,16 @@ and that weighting. The accelerator is left out because it multiplies the state 
 from __future__ import annotations
 
 import dataclasses
+import math
 
 import numpy as np
 
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.training.evaluation import EvalSummary, Policy, evaluate
+
+#: Most value-iteration sweeps `solve` runs; a gamma whose contraction bound needs more is refused
+#: up front (each sweep touches every state, so the cap is what bounds the command's time).
+MAX_ITERATIONS = 10_000
 
 #: Action deltas (row, col) in the env's order: up, right, down, left.
 MOVES = ((-1, 0), (0, 1), (1, 0), (0, -1))
@@ -97,7 +102,16 @@ def solve(
     charge_below: int = 0,
     tolerance: float = 1e-6,
 ) -> Policy:
-    """The greedy policy (obs (N, 10) -> actions) of the exact optimum; see the module docstring."""
+    """The greedy policy (obs (N, 10) -> actions) of the exact optimum; see the module docstring.
+
+    Non-finite inputs are refused, and value iteration that has not converged after
+    `MAX_ITERATIONS` sweeps is a ValueError instead of a loop without end.
+    """
+    for name, value in (("charge_weight", charge_weight), ("gamma", gamma), ("tolerance", tolerance)):
+        if value is not None and not (isinstance(value, int | float) and math.isfinite(value)):
+            raise ValueError(f"{name} must be a finite number, got {value}")
+    if not tolerance > 0:
+        raise ValueError(f"tolerance must be > 0, got {tolerance}")
     game = _Game(reduced(env))
     rewards = []
     for step in game.steps:
@@ -117,13 +131,26 @@ def solve(
         return _policy(game, lambda cell, target, battery, left: table[left - 1, cell, target, battery])
     if not 0.0 < gamma < 1.0:
         raise ValueError(f"gamma must be in (0, 1) or None, got {gamma}")
-    while True:
+    # Successive values differ by at most gamma^k times the largest reward of a step after k sweeps.
+    largest = 1.0 + abs(charge_weight)
+    needed = math.ceil(math.log(tolerance / largest) / math.log(gamma)) if tolerance < largest else 1
+    if needed > MAX_ITERATIONS:
+        raise ValueError(
+            f"gamma {gamma} needs up to {needed:,} value-iteration sweeps to reach tolerance {tolerance:g}, "
+            f"more than the {MAX_ITERATIONS:,} allowed; use a smaller gamma"
+        )
+    for _ in range(MAX_ITERATIONS):
         q = game.q_values(values, rewards, gamma)
         new = q.max(axis=0)
         done = np.abs(new - values).max() < tolerance
         values = new
         if done:
             break
+    else:
+        raise ValueError(
+            f"value iteration did not converge in {MAX_ITERATIONS:,} sweeps (gamma {gamma}, charge weight "
+            f"{charge_weight}, tolerance {tolerance})"
+        )
     stationary = q.argmax(axis=0).astype(np.int8)
     return _policy(game, lambda cell, target, battery, left: stationary[cell, target, battery])
 
