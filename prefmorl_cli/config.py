@@ -38,6 +38,11 @@ Method = Literal["pmorl", "dqn", "expert"]
 METHODS: tuple[str, ...] = typing.get_args(Method)
 Backend = Literal["numpy", "torch"]
 BACKENDS: tuple[str, ...] = typing.get_args(Backend)
+VectorMode = Literal["sync", "async"]
+#: The task of every run stored before tasks existed, and the default.
+DELIVERY_TASK = "efficient-delivery"
+#: `TaskConfig.name` of a Gymnasium env given by its id (`prefmorl train --env ID`).
+GYM_TASK = "gym"
 
 #: The objectives the learner is given for `objectives=1|2|3` (indices into the env's reward vector).
 OBJECTIVE_SETS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 1), 3: (0, 1, 2)}
@@ -161,7 +166,7 @@ def _requirement(hint: Any, d: Domain, value: Any) -> str | None:
     elif hint is float:
         ok = isinstance(value, int | float) and not isinstance(value, bool)
     else:
-        ok = isinstance(value, hint)
+        ok = isinstance(value, typing.get_origin(hint) or hint)  # dict[str, Any]: a dict
     if not ok:
         return f"must be {_KIND.get(hint, getattr(hint, '__name__', str(hint)))}"
     if hint is float and (math.isnan(value) or (d.finite and math.isinf(value))):
@@ -253,6 +258,23 @@ class EnvConfig:
              "must be a cell of the grid: row and col below {n1} ({v1}), got {v0}"),
         Rule(("boost_speed", "size"), lambda speed, size: speed <= size, "must be <= {n1} ({v1}), got {v0}"),
     )  # fmt: skip
+
+
+@dataclass(frozen=True)
+class TaskConfig:
+    """The task a run learns on (`prefmorl_cli.tasks`); the defaults are Efficient Delivery."""
+
+    name: str = field(default=DELIVERY_TASK, metadata=domain())
+    """Registered task to learn on (see docs/tasks.md); "gym" for the Gymnasium env named by --env."""
+    env_id: str = field(default="", metadata=domain())
+    """Gymnasium id of an env with a vector reward (e.g. mo-lunar-lander-v3); sets the task to "gym"."""
+    env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=domain())
+    """Keyword arguments of the env (JSON); Efficient Delivery's constants are the --env-* flags."""
+    primary: int = field(default=0, metadata=domain(ge=0, le=1023))
+    """Index of the primary objective in the env's reward vector (Efficient Delivery: 0, deliveries)."""
+    helpers: tuple[int, ...] | None = field(default=None, metadata=domain(ge=0, le=1023, length=(0, 1024)))
+    """Helper objectives given to pmorl and expert, as indices (1,2; "" for none); none: the task's
+    default helpers. Efficient Delivery's are set by --objectives instead."""
 
 
 @dataclass(frozen=True)
@@ -380,8 +402,9 @@ class TrainConfig:
     """Env steps, summed over the batched envs."""
     num_envs: int = field(default=8, metadata=domain(ge=1, le=4096))
     """Envs stepped together."""
-    expert_weights: tuple[float, ...] = field(default=(1.0, 0.5, 0.5), metadata=domain(length=(1, 3)))
-    """Weights of the expert method, one per objective (delivery, charging, acceleration)."""
+    expert_weights: tuple[float, ...] = field(default=(1.0, 0.5, 0.5), metadata=domain(length=(1, 1025)))
+    """Weights of the expert method, one per objective (delivery, charging, acceleration; elsewhere the
+    primary, then each helper)."""
     eval_every: int = field(default=25_000, metadata=domain(ge=1))
     """Env steps between greedy evaluations (and one at the end)."""
     eval_episodes: int = field(default=100, metadata=domain(ge=1, le=MAX_EPISODES))
@@ -391,6 +414,10 @@ class TrainConfig:
     2,000,000 (the validation episodes) marks a run to choose among (best-fixed), not to report."""
     checkpoint_every: int = field(default=25_000, metadata=domain(ge=1))
     """Env steps between the checkpoints an interrupted run resumes from (results do not depend on it)."""
+    vector_env: VectorMode = field(default="sync", metadata=domain())
+    """How a task without a NumPy-batched env is stepped: sync (one process) or async (a process per
+    env, for slow envs); the results do not depend on it."""
+    task: TaskConfig = field(default_factory=TaskConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
@@ -404,7 +431,11 @@ class TrainConfig:
 
     @property
     def objective_indices(self) -> tuple[int, ...]:
-        """Indices into the env's reward vector of the objectives the learner sees."""
+        """Indices into the env's reward vector of the objectives the learner sees (primary first)."""
+        if self.task.name != DELIVERY_TASK:
+            if self.method == "dqn":
+                return (self.task.primary,)
+            return (self.task.primary, *(self.task.helpers or ()))
         if self.method == "dqn":
             return OBJECTIVE_SETS[1]
         if self.method == "expert":
@@ -414,7 +445,7 @@ class TrainConfig:
 
 #: Fields that decide how a run is stored, never what it computes: left out of the run's identity,
 #: so that changing them neither renames a run nor makes a finished one look different.
-NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every",)
+NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every", "vector_env")
 
 #: Switches added after runs were first stored, with the value that does what the code did before
 #: them: left out of the identity at that value, so that adding a switch renames no stored run.
@@ -430,6 +461,9 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "return_scale"): 1.0,
     ("learner", "segment_length"): 0,
 }
+#: Sections added after runs were first stored, with the values that do what the code did before
+#: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
+LATER_SECTIONS: dict[str, dict[str, Any]] = {"task": dataclasses.asdict(TaskConfig())}
 
 
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
@@ -492,6 +526,9 @@ def identity(config: TrainConfig) -> dict[str, Any]:
     for (section, name), before in LATER_FIELDS.items():
         if data[section][name] == before:
             data[section].pop(name)
+    for section, before in LATER_SECTIONS.items():
+        if data[section] == before:
+            data.pop(section)
     if not config.dqn.prioritized_replay:
         # Uniform replay never reads them, so they cannot change its results.
         for name in ("priority_alpha", "priority_beta"):
@@ -508,9 +545,52 @@ def identity(config: TrainConfig) -> dict[str, Any]:
 def validate(config: TrainConfig) -> None:
     """Raise ConfigError (a ValueError) for the first setting outside its domain or rule.
 
-    Every field's type and `domain`, then every class's `RULES`; see the module docstring.
+    Every field's type and `domain`, then every class's `RULES`, then the task section's own checks
+    (`_validate_task`); see the module docstring.
     """
     _check(config, "")
+    _validate_task(config)
+
+
+def _validate_task(config: TrainConfig) -> None:
+    """The task section's relations; an index past the env's reward vector is the task's to refuse."""
+    task = config.task
+    if task.name == GYM_TASK and not task.env_id:
+        raise ConfigError("task.env_id", 'must name a Gymnasium id for the task "gym"')
+    if task.name != GYM_TASK and task.env_id:
+        raise ConfigError(
+            "task.name", f'must be "gym" (or left out) for the env {task.env_id!r}, got {task.name!r}'
+        )
+    if task.name == DELIVERY_TASK:
+        for path, value, default in (
+            ("task.primary", task.primary, 0),
+            ("task.helpers", task.helpers, None),
+            ("task.env_kwargs", task.env_kwargs, {}),
+        ):
+            if value != default:
+                raise ConfigError(
+                    path, "is not Efficient Delivery's: it takes objectives and the env section"
+                )
+        if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:
+            raise ConfigError("expert_weights", "must hold 1 to 3 values (delivery, charging, acceleration)")
+        return
+    if config.env != EnvConfig():
+        raise ConfigError("env", f"settings are Efficient Delivery's; task {task.name} takes env_kwargs")
+    if config.objectives != TrainConfig.objectives:
+        raise ConfigError("objectives", f"is Efficient Delivery's setting; task {task.name} takes helpers")
+    if task.helpers is None:
+        raise ConfigError("task.helpers", "must be filled in from the task (prefmorl_cli.tasks.resolve)")
+    if len(set(task.helpers)) != len(task.helpers) or task.primary in task.helpers:
+        raise ConfigError(
+            "task.helpers",
+            f"must be distinct objectives other than the primary {task.primary}, got {show(task.helpers)}",
+        )
+    if config.method == "expert" and len(config.expert_weights) != len(config.objective_indices):
+        raise ConfigError(
+            "expert_weights",
+            f"must hold {len(config.objective_indices)} values, one for the primary and each helper, "
+            f"got {show(config.expert_weights)}",
+        )
 
 
 def to_dict(config: Any) -> dict[str, Any]:

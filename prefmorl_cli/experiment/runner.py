@@ -22,7 +22,6 @@ import pandas as pd
 
 from prefmorl_cli.agents.dqn import DQN
 from prefmorl_cli.config import TrainConfig, identity, validate
-from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.experiment.store import (
     HEARTBEAT_EVERY_S,
     MANIFEST,
@@ -32,6 +31,7 @@ from prefmorl_cli.experiment.store import (
     StoreError,
     atomic_write,
     create_run,
+    episodes_schema,
     finished_problem,
     open_run,
     run_id_for,
@@ -39,8 +39,8 @@ from prefmorl_cli.experiment.store import (
     to_wide,
 )
 from prefmorl_cli.preference.weight_learner import WeightLearner
+from prefmorl_cli.tasks import check_task, env_kwargs, task_of
 from prefmorl_cli.training.loop import (
-    N_ACTIONS,
     Hooks,
     ProgressFn,
     Session,
@@ -105,6 +105,7 @@ def train_and_store(
     SIGTERM marks it killed and re-raises KeyboardInterrupt.
     """
     validate(config)  # bad settings never create a folder
+    check_task(config)  # nor a task that cannot be made or an objective it does not have
     say = say or (lambda message: None)
     run_id = run_id or run_id_for(config)
     if not overwrite:
@@ -150,6 +151,7 @@ def train_and_store_many(
         waiting: dict[tuple[str, int], list[tuple[int, Run, tuple[int, dict[str, Any]] | None]]] = {}
         for i, config in enumerate(configs):
             validate(config)
+            check_task(config)
             run_id = run_id_for(config)
             try:
                 locks.enter_context(RunLock(runs_dir, run_id))
@@ -275,7 +277,7 @@ def _resume_point(run: Run, say: Say) -> tuple[int, dict[str, Any]] | None:
 def commit_checkpoint(run: Run, env_step: int, session: Session) -> None:
     """Checkpoint, then the metrics up to that step, then the manifest: each a complete file."""
     run.save_resume_point(env_step, session.state_dict())
-    for name, table in tables_from_frames(session.result.frames()).items():
+    for name, table in tables_from_frames(session.result.frames(), episodes_schema(run.config)).items():
         run.write_table(name, table)
     run.beat(env_step)
 
@@ -367,7 +369,7 @@ def store_result(run: Run, result: TrainResult) -> None:
             "weights": result.learner.state_dict() if result.learner is not None else None,
         }
     )
-    for name, table in tables_from_frames(result.frames()).items():
+    for name, table in tables_from_frames(result.frames(), episodes_schema(run.config)).items():
         run.write_table(name, table)
 
 
@@ -375,11 +377,12 @@ def load_agent(run: Run) -> tuple[DQN, WeightLearner | None]:
     """The trained Q-network and, for pmorl, W, rebuilt from the run's manifest and checkpoint."""
     config = run.config
     state = run.load_checkpoint()
-    agent = DQN(OBS_DIM, N_ACTIONS, config.dqn)
+    shape = task_of(config).shape(env_kwargs(config))
+    agent = DQN(shape.obs_dim, shape.n_actions, config.dqn)
     agent.load_state_dict(state["dqn"])
     learner = None
     if state.get("weights") is not None:
-        learner = WeightLearner(OBS_DIM, N_ACTIONS, len(config.objective_indices), config.learner)
+        learner = WeightLearner(shape.obs_dim, shape.n_actions, len(config.objective_indices), config.learner)
         learner.load_state_dict(state["weights"])
     return agent, learner
 

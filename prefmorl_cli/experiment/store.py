@@ -60,6 +60,7 @@ import torch
 
 import prefmorl_cli
 from prefmorl_cli.config import TrainConfig, from_dict, identity, to_dict, validate
+from prefmorl_cli.tasks import is_delivery, task_label, task_of, task_versions
 
 __all__ = [
     "ID_COLUMNS",
@@ -148,6 +149,25 @@ SCHEMAS: dict[str, pa.Schema] = {
     ),
 }
 
+
+def episodes_schema(config: TrainConfig) -> pa.Schema:
+    """The episodes table of a run: Efficient Delivery's fixed columns, or for another task the
+    return of each objective by name, `success` where the task defines it, and `terminated`."""
+    if is_delivery(config):
+        return SCHEMAS["episodes"]
+    task = task_of(config)
+    fields = [pa.field(f"return_{name}", pa.float64(), nullable=False) for name in task.objective_names]
+    if task.success is not None:
+        fields.append(pa.field("success", pa.bool_(), nullable=False))
+    head = [pa.field(name, pa.int64(), nullable=False) for name in ("env_step", "episode", "env")]
+    tail = [
+        pa.field("terminated", pa.bool_(), nullable=False),
+        pa.field("length", pa.int64(), nullable=False),
+        pa.field("epsilon", pa.float64(), nullable=False),
+    ]
+    return pa.schema(head + fields + tail)
+
+
 #: The id columns of each long table: `to_wide(run.read_table(name), ID_COLUMNS[name])`.
 ID_COLUMNS: dict[str, tuple[str, ...]] = {"weights": ("env_step", "update"), "evals": ("env_step",)}
 
@@ -171,7 +191,9 @@ def run_id_for(config: TrainConfig) -> str:
     canonical = json.dumps(identity(config), sort_keys=True, separators=(",", ":"))
     hash8 = sha256(canonical.encode()).hexdigest()[:8]
     n = len(config.objective_indices)
-    return f"{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
+    # Runs on another task than the benchmark start with the task, so that a listing tells them apart.
+    task = "" if is_delivery(config) else re.sub(r"[^A-Za-z0-9_.-]", "_", task_label(config)) + "-"
+    return f"{task}{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
 
 
 def check_run_id(run_id: str) -> None:
@@ -251,21 +273,24 @@ def to_wide(long_frame: pd.DataFrame, id_columns: Sequence[str]) -> pd.DataFrame
     return wide.astype({c: np.int64 for c in ids})
 
 
-def tables_from_frames(frames: Mapping[str, pd.DataFrame]) -> dict[str, pd.DataFrame]:
+def tables_from_frames(
+    frames: Mapping[str, pd.DataFrame], episodes: pa.Schema | None = None
+) -> dict[str, pd.DataFrame]:
     """The stored tables of `TrainResult.frames()`: episodes as they are, W updates and evals made long.
 
     W updates get an `update` column counting them from 0 in record order; a method without W
-    (empty frame) gives an empty table, so every run has all three tables.
+    (empty frame) gives an empty table, so every run has all three tables. `episodes` is the
+    episodes table's schema (default: Efficient Delivery's), for a run without finished episodes.
     """
-    episodes = frames["episodes"]
-    if episodes.columns.empty:
-        episodes = SCHEMAS["episodes"].empty_table().to_pandas()
+    episode_frame = frames["episodes"]
+    if episode_frame.columns.empty:
+        episode_frame = (episodes or SCHEMAS["episodes"]).empty_table().to_pandas()
     weights = frames["weight_updates"]
     if not weights.columns.empty:
         weights = weights.copy()
         weights.insert(1, "update", np.arange(len(weights), dtype=np.int64))
     return {
-        "episodes": episodes,
+        "episodes": episode_frame,
         "weights": to_long(weights, ID_COLUMNS["weights"]),
         "evals": to_long(frames["evals"], ID_COLUMNS["evals"]),
     }
@@ -415,6 +440,10 @@ class Run:
 
     # tables
 
+    def schema(self, name: str) -> pa.Schema:
+        """The schema of table `name` in this run (the episodes table's depends on the run's task)."""
+        return episodes_schema(self.config) if name == "episodes" else SCHEMAS[name]
+
     def table_path(self, name: str) -> Path:
         """Where table `name` is stored; StoreError for a name that is not in RUN_TABLES."""
         if name not in RUN_TABLES:
@@ -424,7 +453,7 @@ class Run:
     def write_table(self, name: str, frame: pd.DataFrame) -> None:
         """Replace table `name` with `frame`, whose columns must be exactly the table's schema."""
         path = self.table_path(name)
-        schema = SCHEMAS[name]
+        schema = self.schema(name)
         _check_columns(frame, schema, lambda msg: self._error(f"cannot write {name}: {msg}"))
         try:
             table = pa.Table.from_pandas(frame[schema.names], schema=schema, preserve_index=False)
@@ -441,7 +470,7 @@ class Run:
             table = pq.read_table(path)
         except (pa.ArrowException, OSError) as exc:
             raise self._error(f"{path.name} is corrupt ({_one_line(exc)})") from None
-        expected = SCHEMAS[name]
+        expected = self.schema(name)
         if not table.schema.equals(expected):
             raise self._error(f"{path.name} has columns {', '.join(table.schema.names)}, not the schema")
         return table.to_pandas()
@@ -608,7 +637,7 @@ def new_manifest(run_id: str, config: TrainConfig) -> dict[str, Any]:
         "run_id": run_id,
         "config": to_dict(config),
         "seed": config.seed,
-        "versions": library_versions(),
+        "versions": {**library_versions(), **task_versions(config)},
         "git_commit": git_commit(),
         "created": _now(),
         "started": None,
@@ -739,6 +768,8 @@ class RunRow:
     env_step: int | None = None
     final_deliveries: float | None = None
     error: str | None = None
+    task: str | None = None
+    final_score: float | None = None
 
 
 def list_runs(runs_dir: Path) -> list[RunRow]:
@@ -780,6 +811,7 @@ def run_row(folder: Path) -> RunRow:
         health, error = ("corrupt", problem) if problem else ("ok", error)
     summary = manifest["summary"] if isinstance(manifest["summary"], dict) else {}
     deliveries = summary.get("deliveries")
+    score = summary.get(_score_column(config))
     return RunRow(
         run_id=run.run_id,
         path=folder,
@@ -793,7 +825,17 @@ def run_row(folder: Path) -> RunRow:
         env_step=config.total_steps if status == "finished" else manifest.get("env_step"),
         final_deliveries=float(deliveries) if isinstance(deliveries, int | float) else None,
         error=error,
+        task=task_label(config),
+        final_score=float(score) if isinstance(score, int | float) else None,
     )
+
+
+def _score_column(config: TrainConfig) -> str:
+    """The summary key of the run's score; "deliveries" when its task cannot be looked up."""
+    try:
+        return task_of(config).score_column
+    except ValueError:
+        return "deliveries"
 
 
 def finished_problem(run: Run) -> str | None:
@@ -810,7 +852,11 @@ def finished_problem(run: Run) -> str | None:
             schema = pq.read_schema(path)
         except (pa.ArrowException, OSError) as exc:
             return f"{run.path}: {path.name} is corrupt ({_one_line(exc)})"
-        if not schema.equals(SCHEMAS[name]):
+        try:
+            expected = run.schema(name)
+        except ValueError as exc:  # the task's package is missing, or the task is unknown here
+            return f"{run.path}: {_one_line(exc)}"
+        if not schema.equals(expected):
             return f"{run.path}: {path.name} does not have the table's schema"
     try:
         run.load_checkpoint()

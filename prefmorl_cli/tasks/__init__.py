@@ -57,6 +57,15 @@ from prefmorl_cli.tasks.base import (
     task_names,
 )
 from prefmorl_cli.tasks.gym_env import flat_float_observations, gym_task, make_gym_env
+from prefmorl_cli.tasks.runs import (
+    check_task,
+    env_kwargs,
+    is_delivery,
+    resolve,
+    task_label,
+    task_of,
+    task_versions,
+)
 from prefmorl_cli.tasks.vector import VECTOR_MODES, GymVectorEnv
 
 #: Modules that register the built-in tasks when imported.
@@ -71,6 +80,13 @@ __all__ = [
     "TaskError",
     "VECTOR_MODES",
     "check_env_shape",
+    "check_task",
+    "env_kwargs",
+    "is_delivery",
+    "resolve",
+    "task_label",
+    "task_of",
+    "task_versions",
     "env_shape",
     "flat_float_observations",
     "get_task",

@@ -4,12 +4,15 @@ from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
+from functools import partial
+from typing import Any
 
 import numpy as np
 import pandas as pd
 
-from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.config import EnvConfig, TrainConfig
 from prefmorl_cli.envs import DeliveryVectorEnv
+from prefmorl_cli.tasks import GymVectorEnv, env_kwargs, is_delivery, task_of
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Maps observations (N, 10) to actions (N,)."""
@@ -33,6 +36,60 @@ class EvalSummary:
 def make_env(config: EnvConfig, num_envs: int, **kwargs) -> DeliveryVectorEnv:
     """A batched env with the config's constants (the field names are the constructor's)."""
     return DeliveryVectorEnv(num_envs, **asdict(config), **kwargs)
+
+
+def make_task_env(config: TrainConfig, num_envs: int, autoreset_mode: str = "SameStep") -> Any:
+    """The run's batched env: the task's own (Efficient Delivery's `DeliveryVectorEnv`) or, for a
+    task without one, Gymnasium's vector API over its env (`config.vector_env`: sync or async)."""
+    task, kwargs = task_of(config), env_kwargs(config)
+    if task.make_vector_env is not None:
+        return task.make_vector_env(num_envs, autoreset_mode=autoreset_mode, **kwargs)
+    if autoreset_mode != "SameStep":
+        raise ValueError("tasks collected through Gymnasium's vector API autoreset in SameStep mode")
+    reward_dim = task.shape(kwargs).reward_dim
+    return GymVectorEnv([partial(task.env, kwargs)] * num_envs, reward_dim, mode=config.vector_env)
+
+
+def evaluate_task(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict[str, float]:
+    """The evaluation summary of the run's task: Efficient Delivery's `EvalSummary`, or the task's
+    summary of `task_episodes` (per-objective returns, success where defined, length)."""
+    if is_delivery(config):
+        return evaluate(policy, config.env, episodes, seed).to_dict()
+    return task_of(config).summary(task_episodes(policy, config, episodes, seed))
+
+
+def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> pd.DataFrame:
+    """One row per episode (seeds `seed`, `seed + 1`, ...) of the run's task, played side by side.
+
+    Efficient Delivery's rows are those of `evaluate_episodes`; another task's have the task's
+    episode columns (`Task.episode_record`). An env's steps after its episode ended are not counted.
+    """
+    if is_delivery(config):
+        return evaluate_episodes(policy, config.env, episodes, seed)
+    task = task_of(config)
+    venv = make_task_env(config, episodes)
+    try:
+        obs, _ = venv.reset(seed=[seed + i for i in range(episodes)])
+        totals: np.ndarray | None = None
+        running = np.ones(episodes, dtype=bool)
+        terminated_at_end = np.zeros(episodes, dtype=bool)
+        length = np.zeros(episodes, dtype=np.int64)
+        while running.any():
+            obs, reward, terminated, truncated, _ = venv.step(policy(obs))
+            if totals is None:
+                totals = np.zeros(reward.shape)
+            totals[running] += reward[running]
+            length += running
+            terminated_at_end |= running & terminated
+            running &= ~(terminated | truncated)
+    finally:
+        venv.close()
+    assert totals is not None
+    rows = [
+        {"episode": i, "seed": seed + i, **task.episode_record(totals[i], bool(ended)), "length": n}
+        for i, (n, ended) in enumerate(zip(length.tolist(), terminated_at_end.tolist(), strict=True))
+    ]
+    return pd.DataFrame(rows)
 
 
 def evaluate_episodes(

@@ -13,16 +13,21 @@ import torch
 
 from prefmorl_cli.agents.dqn import DQN, linear_epsilon
 from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
-from prefmorl_cli.config import OBJECTIVE_NAMES, TrainConfig, identity, validate
+from prefmorl_cli.config import TrainConfig, identity, validate
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import WeightLearner, numpy_weights
-from prefmorl_cli.training.evaluation import evaluate, make_env
+from prefmorl_cli.tasks import Task, env_kwargs, is_delivery, task_of
+from prefmorl_cli.tasks.delivery import episode_metrics as delivery_metrics
+from prefmorl_cli.training.evaluation import evaluate_task, make_task_env
 
 if TYPE_CHECKING:
     from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
 
+#: Efficient Delivery's action count (a run reads its own from its task's env).
 N_ACTIONS = 4
+#: Steps an episode buffer holds at first when the task's env declares no time limit (it grows).
+EPISODE_CAPACITY = 256
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
@@ -289,15 +294,21 @@ class Session:
         torch.manual_seed(config.seed)
         self.objectives = config.objective_indices
         n = config.num_envs
-        self.envs = make_env(config.env, n, autoreset_mode="SameStep")
-        self.agent = DQN(OBS_DIM, N_ACTIONS, config.dqn)
+        self.task: Task = task_of(config)
+        shape = self.task.shape(env_kwargs(config))
+        self.objective_names = tuple(self.task.objective_names[i] for i in self.objectives)
+        self.envs = make_task_env(config, n, autoreset_mode="SameStep")
+        self.agent = DQN(shape.obs_dim, shape.n_actions, config.dqn)
         self.replay = ReplayBuffer(
-            config.dqn.buffer_size, OBS_DIM, len(self.objectives), prioritized=config.dqn.prioritized_replay
+            config.dqn.buffer_size,
+            shape.obs_dim,
+            len(self.objectives),
+            prioritized=config.dqn.prioritized_replay,
         )
         self.learner: WeightLearner | None = None
         self.trajectories: TrajectoryBuffer | None = None
         if config.method == "pmorl":
-            self.learner = WeightLearner(OBS_DIM, N_ACTIONS, len(self.objectives), config.learner)
+            self.learner = WeightLearner(shape.obs_dim, shape.n_actions, len(self.objectives), config.learner)
             self.trajectories = TrajectoryBuffer(
                 config.learner.buffer_capacity, config.learner.top_k, retention=config.learner.retention
             )
@@ -305,7 +316,14 @@ class Session:
             self.learner.reward if self.learner is not None else fixed_reward(_fixed_weights(config))
         )
         self.result = TrainResult(config, self.agent, self.learner)
-        self.episodes = EpisodeRecorder(n, config.env.episode_length, len(self.objectives))
+        self.episodes = EpisodeRecorder(
+            n,
+            _episode_capacity(config, self.task),
+            len(self.objectives),
+            obs_dim=shape.obs_dim,
+            reward_dim=shape.reward_dim,
+            metrics=self.task.episode_record,
+        )
         self.obs, _ = self.envs.reset(seed=env_rng.integers(2**31, size=n).tolist())
         self.env_steps = 0
         self.due_updates = 0.0
@@ -335,7 +353,9 @@ class Session:
                 self.episodes_since_fit += 1
         if self.learner is not None and self.episodes_since_fit >= config.learner.episodes_per_round:
             self.episodes_since_fit = 0
-            records = fit_weights(self.learner, self.trajectories, self.learner_rng, self.env_steps)
+            records = fit_weights(
+                self.learner, self.trajectories, self.learner_rng, self.env_steps, self.objective_names
+            )
             result.weight_updates.extend(records)
         self.obs = next_obs
 
@@ -373,17 +393,26 @@ class Session:
         """Greedy evaluation of the current agent on the fixed evaluation episodes, recorded."""
         config = self.config
         self.next_eval += config.eval_every
-        summary = evaluate(self.agent.greedy, config.env, config.eval_episodes, config.eval_seed)
-        self.result.evals.append({"env_step": self.env_steps, **summary.to_dict()})
+        summary = evaluate_task(self.agent.greedy, config, config.eval_episodes, config.eval_seed)
+        self.result.evals.append({"env_step": self.env_steps, **summary})
 
     @property
     def latest_eval(self) -> dict[str, Any]:
         return self.result.evals[-1] if self.result.evals else {}
 
+    @property
+    def resumable(self) -> bool:
+        """Whether the envs can be snapshotted, so that a checkpoint resumes the run exactly."""
+        return hasattr(self.envs, "state_dict")
+
     def checkpoint_due(self) -> bool:
-        """Whether the last batch of env steps crossed a multiple of `checkpoint_every` (not the last)."""
+        """Whether the last batch of env steps crossed a multiple of `checkpoint_every` (not the last).
+
+        Never for envs without a `state_dict` (Gymnasium's vector API): a run on them starts over
+        rather than resume with envs in another state than the uninterrupted run's.
+        """
         every = self.config.checkpoint_every
-        if self.env_steps >= self.config.total_steps:
+        if self.env_steps >= self.config.total_steps or not self.resumable:
             return False  # the finished run is stored whole instead
         return self.env_steps // every > (self.env_steps - self.config.num_envs) // every
 
@@ -453,17 +482,24 @@ def _fixed_weights(config: TrainConfig) -> np.ndarray:
 
 
 def fit_weights(
-    learner: WeightLearner, trajectories: TrajectoryBuffer, rng: np.random.Generator, env_step: int
+    learner: WeightLearner,
+    trajectories: TrajectoryBuffer,
+    rng: np.random.Generator,
+    env_step: int,
+    names: Sequence[str],
 ) -> list[dict[str, Any]]:
-    """One round of W updates, each record with the mean weight of every objective where it fired."""
+    """One round of W updates, each record with the mean weight of every objective (`names`, in the
+    order the learner sees them) where it fired."""
     records = learner.fit(trajectories.trajectories, rng)
     if not records:
         return []
-    means = mean_event_weights(learner, trajectories.trajectories)
+    means = mean_event_weights(learner, trajectories.trajectories, names)
     return [{"env_step": env_step, **record, **means} for record in records]
 
 
-def mean_event_weights(learner: WeightLearner, trajectories: list[Trajectory]) -> dict[str, float]:
+def mean_event_weights(
+    learner: WeightLearner, trajectories: list[Trajectory], names: Sequence[str]
+) -> dict[str, float]:
     """Mean w_i(s, a) over the stored steps where objective i fired (the only steps where w_i matters).
 
     Averaging over steps where the objective fired, with the action actually taken, avoids mixing
@@ -479,7 +515,7 @@ def mean_event_weights(learner: WeightLearner, trajectories: list[Trajectory]) -
     means = {}
     for i in range(objectives.shape[1]):
         fired = objectives[:, i] != 0
-        means[f"w_{OBJECTIVE_NAMES[i]}"] = float(w[fired, i].mean()) if fired.any() else float("nan")
+        means[f"w_{names[i]}"] = float(w[fired, i].mean()) if fired.any() else float("nan")
     return means
 
 
@@ -491,14 +527,41 @@ class FinishedEpisode:
         self.trajectory = trajectory
 
 
-class EpisodeRecorder:
-    """Per-env arrays of the running episodes, turned into metrics and trajectories when they end."""
+def _episode_capacity(config: TrainConfig, task: Task) -> int:
+    """Steps of the longest episode: Efficient Delivery's length, else the env's time limit if any."""
+    if is_delivery(config):
+        return config.env.episode_length
+    env = task.env(env_kwargs(config))
+    try:
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+    finally:
+        env.close()
+    return int(limit) if limit else EPISODE_CAPACITY
 
-    def __init__(self, num_envs: int, episode_length: int, num_objectives: int) -> None:
-        self.obs = np.zeros((num_envs, episode_length, OBS_DIM), dtype=np.float32)
+
+class EpisodeRecorder:
+    """Per-env arrays of the running episodes, turned into metrics and trajectories when they end.
+
+    `metrics(returns, terminated)` gives a finished episode's task columns from its whole reward
+    vector's sums (default: Efficient Delivery's deliveries, charges, pickups, crashed). The arrays
+    hold `episode_length` steps and grow when an episode runs longer.
+    """
+
+    def __init__(
+        self,
+        num_envs: int,
+        episode_length: int,
+        num_objectives: int,
+        *,
+        obs_dim: int = OBS_DIM,
+        reward_dim: int = 3,
+        metrics: Callable[[np.ndarray, bool], dict[str, Any]] = delivery_metrics,
+    ) -> None:
+        self.metrics = metrics
+        self.obs = np.zeros((num_envs, episode_length, obs_dim), dtype=np.float32)
         self.actions = np.zeros((num_envs, episode_length), dtype=np.int64)
         self.objectives = np.zeros((num_envs, episode_length, num_objectives), dtype=np.float32)
-        self.totals = np.zeros((num_envs, 3))
+        self.totals = np.zeros((num_envs, reward_dim))
         self.length = np.zeros(num_envs, dtype=np.int64)
         self.count = 0
         self._rows = np.arange(num_envs)
@@ -515,8 +578,18 @@ class EpisodeRecorder:
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
         for name in ("obs", "actions", "objectives", "totals", "length"):
-            getattr(self, name)[:] = np.asarray(state[name])
+            value = np.asarray(state[name])
+            if value.shape == getattr(self, name).shape:
+                getattr(self, name)[:] = value
+            else:  # saved after the arrays grew
+                setattr(self, name, value.astype(getattr(self, name).dtype))
         self.count = int(state["count"])
+
+    def _grow(self) -> None:
+        """Double the steps the arrays hold (an episode reached their end)."""
+        for name in ("obs", "actions", "objectives"):
+            array = getattr(self, name)
+            setattr(self, name, np.concatenate([array, np.zeros_like(array)], axis=1))
 
     def record(
         self,
@@ -528,6 +601,8 @@ class EpisodeRecorder:
         terminated: np.ndarray,
     ) -> list[FinishedEpisode]:
         t = self.length
+        if t.max() >= self.obs.shape[1]:
+            self._grow()
         self.obs[self._rows, t] = obs
         self.actions[self._rows, t] = actions
         self.objectives[self._rows, t] = reward[:, objectives]
@@ -542,10 +617,7 @@ class EpisodeRecorder:
             metrics = {
                 "episode": self.count,
                 "env": int(i),
-                "deliveries": float(self.totals[i, 0]),
-                "charges": float(self.totals[i, 1]),
-                "pickups": float(self.totals[i, 2]),
-                "crashed": bool(terminated[i]),
+                **self.metrics(self.totals[i], bool(terminated[i])),
                 "length": steps,
             }
             finished.append(FinishedEpisode(metrics, trajectory))
