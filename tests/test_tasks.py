@@ -165,3 +165,106 @@ def test_check_env_shape_refuses_non_flat_observations():
     env.observation_space = spaces.Box(0.0, 1.0, (2, 2), dtype=np.float32)
     with pytest.raises(TaskError, match="flat float32 Box"):
         check_env_shape(env, "chain")
+
+
+class Corridor(gym.Env):
+    """Walk right to the goal at the end of a corridor: rewards [goal, progress], progress +1 the first
+    time each cell is entered. A uniformly random walk reaches the goal (`length - 1` net steps right
+    within `max_steps`) with probability below 1e-5 per episode, so a learner that only sees the goal
+    reward has nothing to learn from within a few thousand steps; the progress helper leads there."""
+
+    def __init__(self, length: int = 24, max_steps: int = 26) -> None:
+        self.length, self.max_steps = length, max_steps
+        self.observation_space = spaces.Box(0.0, 1.0, (length,), dtype=np.float32)
+        self.action_space = spaces.Discrete(2)
+        self.reward_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.cell, self.furthest, self.t = 0, 0, 0
+        return np.eye(self.length, dtype=np.float32)[0], {}
+
+    def step(self, action):
+        self.t += 1
+        self.cell = min(max(self.cell + (1 if action == 1 else -1), 0), self.length - 1)
+        reward = np.zeros(2, dtype=np.float32)
+        if self.cell > self.furthest:
+            self.furthest, reward[1] = self.cell, 1.0
+        terminated = self.cell == self.length - 1
+        reward[0] = float(terminated)
+        return (
+            np.eye(self.length, dtype=np.float32)[self.cell],
+            reward,
+            terminated,
+            self.t >= self.max_steps,
+            {},
+        )
+
+
+def random_walk_success(length: int, max_steps: int) -> float:
+    """Exact probability that a uniformly random walk from cell 0 reaches cell length - 1 in time."""
+    p = np.zeros(length)
+    p[0] = 1.0
+    reached = 0.0
+    for _ in range(max_steps):
+        q = np.zeros(length)
+        for cell, mass in enumerate(p):
+            q[max(cell - 1, 0)] += mass / 2
+            q[min(cell + 1, length - 1)] += mass / 2
+        reached += q[-1]
+        q[-1] = 0.0
+        p = q
+    return reached
+
+
+def corridor_config(method: str):
+    from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig
+
+    return TrainConfig(
+        method=method,
+        seed=0,
+        total_steps=3_000,
+        num_envs=4,
+        eval_every=3_000,
+        eval_episodes=2,
+        task=TaskConfig(name="test-corridor", helpers=(1,)),
+        expert_weights=(1.0, 1.0) if method != "dqn" else TrainConfig.expert_weights,
+        dqn=DQNConfig(hidden=(32,), learning_starts=400, buffer_size=5_000, batch_size=32),
+        learner=LearnerConfig(hidden=(16,), episodes_per_round=8, updates_per_round=5, backend="numpy"),
+    )
+
+
+@pytest.fixture(scope="module")
+def corridor_task():
+    from prefmorl_cli.tasks import get_task
+
+    if "test-corridor" not in task_names():
+        register_task(
+            Task(
+                name="test-corridor",
+                make_env=Corridor,
+                objective_names=("goal", "progress"),
+                success=lambda returns, terminated: bool(returns[0] > 0),
+                score="success_rate",
+                score_label="success rate",
+            )
+        )
+    return get_task("test-corridor")
+
+
+def test_primary_only_dqn_never_sees_the_goal_and_a_learned_helper_weight_reaches_it(corridor_task):
+    from prefmorl_cli.training.loop import train
+
+    assert random_walk_success(24, 26) < 1e-5  # exploration alone cannot find the goal in 3k steps
+    dqn = train(corridor_config("dqn"))
+    episodes = dqn.frames()["episodes"]
+    # The primary-only learner never got a nonzero reward: every target it fitted was zero, so its
+    # greedy policy is not steered toward the goal at all.
+    assert len(episodes) > 100 and (episodes["return_goal"] == 0).all() and not episodes["success"].any()
+    assert dqn.final_eval["success_rate"] == 0.0
+    pmorl = train(corridor_config("pmorl"))
+    updates = pmorl.frames()["weight_updates"]
+    assert len(updates) > 0 and updates["w_progress"].notna().all()
+    # The corridor has no randomness: every evaluation episode is the same walk, all or nothing.
+    assert pmorl.final_eval["success_rate"] == 1.0
+    assert pmorl.frames()["episodes"]["success"].any()

@@ -25,6 +25,7 @@ from prefmorl_cli.config import (
     with_settings,
 )
 from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
+from prefmorl_cli.tasks import env_kwargs, is_delivery, load_entry_point, task_label, task_of
 
 FIGURES = ("fig3a", "fig3b", "weights", "ablations")
 #: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
@@ -40,9 +41,11 @@ PAPER_GAMMA = 0.9
 
 
 def run_facts(run: Run) -> dict:
-    """The grouping keys of a run (method, objectives seen, gamma, ...) and its final deliveries."""
+    """The grouping keys of a run (task, method, objectives seen, gamma, ...) and its final score
+    (`score`: the task's, e.g. deliveries per episode; `deliveries` too for Efficient Delivery)."""
     config = run.config
     summary = run.manifest.get("summary") or {}
+    score = summary.get(task_of(config).score_column, math.nan)
     return {
         **_config_fields(config),
         "run_id": run.run_id,
@@ -53,7 +56,9 @@ def run_facts(run: Run) -> dict:
         "steps": config.total_steps,
         "variant": variant(config),
         "selected_on": selected_on(config),
+        "task": task_label(config),
         "deliveries": summary.get("deliveries", math.nan),
+        "score": math.nan if score is None else score,
     }
 
 
@@ -92,7 +97,13 @@ def variant(config: TrainConfig) -> str:
 def _setting_changes(config: TrainConfig) -> dict[str, object]:
     """The settings, by dotted path, in which `config` differs from the defaults (variants only)."""
     changes = _changes(identity(config), identity(TrainConfig()))
-    return {path: value for path, value in changes.items() if path not in _NOT_A_VARIANT}
+    # The task is a grouping key of its own; off the benchmark the expert weights are the task's.
+    skip = set() if is_delivery(config) else {"expert_weights"}
+    return {
+        path: value
+        for path, value in changes.items()
+        if path not in _NOT_A_VARIANT and path not in skip and not path.startswith("task.")
+    }
 
 
 def selected_on(config: TrainConfig) -> str:
@@ -216,6 +227,7 @@ def compare_runs(
         raise StoreError(f"no finished runs in {runs_dir}")
     rows = [run_facts(run) for run in runs if not (best_fixed and is_validation(run.config))]
     reference = {run.run_id: planner_reference(run.config) for run in runs} if planner else {}
+    labels = {task_of(run.config).score_label for run in runs}
     if best_fixed:
         pool = [run for run in runs if is_validation(run.config)]
         for choice in choose_best_fixed(pool):
@@ -229,12 +241,15 @@ def compare_runs(
                 # The row is the method "best-fixed", scored where every row is: its variant is what
                 # the grid shares (the chosen weights are said above, the validation seed is undone).
                 rows.append({**run_facts(run), "method": "best-fixed", "deliveries": deliveries,
-                             "eval_seed": EVALUATION_SEED, "variant": _grid_variant(run)})  # fmt: skip
+                             "score": deliveries, "eval_seed": EVALUATION_SEED,
+                             "variant": _grid_variant(run)})  # fmt: skip
                 if planner:
                     reference[run.run_id] = planner_reference(reported(run.config))
     if not rows:
         raise StoreError(f"no finished runs to compare in {runs_dir}")
     facts = pd.DataFrame(rows)
+    if set(facts["task"]) != {"efficient-delivery"} and "task" not in group_by:
+        group_by = ["task", *group_by]  # scores of different tasks never pool, nor meet a baseline
     unknown = [key for key in group_by if key not in facts.columns]
     if unknown:
         raise ValueError(
@@ -244,16 +259,17 @@ def compare_runs(
     if key in facts.columns and not (facts[key].astype(str) == str(value)).any():
         present = ", ".join(sorted(set(facts[key].astype(str))))
         raise ValueError(f"--baseline {key}={value} matches none of the runs; their {key}: {present}")
-    table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key)
+    table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key, value="score")
     chosen = facts.groupby(list(group_by))["selected_on"].agg(
         lambda names: ", ".join(sorted(set(names) - {""}))
     )
     table = table.merge(chosen.reset_index(), on=list(group_by), how="left")
-    if planner:
+    if planner and facts["run_id"].map(reference).notna().any():
         facts["planner"] = facts["run_id"].map(reference)
         means = facts.groupby(list(group_by))["planner"].mean().rename("planner_mean").reset_index()
         table = table.merge(means, on=list(group_by), how="left")
         table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
+    table.attrs["score_label"] = " / ".join(sorted(labels))
     return table
 
 
@@ -361,8 +377,20 @@ def _planner_mean(env: EnvConfig, episodes: int, seed: int) -> float:
 
 
 def planner_reference(config: TrainConfig) -> float:
-    """The scripted planner's mean deliveries on the run's own evaluation episodes."""
-    return _planner_mean(config.env, config.eval_episodes, config.eval_seed)
+    """The task's reference player's mean score on the run's own evaluation episodes (Efficient
+    Delivery: the scripted planner's deliveries); NaN for a task without one."""
+    if is_delivery(config):
+        return _planner_mean(config.env, config.eval_episodes, config.eval_seed)
+    task = task_of(config)
+    if task.reference is None:
+        return math.nan
+    return float(load_entry_point(task.reference)(env_kwargs(config), config.eval_episodes, config.eval_seed))
+
+
+def _reference_line(config: TrainConfig) -> float | None:
+    """The reference a figure draws for the run's task, or None when the task has none."""
+    value = planner_reference(config)
+    return None if math.isnan(value) else value
 
 
 #: Marks a row holding runs of a preset chosen on those runs' own seeds and evaluation episodes.
@@ -385,7 +413,7 @@ def readable(frame: pd.DataFrame) -> pd.DataFrame:
         out["seeds"] = [f"{seeds}{mark}" for seeds, mark in zip(out["seeds"], marks, strict=True)]
     out = out.rename(columns={c: f"P(>{c.removeprefix('p_gt_')})" for c in out if c.startswith("p_gt_")})
     if "pct_of_planner" in out:
-        out["% of planner"] = [f"{v:.0f}%" for v in out.pop("pct_of_planner")]
+        out["% of planner"] = ["-" if math.isnan(v) else f"{v:.0f}%" for v in out.pop("pct_of_planner")]
     return out
 
 
@@ -452,16 +480,19 @@ def _cell(value: object) -> str:
     return str(value)
 
 
-def label(method: str, objectives: int, expert_weights: Sequence[float] = ()) -> str:
+def label(
+    method: str, objectives: int, expert_weights: Sequence[float] = (), primary: str = "delivery"
+) -> str:
     if method == "pmorl":
         return f"pmorl ({objectives} objectives)"
     if method == "dqn":
-        return "dqn (delivery only)"
+        return f"dqn ({primary} only)"
     return "expert (" + ", ".join(f"{w:g}" for w in expert_weights) + ")"
 
 
 def curves(runs: Sequence[Run]) -> pd.DataFrame:
-    """Evaluation curves of many runs: label, method, objectives, gamma, seed, env_step, deliveries.
+    """Evaluation curves of many runs: label, method, objectives, gamma, seed, env_step, deliveries
+    (the task's score, under the name the figures read it by).
 
     Runs whose settings differ get lines of their own instead of pooling into one: the label names
     the settings (beyond method, objectives, gamma, seed and the expert's weights, which the base
@@ -477,8 +508,12 @@ def curves(runs: Sequence[Run]) -> pd.DataFrame:
     frames = []
     for run, change in zip(runs, changes, strict=True):
         config = run.config
-        evals = read_evals(run)[["env_step", "deliveries"]]
-        name = label(config.method, len(config.objective_indices), config.expert_weights)
+        task = task_of(config)
+        evals = read_evals(run)[["env_step", task.score_column]].rename(
+            columns={task.score_column: "deliveries"}
+        )
+        primary = task.objective_names[config.objective_indices[0]]
+        name = label(config.method, len(config.objective_indices), config.expert_weights, primary)
         own = [f"{path}={_shown(change[path])}" for path in varying if path in change]
         frames.append(
             evals.assign(
@@ -514,6 +549,7 @@ def make_figure(
         path = check_output_file("--out", out, tuple(plots.SAVE_FORMATS), ".png")
     else:
         path = runs_dir / "figures" / f"{name}.png"
+    score = "deliveries per episode"
     if name == "weights":
         figure = _weights_figure(runs_dir, run_name, names, skip_bad=skip_bad, say=say)
     elif name == "ablations":
@@ -533,18 +569,24 @@ def make_figure(
         ]
         if not runs:
             raise StoreError(f"no finished runs in {runs_dir}")
+        tasks = sorted({task_label(r.config) for r in runs})
+        if len(tasks) > 1:
+            raise StoreError(
+                f"{name} draws the runs of one task, got {', '.join(tasks)}: name the runs to draw"
+            )
+        score = task_of(runs[0].config).score_label
         data = curves(runs)
         if name == "fig3a":
             data = data[np.isclose(data["gamma"], PAPER_GAMMA)]
             if data.empty:
                 raise StoreError(f"fig3a needs finished runs at gamma {PAPER_GAMMA} in {runs_dir}")
             reference = next(r for r in runs if math.isclose(r.config.dqn.gamma, PAPER_GAMMA))
-            figure = plots.fig3a(data, planner=planner_reference(reference.config))
+            figure = plots.fig3a(data, planner=_reference_line(reference.config), score=score)
         else:
             data = data[(data["method"] == "dqn") | ((data["method"] == "pmorl") & (data["objectives"] == 3))]
             if data.empty:
                 raise StoreError(f"fig3b needs finished pmorl (3 objectives) or dqn runs in {runs_dir}")
-            figure = plots.fig3b(data)
+            figure = plots.fig3b(data, score=score)
     path.parent.mkdir(parents=True, exist_ok=True)
     return plots.save_figure(figure, path)
 
@@ -601,6 +643,8 @@ def _weights_figure(
         run = min(
             learned, key=lambda r: (-r.config.objectives, r.config.dqn.gamma != PAPER_GAMMA, r.config.seed)
         )
+    if task_of(run.config).weight_map is None:
+        raise StoreError(f"{run.path}: task {task_label(run.config)} has no weight map to draw")
     agent, learner = load_agent(run)
     if learner is None:
         raise StoreError(f"{run.path}: method {run.config.method} learns no weights")

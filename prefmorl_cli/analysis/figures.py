@@ -32,7 +32,7 @@ __all__ = ["SAVE_FORMATS", "fig3a", "fig3b", "save_figure", "weight_maps", "weig
 SAVE_FORMATS: dict[str, str] = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
 
 _X_LABEL = "environment steps"
-_Y_LABEL = "deliveries per episode (greedy evaluation)"
+_Y_LABEL = "{} (greedy evaluation)"
 _BAND_ALPHA = 0.2
 
 
@@ -63,11 +63,18 @@ def save_figure(fig: Figure, path: str | os.PathLike[str], *, dpi: int = 150) ->
     return target
 
 
-def fig3a(curves: pd.DataFrame, planner: float | None = None) -> Figure:
+def fig3a(
+    curves: pd.DataFrame,
+    planner: float | None = None,
+    *,
+    score: str = "deliveries per episode",
+    reference: str = "planner",
+) -> Figure:
     """Learning curves per label: mean greedy-evaluation deliveries over seeds with 95% bands.
 
     `curves` has columns label, seed, env_step, deliveries. Labels keep their order of first
     appearance. `planner` draws a dashed horizontal reference at a planner's mean deliveries.
+    `score` names what the `deliveries` column holds (the task's score), `reference` the line.
     """
     _require(curves, ("label", "seed", "env_step", "deliveries"), "fig3a")
     band = curve_band(curves, by=("label",))
@@ -77,14 +84,14 @@ def fig3a(curves: pd.DataFrame, planner: float | None = None) -> Figure:
     for i, label in enumerate(pd.unique(curves["label"])):
         _draw_band(ax, band[band["label"] == label], colours[i % len(colours)], "-", _with_seeds(label, band))
     if planner is not None:
-        ax.axhline(planner, color="0.35", linestyle="--", linewidth=1.2, label=f"planner ({planner:.2f})")
-    _style_curve_axes(ax)
-    ax.set_title("Figure 3(a): deliveries during training, by objectives given")
+        ax.axhline(planner, color="0.35", linestyle="--", linewidth=1.2, label=f"{reference} ({planner:.2f})")
+    _style_curve_axes(ax, score)
+    ax.set_title(f"Figure 3(a): {_short(score)} during training, by objectives given")
     _legend_below(fig, ax, ncol=2)
     return fig
 
 
-def fig3b(curves: pd.DataFrame) -> Figure:
+def fig3b(curves: pd.DataFrame, *, score: str = "deliveries per episode") -> Figure:
     """pmorl (solid) and the dqn baseline (dashed, same colour) at each discount factor, with bands.
 
     `curves` has columns method, gamma, seed, env_step, deliveries; rows of other methods are ignored.
@@ -103,8 +110,8 @@ def fig3b(curves: pd.DataFrame) -> Figure:
             if not part.empty:
                 label = f"{method}, \N{GREEK SMALL LETTER GAMMA} = {gamma:g} ({_seed_text(part)})"
                 _draw_band(ax, part, colour, style, label)
-    _style_curve_axes(ax)
-    ax.set_title("Figure 3(b): deliveries during training, by discount factor")
+    _style_curve_axes(ax, score)
+    ax.set_title(f"Figure 3(b): {_short(score)} during training, by discount factor")
     _legend_below(fig, ax, ncol=2)
     return fig
 
@@ -314,11 +321,17 @@ def _legend_below(fig: Figure, ax: Axes, ncol: int) -> None:
     fig.legend(handles, labels, loc="outside lower center", ncol=ncol, fontsize="small", frameon=False)
 
 
-def _style_curve_axes(ax: Axes) -> None:
+def _short(score: str) -> str:
+    """The score without "per episode": what a title says is shown during training."""
+    return score.removesuffix(" per episode")
+
+
+def _style_curve_axes(ax: Axes, score: str = "deliveries per episode") -> None:
     ax.set_xlabel(_X_LABEL)
-    ax.set_ylabel(_Y_LABEL)
+    ax.set_ylabel(_Y_LABEL.format(score))
     ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
-    ax.set_ylim(bottom=0)
+    if ax.dataLim.ymin >= 0:  # a score that can be negative (a return) keeps its own lower limit
+        ax.set_ylim(bottom=0)
     ax.grid(True, alpha=0.3)
     ax.margins(x=0.01)
 

@@ -131,11 +131,15 @@ def train_command(config: TrainConfig, runs_dir: Path, name: str, overwrite: boo
     it was interrupted (failed, killed or crashed).
     """
     from prefmorl_cli.experiment.runner import train_and_store
+    from prefmorl_cli.tasks import check_task, resolve, task_of
 
     _set_threads()
     with clear_errors():
+        config = resolve(config)
+        check_task(config)  # an env that cannot be learnt on is refused before the progress bar
         say = lambda message: err_console.print(message, highlight=False)  # noqa: E731
-        with training_progress(config.total_steps) as progress:
+        score = task_of(config).score_column
+        with training_progress(config.total_steps, score) as progress:
             outcome = train_and_store(config, runs_dir, name or None, overwrite, progress, say)
     if outcome.action == "skipped":
         console.print(f"already finished: {outcome.run.path} (--overwrite trains it again)")
@@ -150,6 +154,12 @@ def eval_table(title: str, summary: dict, early_crash: tuple[int, float] | None 
     """One row of greedy-evaluation means, as `train` ends and `eval` prints them; `early_crash`
     (step, rate) adds the share of episodes that crashed before that step."""
     table = Table(title=title)
+    if "deliveries" not in summary:  # another task than the benchmark: its own summary columns
+        shown = {k: v for k, v in summary.items() if k not in ("env_step", "episodes")}
+        for column in shown:
+            table.add_column(column.replace("_", " "), justify="right")
+        table.add_row(*[f"{v:.2f}" if isinstance(v, float) else str(v) for v in shown.values()])
+        return table
     columns = ["deliveries", "charges", "pickups", "crash rate", "length"]
     cells = [
         f"{summary['deliveries']:.2f}",
@@ -168,12 +178,12 @@ def eval_table(title: str, summary: dict, early_crash: tuple[int, float] | None 
 
 
 @contextmanager
-def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
+def training_progress(total: int, score: str = "deliveries") -> Iterator[Callable[[int, dict], None]]:
     columns = (
         BarColumn(bar_width=16),
         TextColumn("{task.completed:,.0f}/{task.total:,.0f} steps"),
         TextColumn("{task.fields[rate]:,.0f}/s"),
-        TextColumn("deliveries {task.fields[deliveries]}"),
+        TextColumn(score.replace("_", " ") + " {task.fields[deliveries]}"),
         TimeElapsedColumn(),
         TextColumn("ETA"),
         TimeRemainingColumn(),
@@ -195,7 +205,7 @@ def training_progress(total: int) -> Iterator[Callable[[int, dict], None]]:
             if now - last[0] < 0.2 and env_steps < total:  # rich redraws ~10x/s anyway
                 return
             last[0] = now
-            deliveries = f"{latest_eval['deliveries']:.2f}" if latest_eval else "-"
+            deliveries = f"{latest_eval[score]:.2f}" if latest_eval else "-"
             rate = (env_steps - first[0]) / max(now - start, 1e-9)
             bar.update(task, completed=env_steps, rate=rate, deliveries=deliveries)
 
@@ -237,6 +247,18 @@ def eval_command(
         stored = resolve_runs(runs_dir, [str(run)])[0] if run is not None else None
         config = stored.config if stored is not None else TrainConfig()
         first_seed = config.eval_seed if seed is None else seed
+        if config.task.name != "efficient-delivery":
+            from prefmorl_cli.experiment.runner import load_agent
+            from prefmorl_cli.tasks import task_of
+            from prefmorl_cli.training.evaluation import task_episodes
+
+            if planner or render or gif is not None:
+                raise ValueError("--planner, --render and --gif are Efficient Delivery's")
+            agent, _ = load_agent(stored)
+            summary = task_of(config).summary(task_episodes(agent.greedy, config, episodes, first_seed))
+            title = f"{stored.run_id}: greedy evaluation, {episodes} episodes from seed {first_seed}"
+            console.print(eval_table(title, summary))
+            return
         if planner:
             from prefmorl_cli.reference.planner import Planner, evaluate_planner
 
@@ -317,6 +339,7 @@ def runs_command(
             status += ", corrupt"
         cell = [
             row.run_id,
+            row.task or "-",
             status,
             row.method or "-",
             variant,
@@ -506,7 +529,9 @@ def compare_command(
     columns, cells = table_cells(frame)
     # The keys that name a group stay whole; the other keys and the estimates may wrap.
     names = frozenset(keys) & {"method", "variant", "run_id"}
-    show(Rows(TITLE, columns, cells, keys=names, left=names, notes=tuple(legend(frame))), console, fmt)
+    # The runs' own score: "deliveries per episode" for the benchmark, the task's label otherwise.
+    title = TITLE.replace("deliveries per episode", frame.attrs.get("score_label", "deliveries per episode"))
+    show(Rows(title, columns, cells, keys=names, left=names, notes=tuple(legend(frame))), console, fmt)
 
 
 @app.command("plot")

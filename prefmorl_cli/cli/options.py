@@ -9,6 +9,7 @@ from __future__ import annotations
 import ast
 import dataclasses
 import inspect
+import json
 import typing
 from collections.abc import Callable
 from functools import cache
@@ -18,22 +19,25 @@ import typer
 
 from prefmorl_cli import config as cfg
 from prefmorl_cli.cli.errors import SettingError
+from prefmorl_cli.tasks import TaskError, resolve
 
 #: (dataclass, flag prefix, TrainConfig attribute holding it or None for TrainConfig itself)
 SECTIONS: tuple[tuple[type, str, str | None], ...] = (
     (cfg.TrainConfig, "", None),
+    (cfg.TaskConfig, "", "task"),
     (cfg.DQNConfig, "", "dqn"),
     (cfg.LearnerConfig, "w-", "learner"),
     (cfg.EnvConfig, "env-", "env"),
 )
 #: Flags renamed from their field names for the user's sake.
-RENAMED = {"total_steps": "steps"}
+RENAMED = {"total_steps": "steps", "name": "task", "env_id": "env"}
 #: Plain-typed fields that take only a few values: the flag offers them as choices, as a Literal does.
 CHOICES: dict[tuple[str | None, str], Any] = {
     (None, "objectives"): Literal[tuple(cfg.OBJECTIVE_SETS)],  # type: ignore[valid-type]
 }
 PANELS = {
     None: "Run",
+    "task": "Task",
     "dqn": "DQN",
     "learner": "Weight learner (W) and trajectory buffer",
     "env": "Environment",
@@ -91,6 +95,9 @@ def _option(flag: Flag, docs: dict[str, str]) -> inspect.Parameter:
             default, f"{cli_name}/--no-{cli_name[2:]}", help=help_text, rich_help_panel=panel
         )
         annotation: Any = bool
+    elif typing.get_origin(hint) is dict:
+        option = typer.Option(json.dumps(default), cli_name, help=help_text, rich_help_panel=panel)
+        annotation = str
     elif typing.get_origin(hint) is Literal:
         # Typer offers a Literal's values as choices, lists them in --help, refuses any other with a
         # usage error, and hands the command the plain value: the config (and so the run id) is as before.
@@ -125,6 +132,16 @@ def _parse(flag: Flag, raw: Any) -> Any:
     if not isinstance(raw, str) or hint is str:
         return raw
     try:
+        if typing.get_origin(hint) is dict:
+            value = json.loads(raw)
+            if not isinstance(value, dict):
+                raise ValueError(raw)
+            return value
+        inner = [a for a in typing.get_args(hint) if a is not type(None)]
+        if _is_optional(hint) and inner and typing.get_origin(inner[0]) is tuple:
+            if raw.strip().lower() == "none":
+                return None
+            return tuple(int(part) for part in raw.split(",") if part.strip())
         if typing.get_origin(hint) is tuple:
             kind = typing.get_args(hint)[0]
             return tuple(kind(part) for part in raw.split(",") if part.strip())
@@ -178,6 +195,10 @@ def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], 
             }
             config = build_config(all_flags, kwargs, preset, given)
             try:
+                config = resolve(config)  # what the task leaves open (its helpers), from the task
+            except TaskError as error:
+                raise SettingError(str(error)) from None
+            try:
                 cfg.validate(config)  # before the command touches the runs folder or a lock
             except cfg.ConfigError as error:
                 raise SettingError(error.render(flag_name)) from None
@@ -214,4 +235,6 @@ def build_config(
         if given is None or flag.param in given:
             path = flag.field if flag.section is None else f"{flag.section}.{flag.field}"
             settings[path] = _parse(flag, values[flag.param])
+    if settings.get("task.env_id") and "task.name" not in settings:
+        settings["task.name"] = cfg.GYM_TASK  # --env ID alone names the task
     return cfg.with_settings(start, settings)

@@ -11,6 +11,10 @@ A sweep file names settings by their config field (`method`, `seed`, `dqn.gamma`
     objectives = [2, 3]
     dqn.gamma = 0.9
 
+The task is `task = "minigrid-doorkey"` (a registered task) or `env.id = "mo-lunar-lander-v3"` (a
+Gymnasium id), with `env.kwargs = {...}`, `primary` and `helpers` (short for `task.env_kwargs`,
+`task.primary`, `task.helpers`); what a task leaves open (its helpers) is filled in from the task.
+
 Each `[[grid]]` block, merged over `[base]`, is expanded into the product of its lists. A field that
 itself holds a sequence (`expert_weights`, `dqn.hidden`) takes a list as its value; a list of lists
 is an axis of such values.
@@ -44,6 +48,7 @@ from typing import Any
 
 from prefmorl_cli.arguments import check_arguments, check_folder
 from prefmorl_cli.config import (
+    GYM_TASK,
     ConfigError,
     TrainConfig,
     from_dict,
@@ -52,6 +57,7 @@ from prefmorl_cli.config import (
     validate,
     with_settings,
 )
+from prefmorl_cli.tasks import check_task, resolve
 
 ENGINES: tuple[str, ...] = ("local", "ray")
 LOGS = ".sweep-logs"
@@ -116,7 +122,7 @@ def expand(data: Mapping[str, Any]) -> list[TrainConfig]:
     for number, block in enumerate(blocks, start=1):
         where = f"grid block {number}" if "grid" in data else "[base]"
         own = _flatten(block, where)
-        settings = {**base, **own}
+        settings = _aliased({**base, **own})
         axes = _in_block(where, lambda settings=settings: {p: _values(p, v) for p, v in settings.items()})
         for combination in itertools.product(*axes.values()):
             try:
@@ -143,13 +149,32 @@ def _in_block(where: str, step: Callable[[], Any]) -> Any:
         raise ValueError(f"{where}: {error}") from None
 
 
+#: Short names of the task's settings in a sweep file.
+ALIASES: dict[str, str] = {
+    "task": "task.name",
+    "env.id": "task.env_id",
+    "env.kwargs": "task.env_kwargs",
+    "primary": "task.primary",
+    "helpers": "task.helpers",
+}
+#: Settings whose value is itself a table (kept whole, not read as nested settings).
+_TABLE_SETTINGS = ("env.kwargs", "task.env_kwargs")
+
+
+def _aliased(settings: Mapping[str, Any]) -> dict[str, Any]:
+    out = {ALIASES.get(path, path): value for path, value in settings.items()}
+    if "task.env_id" in out and "task.name" not in out:
+        out["task.name"] = GYM_TASK  # an env id alone names the task
+    return out
+
+
 def _flatten(table: Any, where: str, prefix: str = "") -> dict[str, Any]:
     if not isinstance(table, dict):
         raise ValueError(f"{where} must be a table")
     flat: dict[str, Any] = {}
     for key, value in table.items():
         path = f"{prefix}{key}"
-        if isinstance(value, dict):
+        if isinstance(value, dict) and path not in _TABLE_SETTINGS:
             flat.update(_flatten(value, where, f"{path}."))
         else:
             flat[path] = value
@@ -176,7 +201,10 @@ def _field_hint(path: str) -> Any:
 
 def _values(path: str, value: Any) -> list[Any]:
     """The values an axis takes: a list is an axis, a scalar one value (sequence fields: see above)."""
-    holds_sequence = typing.get_origin(_field_hint(path)) is tuple
+    hint = _field_hint(path)
+    if type(None) in typing.get_args(hint):  # an optional sequence (helpers) holds a sequence too
+        hint = next(a for a in typing.get_args(hint) if a is not type(None))
+    holds_sequence = typing.get_origin(hint) is tuple
     if isinstance(value, list) and (not holds_sequence or all(isinstance(v, list) for v in value)):
         if holds_sequence and not value:
             return [value]
@@ -192,8 +220,10 @@ def _config(settings: Mapping[str, Any]) -> TrainConfig:
         if not isinstance(preset, str):
             raise ValueError(f"preset must be a string, got {preset!r}")
         start = with_settings(start, preset_settings(preset))  # the block's own settings override it
-    config = with_settings(start, settings)
+    config = resolve(with_settings(start, settings))
     validate(config)  # types, domains and relations, as for every config
+    if config.task.name != TrainConfig().task.name:
+        check_task(config)  # an env that cannot be made fails the sweep file, not its runs
     return config
 
 

@@ -10,6 +10,7 @@ is the primary objective's return.
 from __future__ import annotations
 
 import json
+import warnings
 from functools import lru_cache
 from typing import Any
 
@@ -92,8 +93,11 @@ def make_gym_env(env_id: str, **env_kwargs: Any) -> gym.Env:
     """`gymnasium.make(env_id, **env_kwargs)` with flat float32 observations; TaskError if it cannot."""
     ensure_registered(env_id)
     try:
-        # MO-Gymnasium's make does the same: the passive checker would warn on every vector reward.
-        env = gym.make(env_id, disable_env_checker=True, **env_kwargs)
+        with warnings.catch_warnings():
+            # MO-Gymnasium's lunar lander declares float64 bounds on a float32 reward space.
+            warnings.filterwarnings("ignore", message=".*precision lowered by casting", category=UserWarning)
+            # MO-Gymnasium's make does the same: the passive checker would warn on every vector reward.
+            env = gym.make(env_id, disable_env_checker=True, **env_kwargs)
     except gym.error.DependencyNotInstalled as exc:
         # Box2D (the lunar lander) comes with prefmorl's mo extra; other engines name their own install.
         hint = ": pip install 'prefmorl[mo]'" if "box2d" in str(exc).lower() else ""
