@@ -574,10 +574,11 @@ def _validate_task(config: TrainConfig) -> None:
         if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:
             raise ConfigError("expert_weights", "must hold 1 to 3 values (delivery, charging, acceleration)")
         return
+    label = task.env_id or task.name
     if config.env != EnvConfig():
-        raise ConfigError("env", f"settings are Efficient Delivery's; task {task.name} takes env_kwargs")
+        raise ConfigError("env", f"settings (--env-*) are Efficient Delivery's; {label} takes env_kwargs")
     if config.objectives != TrainConfig.objectives:
-        raise ConfigError("objectives", f"is Efficient Delivery's setting; task {task.name} takes helpers")
+        raise ConfigError("objectives", f"is Efficient Delivery's setting; {label} takes helpers (--helpers)")
     if task.helpers is None:
         raise ConfigError("task.helpers", "must be filled in from the task (prefmorl_cli.tasks.resolve)")
     if len(set(task.helpers)) != len(task.helpers) or task.primary in task.helpers:
