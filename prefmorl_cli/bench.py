@@ -537,7 +537,7 @@ PHASE_CALLS: tuple[tuple[Any, Callable[..., Any], str], ...] = (
     (DQN, DQN.update, "dqn"),
     (QEnsemble, QEnsemble.update, "dqn"),
     (loop, loop.fit_weights, "w_fit"),
-    (loop, loop.evaluate, "eval"),
+    (loop, loop.evaluate_task, "eval"),
     (loop.EpisodeRecorder, loop.EpisodeRecorder.record, "records"),
     (TrajectoryBuffer, TrajectoryBuffer.add, "records"),
     (runner, runner.commit_checkpoint, "checkpoints"),

@@ -15,19 +15,20 @@ from prefmorl_cli.config import (
     DQNConfig,
     EnvConfig,
     LearnerConfig,
+    TaskConfig,
     TrainConfig,
     preset_settings,
     validate,
     with_settings,
 )
 
-SECTIONS = (TrainConfig, EnvConfig, DQNConfig, LearnerConfig)
+SECTIONS = (TrainConfig, TaskConfig, EnvConfig, DQNConfig, LearnerConfig)
 
 
 def test_every_config_field_declares_its_domain_next_to_its_default():
     for cls in SECTIONS:
         for f in dataclasses.fields(cls):
-            if dataclasses.is_dataclass(f.type) or f.name in ("env", "dqn", "learner"):
+            if dataclasses.is_dataclass(f.type) or f.name in ("task", "env", "dqn", "learner"):
                 continue
             assert "domain" in f.metadata, f"{cls.__name__}.{f.name} has no domain"
 

@@ -268,3 +268,115 @@ def test_primary_only_dqn_never_sees_the_goal_and_a_learned_helper_weight_reache
     # The corridor has no randomness: every evaluation episode is the same walk, all or nothing.
     assert pmorl.final_eval["success_rate"] == 1.0
     assert pmorl.frames()["episodes"]["success"].any()
+
+
+SHORT_RUN = [
+    "--steps", "1200", "--num-envs", "4", "--learning-starts", "400", "--eval-every", "1200",
+    "--eval-episodes", "3", "--hidden", "16", "--w-hidden", "8", "--buffer-size", "2000",
+    "--w-episodes-per-round", "2", "--w-updates-per-round", "2",
+]  # fmt: skip
+TASK_ARGS = {
+    "efficient-delivery": ["--task", "efficient-delivery"],
+    "minigrid-doorkey": ["--task", "minigrid-doorkey"],
+    "mo-lunar-lander-v3": ["--env", "mo-lunar-lander-v3"],
+}
+
+
+@pytest.mark.parametrize("task", list(TASK_ARGS))
+def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(task, tmp_path):
+    from typer.testing import CliRunner
+
+    from prefmorl_cli.cli.app import app
+
+    if task == "minigrid-doorkey":
+        pytest.importorskip("minigrid")
+    if task == "mo-lunar-lander-v3":
+        pytest.importorskip("mo_gymnasium")
+        pytest.importorskip("Box2D")
+    runner, runs = CliRunner(), str(tmp_path / "runs")
+    trained = runner.invoke(app, ["train", *TASK_ARGS[task], *SHORT_RUN, "--runs-dir", runs])
+    assert trained.exit_code == 0, trained.output
+    (folder,) = (tmp_path / "runs").iterdir()
+    score = get_task(task).score_column if task != "mo-lunar-lander-v3" else "return_landing"
+    evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
+    assert evaluated.exit_code == 0, evaluated.output
+    listed = runner.invoke(app, ["runs", "--runs-dir", runs])
+    assert listed.exit_code == 0 and task[:10] in listed.output
+    compared = runner.invoke(app, ["compare", "--runs-dir", runs, "--format", "csv"])
+    assert compared.exit_code == 0, compared.output
+    assert compared.output.splitlines()[1].count(",") > 3  # one row of the run's group
+    label = get_task(task).score_label if task != "mo-lunar-lander-v3" else "primary return"
+    table = runner.invoke(app, ["compare", "--runs-dir", runs], terminal_width=200)
+    assert label in table.output
+    plotted = runner.invoke(app, ["plot", "fig3a", "--runs-dir", runs, "--out", str(tmp_path / "f.png")])
+    assert plotted.exit_code == 0, plotted.output
+    assert (tmp_path / "f.png").stat().st_size > 0
+    import json
+
+    manifest = json.loads((folder / "manifest.json").read_text())
+    assert score in manifest["summary"]
+    if task != "efficient-delivery":
+        assert folder.name.startswith(f"{task}-pmorl-")
+        assert set(manifest["versions"]) > {"prefmorl", "numpy", "torch", "gymnasium", "pandas", "python"}
+
+
+@pytest.mark.parametrize(
+    ("args", "message"),
+    [
+        (["--task", "nope"], "unknown task 'nope'"),
+        (["--env", "CartPole-v1"], "scalar reward"),
+        (["--env", "MountainCarContinuous-v0"], "continuous action space"),
+        (["--env", "four-room-v0", "--primary", "5"], "primary objective 5 is out of range"),
+        (["--env", "four-room-v0", "--helpers", "1,7"], "helper objective 7 is out of range"),
+        (["--env", "four-room-v0", "--objectives", "2"], "--objectives is Efficient Delivery's"),
+        (["--primary", "1"], "is not Efficient Delivery's"),
+    ],
+)
+def test_bad_task_settings_are_one_line_errors_and_create_no_run(args, message, tmp_path):
+    from typer.testing import CliRunner
+
+    from prefmorl_cli.cli.app import app
+
+    pytest.importorskip("mo_gymnasium")
+    result = CliRunner().invoke(app, ["train", *args, "--steps", "100", "--runs-dir", str(tmp_path / "r")])
+    assert result.exit_code != 0
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and message in lines[0], result.output
+    assert not (tmp_path / "r").exists()
+
+
+def test_efficient_delivery_run_ids_and_records_do_not_change_with_tasks():
+    from prefmorl_cli.config import TaskConfig, TrainConfig
+    from prefmorl_cli.experiment.store import episodes_schema, run_id_for
+
+    # The id every stored Figure 3 run has had since before tasks existed.
+    assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
+    assert run_id_for(TrainConfig(seed=0, task=TaskConfig())) == "pmorl-obj3-g0.9-s0-d6920150"
+    assert episodes_schema(TrainConfig()).names == [
+        "env_step", "episode", "env", "deliveries", "charges", "pickups", "crashed", "length", "epsilon",
+    ]  # fmt: skip
+
+
+def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
+    """The frames and Q-network of a short pmorl run hash to what they were before the task interface."""
+    import hashlib
+    import sys
+    from pathlib import Path
+
+    import pandas as pd
+
+    sys.path.insert(0, str(Path(__file__).parent))
+    from test_training_loop import tiny
+
+    from prefmorl_cli.training.loop import train
+
+    result = train(tiny("pmorl"))
+    digest = hashlib.sha256()
+    for name, frame in result.frames().items():
+        digest.update(name.encode())
+        digest.update(pd.util.hash_pandas_object(frame, index=True).values.tobytes())
+        digest.update(",".join(frame.columns).encode())
+    for key, value in result.agent.state_dict().items():
+        digest.update(key.encode())
+        digest.update(value.numpy().tobytes() if hasattr(value, "numpy") else repr(value).encode())
+    assert digest.hexdigest()[:16] == "724d14af1111b867"
