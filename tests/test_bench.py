@@ -209,11 +209,11 @@ def test_short_runs_make_every_call_the_bench_times_or_counts(tmp_path) -> None:
 def test_wrapping_refuses_an_owner_that_does_not_make_the_call() -> None:
     from prefmorl_cli.bench import wrapped
 
-    # DQN holds no `evaluate`: wrapping the call there would time nothing.
-    with pytest.raises(AttributeError, match="has no evaluate"):
-        with wrapped([(train.DQN, train.evaluate, lambda f: f)]):
+    # DQN holds no `evaluate_task`: wrapping the call there would time nothing.
+    with pytest.raises(AttributeError, match="has no evaluate_task"):
+        with wrapped([(train.DQN, train.evaluate_task, lambda f: f)]):
             pass
-    assert "evaluate" not in vars(train.DQN)
+    assert "evaluate_task" not in vars(train.DQN)
     # A refused entry undoes the ones wrapped before it.
     before = vars(QEnsemble)["update"]
     with pytest.raises(AttributeError):

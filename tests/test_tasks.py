@@ -296,7 +296,7 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     runner, runs = CliRunner(), str(tmp_path / "runs")
     trained = runner.invoke(app, ["train", *TASK_ARGS[task], *SHORT_RUN, "--runs-dir", runs])
     assert trained.exit_code == 0, trained.output
-    (folder,) = (tmp_path / "runs").iterdir()
+    (folder,) = [p for p in (tmp_path / "runs").iterdir() if (p / "manifest.json").is_file()]
     score = get_task(task).score_column if task != "mo-lunar-lander-v3" else "return_landing"
     evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
     assert evaluated.exit_code == 0, evaluated.output

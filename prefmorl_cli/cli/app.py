@@ -252,7 +252,7 @@ def eval_command(
             from prefmorl_cli.tasks import task_of
             from prefmorl_cli.training.evaluation import task_episodes
 
-            if planner or render or gif is not None:
+            if planner or render == "ansi" or gif is not None:
                 raise ValueError("--planner, --render and --gif are Efficient Delivery's")
             agent, _ = load_agent(stored)
             summary = task_of(config).summary(task_episodes(agent.greedy, config, episodes, first_seed))
@@ -290,11 +290,13 @@ def eval_command(
 
 #: The columns of `prefmorl runs`; the first four are never cut. The table leaves out what the run id
 #: says (objectives, gamma, seed: `pmorl-obj3-g0.9-s0-...`), so that it fits 80 columns.
-RUNS_COLUMNS = ("run", "status", "method", "variant", "objectives", "gamma", "seed", "steps", "deliveries")
-RUNS_IN_ID = frozenset(("objectives", "gamma", "seed"))
+#: The task too: another task's run ids start with it (the benchmark's have no prefix). The last
+#: column is the task's score, headed "deliveries" when every run is Efficient Delivery's.
+RUNS_COLUMNS = ("run", "status", "method", "variant", "task", "objectives", "gamma", "seed", "steps", "score")
+RUNS_IN_ID = frozenset(("task", "objectives", "gamma", "seed"))
 RUNS_CSV = (
-    "run_id", "status", "health", "method", "variant", "objectives", "gamma", "seed", "steps", "env_step",
-    "deliveries", "error",
+    "run_id", "task", "status", "health", "method", "variant", "objectives", "gamma", "seed", "steps",
+    "env_step", "score", "error",
 )  # fmt: skip
 
 
@@ -318,8 +320,8 @@ def runs_command(
         variants = [_variant_of(row) for row in listed]
     if fmt == "csv":
         records = [
-            [row.run_id, row.status, row.health, row.method, variant, row.objectives, row.gamma, row.seed,
-             row.steps, row.env_step, row.final_deliveries, row.error]
+            [row.run_id, row.task, row.status, row.health, row.method, variant, row.objectives, row.gamma,
+             row.seed, row.steps, row.env_step, row.final_score, row.error]
             for row, variant in zip(listed, variants, strict=True)
         ]  # fmt: skip
         typer.echo(to_csv(RUNS_CSV, records), nl=False)
@@ -339,20 +341,21 @@ def runs_command(
             status += ", corrupt"
         cell = [
             row.run_id,
-            row.task or "-",
             status,
             row.method or "-",
             variant,
+            row.task or "-",
             "-" if row.objectives is None else str(row.objectives),
             "-" if row.gamma is None else f"{row.gamma:g}",
             "-" if row.seed is None else str(row.seed),
             steps,
-            "-" if row.final_deliveries is None else f"{row.final_deliveries:.2f}",
+            "-" if row.final_score is None else f"{row.final_score:.2f}",
         ]
         if errors:
             cell.append(row.error or "")
         cells.append(cell)
-    columns = RUNS_COLUMNS + (("error",) if errors else ())
+    benchmark = all(row.task in (None, "efficient-delivery") for row in listed)
+    columns = RUNS_COLUMNS[:-1] + ("deliveries" if benchmark else "score",) + (("error",) if errors else ())
     rows = Rows(
         f"runs in {runs_dir}",
         columns,
