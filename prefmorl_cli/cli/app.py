@@ -354,8 +354,12 @@ def runs_command(
         if errors:
             cell.append(row.error or "")
         cells.append(cell)
-    benchmark = all(row.task in (None, "efficient-delivery") for row in listed)
-    columns = RUNS_COLUMNS[:-1] + ("deliveries" if benchmark else "score",) + (("error",) if errors else ())
+    columns = RUNS_COLUMNS[:-1] + ("score",) + (("error",) if errors else ())
+    if all(row.task in (None, "efficient-delivery") for row in listed):
+        # Only the benchmark's runs: the table it always was (no task column, its score by name).
+        task = columns.index("task")
+        columns = tuple("deliveries" if c == "score" else c for c in columns if c != "task")
+        cells = [cell[:task] + cell[task + 1 :] for cell in cells]
     rows = Rows(
         f"runs in {runs_dir}",
         columns,
