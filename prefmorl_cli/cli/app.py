@@ -366,7 +366,7 @@ def runs_command(
         cells,
         keys=frozenset(RUNS_COLUMNS[:4]),
         left=frozenset(("run", "status", "method", "variant", "error")) & set(columns),
-        not_in_table=RUNS_IN_ID,
+        not_in_table=RUNS_IN_ID & set(columns),
     )
     show(rows, console, fmt)
 
@@ -431,7 +431,12 @@ def sweep_plan(configs: list, runs_dir: Path) -> Any:
     columns = ("run", "method", "objectives", "gamma", "seed", "steps", "done")
     keys = frozenset(("run", "method"))
     return Rows(
-        f"{len(configs)} runs", columns, cells, keys=keys, left=keys | {"done"}, not_in_table=RUNS_IN_ID
+        f"{len(configs)} runs",
+        columns,
+        cells,
+        keys=keys,
+        left=keys | {"done"},
+        not_in_table=RUNS_IN_ID & set(columns),
     )
 
 
