@@ -301,7 +301,9 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
     assert evaluated.exit_code == 0, evaluated.output
     listed = runner.invoke(app, ["runs", "--runs-dir", runs])
-    assert listed.exit_code == 0 and task[:10] in listed.output
+    # The benchmark's listing is the one it always was; another task's runs are named by their task.
+    expected = "deliveries" if task == "efficient-delivery" else task[:10]
+    assert listed.exit_code == 0 and expected in listed.output
     compared = runner.invoke(app, ["compare", "--runs-dir", runs, "--format", "csv"])
     assert compared.exit_code == 0, compared.output
     assert compared.output.splitlines()[1].count(",") > 3  # one row of the run's group
