@@ -304,11 +304,12 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     # The benchmark's listing is the one it always was; another task's runs are named by their task.
     expected = "deliveries" if task == "efficient-delivery" else task[:10]
     assert listed.exit_code == 0 and expected in listed.output
-    compared = runner.invoke(app, ["compare", "--runs-dir", runs, "--format", "csv"])
+    compare = ["compare", "--runs-dir", runs, "--baseline", "method=pmorl"]  # the one run is the baseline
+    compared = runner.invoke(app, [*compare, "--format", "csv"])
     assert compared.exit_code == 0, compared.output
     assert compared.output.splitlines()[1].count(",") > 3  # one row of the run's group
     label = get_task(task).score_label if task != "mo-lunar-lander-v3" else "primary return"
-    table = runner.invoke(app, ["compare", "--runs-dir", runs], terminal_width=200)
+    table = runner.invoke(app, compare, terminal_width=200)
     assert label in table.output
     plotted = runner.invoke(app, ["plot", "fig3a", "--runs-dir", runs, "--out", str(tmp_path / "f.png")])
     assert plotted.exit_code == 0, plotted.output
