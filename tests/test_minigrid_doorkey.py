@@ -367,3 +367,19 @@ def test_batch_refuses_other_autoreset_modes_and_seed_counts():
         DoorKeyBatch(0)
     with pytest.raises(ValueError, match="need 2 seeds"):
         DoorKeyBatch(2).reset(seed=[1, 2, 3])
+
+
+@pytest.mark.parametrize(
+    ("method", "objectives", "weights"),
+    [("expert", (0, 3), (0.0, 1.0)), ("pmorl", (0, 1, 2), None), ("dqn", (0,), None)],
+)
+def test_runs_resolve_to_minigrids_reward_for_the_expert_and_key_door_for_the_learner(
+    method, objectives, weights
+):
+    from prefmorl_cli.config import TaskConfig, TrainConfig
+    from prefmorl_cli.tasks import resolve
+
+    config = resolve(TrainConfig(method=method, task=TaskConfig(name="minigrid-doorkey")))
+    assert config.objective_indices == objectives
+    if weights is not None:
+        assert config.expert_weights == weights
