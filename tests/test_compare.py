@@ -137,7 +137,7 @@ def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
 
     drawn = {}
 
-    def capture(curves, planner=None):
+    def capture(curves, planner=None, score=None):
         drawn["labels"] = set(curves["label"])
         return plots.Figure()
 
