@@ -629,7 +629,7 @@ def test_a_checkpoint_of_one_weight_input_variant_does_not_load_into_another() -
 def test_an_unknown_weight_input_is_refused_by_the_network_and_the_config() -> None:
     with pytest.raises(ValueError, match="inputs"):
         WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, (8,), inputs="action")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"^learner\.weight_inputs must be one of state-action, state, constant"):
+    with pytest.raises(ValueError, match=r"^learner\.weight_inputs must be one of state-action, state"):
         validate(TrainConfig(learner=LearnerConfig(weight_inputs="action")))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"^learner\.comparison must be one of tpd, primary, got 'pareto'$"):
         validate(TrainConfig(learner=LearnerConfig(comparison="pareto")))  # type: ignore[arg-type]
