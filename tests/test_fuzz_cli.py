@@ -15,6 +15,7 @@ import shutil
 from pathlib import Path
 
 import pytest
+from cli_runs import TINY, snapshot
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 from typer.testing import CliRunner
@@ -24,21 +25,6 @@ from prefmorl_cli.cli.options import flags
 from prefmorl_cli.experiment.store import list_runs
 
 runner = CliRunner()
-#: A run that trains in about a second (as in test_validation.py).
-TINY = [
-    "--steps", "400", "--num-envs", "4", "--eval-every", "200", "--eval-episodes", "2",
-    "--learning-starts", "64", "--batch-size", "32", "--buffer-size", "1000", "--hidden", "8",
-    "--w-hidden", "8", "--w-episodes-per-round", "2", "--w-updates-per-round", "1",
-    "--checkpoint-every", "200",
-]  # fmt: skip
-
-
-def snapshot(folder: Path) -> dict[str, int]:
-    """Every path under `folder` (the folder itself included) with its modification time."""
-    if not folder.exists() and not folder.is_symlink():
-        return {}
-    paths = [folder, *folder.rglob("*")] if folder.is_dir() else [folder]
-    return {str(p): p.lstat().st_mtime_ns for p in paths}
 
 
 FUZZ = settings(
