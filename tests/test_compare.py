@@ -75,7 +75,7 @@ def test_best_fixed_scores_the_chosen_agents_on_the_evaluation_episodes_not_the_
     monkeypatch.setattr(evaluation, "evaluate", recording)
     (choice,) = choose_best_fixed(pool)
     assert seeds == [(20, EVALUATION_SEED)] * 2
-    for run, reported in zip(choice.runs, choice.deliveries, strict=True):
+    for run, reported in zip(choice.runs, choice.scores, strict=True):
         agent, _ = load_agent(run)
         assert reported == evaluate(agent.greedy, run.config.env, 20, EVALUATION_SEED).deliveries
 

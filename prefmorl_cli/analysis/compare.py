@@ -235,13 +235,15 @@ def compare_runs(
             where = f"gamma {choice.gamma:g}, {_grid_variant(choice.runs[0])}"
             say(
                 f"best-fixed: ({weights}) chosen among {choice.candidates} weightings by mean validation "
-                f"deliveries {choice.validation:.2f} over {len(choice.runs)} seeds ({where})"
+                f"{task_of(choice.runs[0].config).score_label} {choice.validation:.2f} over "
+                f"{len(choice.runs)} seeds ({where})"
             )
-            for run, deliveries in zip(choice.runs, choice.deliveries, strict=True):
+            for run, score in zip(choice.runs, choice.scores, strict=True):
                 # The row is the method "best-fixed", scored where every row is: its variant is what
                 # the grid shares (the chosen weights are said above, the validation seed is undone).
-                rows.append({**run_facts(run), "method": "best-fixed", "deliveries": deliveries,
-                             "score": deliveries, "eval_seed": EVALUATION_SEED,
+                delivered = score if is_delivery(run.config) else math.nan
+                rows.append({**run_facts(run), "method": "best-fixed", "deliveries": delivered,
+                             "score": score, "eval_seed": EVALUATION_SEED,
                              "variant": _grid_variant(run)})  # fmt: skip
                 if planner:
                     reference[run.run_id] = planner_reference(reported(run.config))
@@ -295,15 +297,15 @@ class BestFixed:
     gamma: float
     weights: tuple[float, ...]
     validation: float
-    """Mean over its seeds of the final validation deliveries: what it was chosen by."""
+    """Mean over its seeds of the final validation score (the task's): what it was chosen by."""
     candidates: int
     runs: tuple[Run, ...]
-    deliveries: tuple[float, ...]
-    """Each run's final agent, greedy on the evaluation episodes."""
+    scores: tuple[float, ...]
+    """Each run's final agent, greedy on the evaluation episodes, scored by the task's score."""
 
 
 def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
-    """Mean final validation deliveries per fixed weighting of the expert runs in `pool`, best first.
+    """Mean final validation score per fixed weighting of the expert runs in `pool`, best first.
 
     Runs are grouped by their whole config but the seed: a setting (gamma, budget, ...) holds
     the weightings to choose among. A weighting with fewer finished seeds than the most any
@@ -317,7 +319,8 @@ def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
         summary = run.manifest.get("summary") or {}
         rows.append({"setting": repr(sorted(key.items())), "gamma": run.config.dqn.gamma,
                      "weights": tuple(run.config.expert_weights), "seed": run.config.seed,
-                     "validation": summary.get("deliveries", math.nan), "run": run})  # fmt: skip
+                     "validation": summary.get(task_of(run.config).score_column, math.nan),
+                     "run": run})  # fmt: skip
     columns = ["setting", "gamma", "weights", "seeds", "validation", "eligible", "runs"]
     if not rows:
         return pd.DataFrame(columns=columns)
@@ -340,22 +343,21 @@ def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
 
 
 def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
-    """Per setting, the eligible weighting with the best mean validation deliveries (ties: the first
+    """Per setting, the eligible weighting with the best mean validation score (ties: the first
     in sorted order), its runs re-evaluated greedily on the evaluation episodes."""
     from prefmorl_cli.experiment.runner import load_agent
-    from prefmorl_cli.training.evaluation import evaluate
+    from prefmorl_cli.training.evaluation import evaluate_task
 
     table = best_fixed_candidates(pool)
     choices = []
     for _, candidates in table.groupby("setting", sort=True):
-        best = candidates.iloc[0]  # sorted eligible first, then by validation deliveries
-        deliveries = []
+        best = candidates.iloc[0]  # sorted eligible first, then by validation score
+        scores = []
         for run in best["runs"]:
             agent, _ = load_agent(run)
             config = reported(run.config)
-            deliveries.append(
-                evaluate(agent.greedy, config.env, config.eval_episodes, config.eval_seed).deliveries
-            )
+            summary = evaluate_task(agent.greedy, config, config.eval_episodes, config.eval_seed)
+            scores.append(float(summary[task_of(config).score_column]))
         choices.append(
             BestFixed(
                 gamma=float(best["gamma"]),
@@ -363,7 +365,7 @@ def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
                 validation=float(best["validation"]),
                 candidates=int(candidates["eligible"].sum()),
                 runs=tuple(best["runs"]),
-                deliveries=tuple(deliveries),
+                scores=tuple(scores),
             )
         )
     return choices

@@ -112,7 +112,7 @@ def expand(data: Mapping[str, Any]) -> list[TrainConfig]:
     if not data.get("base") and "grid" not in data:
         raise ValueError("no settings: give a [base] table and/or [[grid]] blocks (see sweeps/fig3.toml)")
     base = _flatten(data.get("base", {}), "[base]")
-    for path in base:
+    for path in _aliased(base):  # the task's short names (`task`, `env.id`, ...) are valid here too
         _in_block("[base]", lambda path=path: _field_hint(path))
     blocks = data.get("grid", [{}])
     if not isinstance(blocks, list) or not all(isinstance(b, dict) for b in blocks):
