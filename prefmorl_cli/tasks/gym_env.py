@@ -29,6 +29,16 @@ KNOWN_OBJECTIVES: dict[str, tuple[str, ...]] = {
     "resource-gathering-v0": ("enemy", "gold", "diamond"),
     "deep-sea-treasure-v0": ("treasure", "time"),
 }
+
+
+def _landed(returns: np.ndarray, terminated: bool) -> bool:
+    """The lunar lander came to rest: its landing objective paid +100 (a crash pays -100)."""
+    return bool(returns[0] > 0)
+
+
+#: Success measures of MO-Gymnasium envs that have one (the share of evaluation episodes with it is
+#: `success_rate`); the score stays the primary return.
+KNOWN_SUCCESS: dict[str, Any] = {"mo-lunar-lander-v3": _landed}
 #: Ids that MO-Gymnasium registers without the "mo-" prefix (so a missing install can be named).
 _MO_IDS = {
     "four-room-v0",
@@ -132,5 +142,6 @@ def _gym_task(env_id: str, kwargs_json: str) -> Task:
         name=env_id,
         make_env=lambda **kwargs: make_gym_env(env_id, **kwargs),
         objective_names=names,
+        success=KNOWN_SUCCESS.get(env_id) if names == KNOWN_OBJECTIVES.get(env_id) else None,
         description=f"Gymnasium env {env_id} (vector reward of {dim})",
     )
