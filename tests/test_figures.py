@@ -8,7 +8,14 @@ import pytest
 from matplotlib.collections import PolyCollection
 from matplotlib.figure import Figure
 
-from prefmorl_cli.analysis.figures import fig3a, fig3b, save_figure, weight_maps, weights_figure
+from prefmorl_cli.analysis.figures import (
+    fig3a,
+    fig3b,
+    helpers_figure,
+    save_figure,
+    weight_maps,
+    weights_figure,
+)
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
 
@@ -309,3 +316,41 @@ def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_pat
     table = ablation_table(runs)
     assert table["variant"].tolist() == ["pmorl (paper)", "trajectory buffer: plain FIFO"]
     assert table["deliveries"].tolist() == [0.0, 1.0]
+
+
+def _helper_frames() -> tuple[pd.DataFrame, pd.DataFrame]:
+    rng = np.random.default_rng(2)
+    keys = [(label, seed, step) for seed in range(3) for step in STEPS for label in ("pmorl", "dqn")]
+    weights = pd.DataFrame(
+        [(label, seed, step, helper, rng.uniform()) for label, seed, step in keys if label == "pmorl"
+         for helper in ("key", "door")],
+        columns=["label", "seed", "env_step", "helper", "value"],
+    )  # fmt: skip
+    events = pd.DataFrame(
+        [
+            (label, seed, step, helper, rng.poisson(2.0))
+            for label, seed, step in keys
+            for helper in ("key", "door")
+        ],
+        columns=["label", "seed", "env_step", "helper", "value"],
+    )
+    return weights, events
+
+
+def test_helpers_figure_has_a_weight_and_an_events_panel_per_helper_with_pmorl_weights_only():
+    weights, events = _helper_frames()
+    fig = helpers_figure(weights, events, task="minigrid-doorkey")
+    top, bottom = fig.axes[:2], fig.axes[2:]
+    assert [ax.get_title() for ax in top] == ["key", "door"]
+    assert all(len(ax.get_lines()) == 1 for ax in top)  # W is pmorl's alone
+    assert all(len(ax.get_lines()) == 2 and len(_bands(ax)) == 2 for ax in bottom)
+    (line,) = top[0].get_lines()
+    expected = weights[weights["helper"] == "key"].groupby("env_step")["value"].mean()
+    np.testing.assert_allclose(line.get_ydata(), expected.to_numpy())
+    assert sorted(_legend_texts(fig)) == ["dqn (3 seeds)", "pmorl (3 seeds)"]
+
+
+def test_helpers_figure_refuses_frames_without_their_columns():
+    weights, events = _helper_frames()
+    with pytest.raises(ValueError, match="helper"):
+        helpers_figure(weights.drop(columns="helper"), events)

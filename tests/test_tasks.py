@@ -314,6 +314,9 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     plotted = runner.invoke(app, ["plot", "fig3a", "--runs-dir", runs, "--out", str(tmp_path / "f.png")])
     assert plotted.exit_code == 0, plotted.output
     assert (tmp_path / "f.png").stat().st_size > 0
+    helpers = runner.invoke(app, ["plot", "helpers", "--runs-dir", runs, "--out", str(tmp_path / "h.png")])
+    assert helpers.exit_code == 0, helpers.output
+    assert (tmp_path / "h.png").stat().st_size > 0
     import json
 
     manifest = json.loads((folder / "manifest.json").read_text())

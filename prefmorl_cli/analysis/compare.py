@@ -4,9 +4,10 @@ from __future__ import annotations
 
 import dataclasses
 import math
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from functools import lru_cache
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -27,7 +28,7 @@ from prefmorl_cli.config import (
 from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 from prefmorl_cli.tasks import env_kwargs, is_delivery, load_entry_point, task_label, task_of
 
-FIGURES = ("fig3a", "fig3b", "weights", "ablations")
+FIGURES = ("fig3a", "fig3b", "weights", "ablations", "helpers")
 #: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
 FIGURE_3 = ("fig3a", "fig3b", "weights")
 #: The learner settings an ablation varies, with how a variant that differs there is labelled.
@@ -40,12 +41,39 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
 PAPER_GAMMA = 0.9
 
 
-def run_facts(run: Run) -> dict:
+#: `--metric` value that sums every objective's return: the task's reward with all weights 1 (for
+#: the lunar lander, Gymnasium's own LunarLander return).
+TOTAL_RETURN = "return"
+
+
+def summary_metric(summary: Mapping[str, Any], config: TrainConfig, metric: str | None = None) -> float:
+    """The value of `metric` in a final evaluation summary (default: the task's score); `return`
+    is the sum of the objectives' returns. NaN when the summary lacks it."""
+    task = task_of(config)
+    if metric == TOTAL_RETURN and TOTAL_RETURN not in summary:
+        parts = [summary.get(f"return_{name}") for name in task.objective_names]
+        return math.nan if any(p is None for p in parts) else float(sum(parts))
+    value = summary.get(metric or task.score_column, math.nan)
+    return math.nan if value is None else float(value)
+
+
+def metric_label(config: TrainConfig, metric: str | None = None) -> str:
+    """How `metric` reads in a table's title: the task's score label when it is the score."""
+    task = task_of(config)
+    if metric is None or metric == task.score_column:
+        return task.score_label
+    if metric == TOTAL_RETURN:
+        return "return (every objective weighted 1)"
+    return metric.replace("_", " ")
+
+
+def run_facts(run: Run, metric: str | None = None) -> dict:
     """The grouping keys of a run (task, method, objectives seen, gamma, ...) and its final score
-    (`score`: the task's, e.g. deliveries per episode; `deliveries` too for Efficient Delivery)."""
+    (`score`: the task's, e.g. deliveries per episode, or `metric` of its final evaluation;
+    `deliveries` too for Efficient Delivery)."""
     config = run.config
     summary = run.manifest.get("summary") or {}
-    score = summary.get(task_of(config).score_column, math.nan)
+    score = summary_metric(summary, config, metric)
     return {
         **_config_fields(config),
         "run_id": run.run_id,
@@ -206,9 +234,13 @@ def compare_runs(
     skip_bad: bool = False,
     best_fixed: bool = True,
     baseline: tuple[str, str] = ("method", "dqn"),
+    metric: str | None = None,
     say: Say | None = None,
 ) -> pd.DataFrame:
     """The compare table of the named runs (default: every finished run under `runs_dir`).
+
+    The value compared is each run's final score (`metric`: another column of its final evaluation,
+    or `return`, the sum of every objective's return; best-fixed still chooses by the score).
 
     Groups by `group_by`; each group's difference is to the runs whose `baseline` (key, value)
     holds. With `planner`, the mean as % of the scripted
@@ -225,12 +257,17 @@ def compare_runs(
     runs = select_runs(runs_dir, names, skip_bad=skip_bad, say=say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
-    rows = [run_facts(run) for run in runs if not (best_fixed and is_validation(run.config))]
+    rows = [run_facts(run, metric) for run in runs if not (best_fixed and is_validation(run.config))]
+    if metric is not None and all(math.isnan(row["score"]) for row in rows):
+        known = ", ".join(sorted({k for run in runs for k in (run.manifest.get("summary") or {})}))
+        raise ValueError(
+            f"--metric {metric!r} is in no run's final evaluation; they have: {known}, or {TOTAL_RETURN}"
+        )
     reference = {run.run_id: planner_reference(run.config) for run in runs} if planner else {}
-    labels = {task_of(run.config).score_label for run in runs}
+    labels = {metric_label(run.config, metric) for run in runs}
     if best_fixed:
         pool = [run for run in runs if is_validation(run.config)]
-        for choice in choose_best_fixed(pool):
+        for choice in choose_best_fixed(pool, metric):
             weights = ", ".join(f"{w:g}" for w in choice.weights)
             where = f"gamma {choice.gamma:g}, {_grid_variant(choice.runs[0])}"
             say(
@@ -238,7 +275,7 @@ def compare_runs(
                 f"{task_of(choice.runs[0].config).score_label} {choice.validation:.2f} over "
                 f"{len(choice.runs)} seeds ({where})"
             )
-            for run, score in zip(choice.runs, choice.scores, strict=True):
+            for run, score in zip(choice.runs, choice.reported, strict=True):
                 # The row is the method "best-fixed", scored where every row is: its variant is what
                 # the grid shares (the chosen weights are said above, the validation seed is undone).
                 delivered = score if is_delivery(run.config) else math.nan
@@ -302,6 +339,8 @@ class BestFixed:
     runs: tuple[Run, ...]
     scores: tuple[float, ...]
     """Each run's final agent, greedy on the evaluation episodes, scored by the task's score."""
+    reported: tuple[float, ...]
+    """The same evaluations' value of the metric asked for (the score unless told otherwise)."""
 
 
 def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
@@ -342,9 +381,10 @@ def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
     return table[columns].reset_index(drop=True)
 
 
-def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
+def choose_best_fixed(pool: Sequence[Run], metric: str | None = None) -> list[BestFixed]:
     """Per setting, the eligible weighting with the best mean validation score (ties: the first
-    in sorted order), its runs re-evaluated greedily on the evaluation episodes."""
+    in sorted order), its runs re-evaluated greedily on the evaluation episodes (`reported`: their
+    `metric`, see `summary_metric`)."""
     from prefmorl_cli.experiment.runner import load_agent
     from prefmorl_cli.training.evaluation import evaluate_task
 
@@ -352,12 +392,13 @@ def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
     choices = []
     for _, candidates in table.groupby("setting", sort=True):
         best = candidates.iloc[0]  # sorted eligible first, then by validation score
-        scores = []
+        scores, values = [], []
         for run in best["runs"]:
             agent, _ = load_agent(run)
             config = reported(run.config)
             summary = evaluate_task(agent.greedy, config, config.eval_episodes, config.eval_seed)
-            scores.append(float(summary[task_of(config).score_column]))
+            scores.append(summary_metric(summary, config))
+            values.append(summary_metric(summary, config, metric))
         choices.append(
             BestFixed(
                 gamma=float(best["gamma"]),
@@ -366,6 +407,7 @@ def choose_best_fixed(pool: Sequence[Run]) -> list[BestFixed]:
                 candidates=int(candidates["eligible"].sum()),
                 runs=tuple(best["runs"]),
                 scores=tuple(scores),
+                reported=tuple(values),
             )
         )
     return choices
@@ -492,34 +534,40 @@ def label(
     return "expert (" + ", ".join(f"{w:g}" for w in expert_weights) + ")"
 
 
-def curves(runs: Sequence[Run]) -> pd.DataFrame:
-    """Evaluation curves of many runs: label, method, objectives, gamma, seed, env_step, deliveries
-    (the task's score, under the name the figures read it by).
-
-    Runs whose settings differ get lines of their own instead of pooling into one: the label names
-    the settings (beyond method, objectives, gamma, seed and the expert's weights, which the base
-    label shows) in which the runs drawn together differ; settings all of them share are not named.
-    """
-    from prefmorl_cli.experiment.runner import read_evals
-
+def curve_labels(runs: Sequence[Run]) -> list[str]:
+    """Each run's line label: its method, objectives (or the expert's weights) and, when the runs
+    drawn together differ in other settings, the settings in which it differs (beyond method,
+    objectives, gamma, seed and the expert's weights); settings all of them share are not named."""
     # The expert's weights are in the base label already.
     changes = [_setting_changes(run.config) for run in runs]
     changes = [{p: v for p, v in change.items() if p != "expert_weights"} for change in changes]
     paths = {path for change in changes for path in change}
     varying = [p for p in sorted(paths) if len({_shown(c.get(p, "default")) for c in changes}) > 1]
-    frames = []
+    labels = []
     for run, change in zip(runs, changes, strict=True):
+        config = run.config
+        primary = task_of(config).objective_names[config.objective_indices[0]]
+        name = label(config.method, len(config.objective_indices), config.expert_weights, primary)
+        own = [f"{path}={_shown(change[path])}" for path in varying if path in change]
+        labels.append(", ".join([name, *own]))
+    return labels
+
+
+def curves(runs: Sequence[Run]) -> pd.DataFrame:
+    """Evaluation curves of many runs: label (`curve_labels`), method, objectives, gamma, seed,
+    env_step, deliveries (the task's score, under the name the figures read it by)."""
+    from prefmorl_cli.experiment.runner import read_evals
+
+    frames = []
+    for run, name in zip(runs, curve_labels(runs), strict=True):
         config = run.config
         task = task_of(config)
         evals = read_evals(run)[["env_step", task.score_column]].rename(
             columns={task.score_column: "deliveries"}
         )
-        primary = task.objective_names[config.objective_indices[0]]
-        name = label(config.method, len(config.objective_indices), config.expert_weights, primary)
-        own = [f"{path}={_shown(change[path])}" for path in varying if path in change]
         frames.append(
             evals.assign(
-                label=", ".join([name, *own]),
+                label=name,
                 method=config.method,
                 objectives=len(config.objective_indices),
                 gamma=config.dqn.gamma,
@@ -577,12 +625,20 @@ def make_figure(
                 f"{name} draws the runs of one task, got {', '.join(tasks)}: name the runs to draw"
             )
         score = task_of(runs[0].config).score_label
+        if name == "helpers":
+            weights, events = helper_curves(runs)
+            if events.empty:
+                raise StoreError(f"helpers needs finished runs with helper objectives in {runs_dir}")
+            figure = plots.helpers_figure(weights, events, task=tasks[0])
+            path.parent.mkdir(parents=True, exist_ok=True)
+            return plots.save_figure(figure, path)
         data = curves(runs)
         if name == "fig3a":
-            data = data[np.isclose(data["gamma"], PAPER_GAMMA)]
+            gamma = fig3a_gamma(runs)
+            data = data[np.isclose(data["gamma"], gamma)]
             if data.empty:
-                raise StoreError(f"fig3a needs finished runs at gamma {PAPER_GAMMA} in {runs_dir}")
-            reference = next(r for r in runs if math.isclose(r.config.dqn.gamma, PAPER_GAMMA))
+                raise StoreError(f"fig3a needs finished runs at gamma {gamma:g} in {runs_dir}")
+            reference = next(r for r in runs if math.isclose(r.config.dqn.gamma, gamma))
             figure = plots.fig3a(data, planner=_reference_line(reference.config), score=score)
         else:
             data = data[(data["method"] == "dqn") | ((data["method"] == "pmorl") & (data["objectives"] == 3))]
@@ -591,6 +647,70 @@ def make_figure(
             figure = plots.fig3b(data, score=score)
     path.parent.mkdir(parents=True, exist_ok=True)
     return plots.save_figure(figure, path)
+
+
+def fig3a_gamma(runs: Sequence[Run]) -> float:
+    """The discount Figure 3(a) draws: the paper's 0.9 on Efficient Delivery, elsewhere the one the
+    runs share (a task's gamma is its own choice); ValueError naming them if they do not share one."""
+    if all(is_delivery(r.config) for r in runs):
+        return PAPER_GAMMA
+    gammas = sorted({r.config.dqn.gamma for r in runs})
+    if len(gammas) > 1:
+        shown = ", ".join(f"{g:g}" for g in gammas)
+        raise ValueError(f"fig3a draws one discount; the runs have gamma {shown}: name the runs to draw")
+    return gammas[0]
+
+
+#: Efficient Delivery's episode columns that count a helper's events (elsewhere: `return_<name>`).
+_DELIVERY_EVENTS = {"charging": "charges", "acceleration": "pickups"}
+
+
+def helper_curves(runs: Sequence[Run], bins: int = 20) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """What W paid each helper, and how often each method's agents made the helper's event.
+
+    `weights`: label, seed, env_step, helper, value: per W round of the pmorl runs (the mean over
+    its updates), W's mean weight on the steps where the helper fired (`w_<name>` of
+    weights.parquet). `events`: the same keys,
+    the mean count of the helper's events per training episode in each of `bins` equal stretches
+    of the budget (a door opened three times in an episode counts 3), for every run. The helpers
+    are the pmorl runs' (else every objective but the primary) of the runs' task.
+    """
+    task = task_of(runs[0].config)
+    learned = [r for r in runs if r.config.method == "pmorl"]
+    indices = sorted({i for r in learned for i in r.config.objective_indices[1:]}) or [
+        i for i in range(len(task.objective_names)) if i != task.primary
+    ]
+    helpers = [task.objective_names[i] for i in indices]
+    labels = {r.run_id: name for r, name in zip(runs, curve_labels(runs), strict=True)}
+    weight_rows, event_rows = [], []
+    for run in runs:
+        keys = {"label": labels[run.run_id], "seed": run.config.seed}
+        if run.config.method == "pmorl":
+            table = run.read_table("weights")
+            for helper in helpers:
+                part = table[table["metric"] == f"w_{helper}"]
+                # A round's updates share its env step: one point per round, their mean.
+                mean = part.groupby("env_step")["value"].mean()
+                weight_rows.append(
+                    pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), "helper": helper, **keys})
+                )
+        episodes = run.read_table("episodes")
+        stretch = max(run.config.total_steps // bins, 1)
+        middle = (episodes["env_step"] // stretch).clip(upper=bins - 1) * stretch + stretch // 2
+        for helper in helpers:
+            column = _DELIVERY_EVENTS.get(helper, helper) if is_delivery(run.config) else f"return_{helper}"
+            if column not in episodes:
+                continue
+            mean = episodes[column].groupby(middle).mean()
+            event_rows.append(
+                pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), "helper": helper, **keys})
+            )
+    columns = ["label", "seed", "env_step", "helper", "value"]
+
+    def frame(rows: list[pd.DataFrame]) -> pd.DataFrame:
+        return pd.concat(rows, ignore_index=True)[columns] if rows else pd.DataFrame(columns=columns)
+
+    return frame(weight_rows), frame(event_rows)
 
 
 def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:

@@ -116,6 +116,47 @@ def fig3b(curves: pd.DataFrame, *, score: str = "deliveries per episode") -> Fig
     return fig
 
 
+def helpers_figure(weights: pd.DataFrame, events: pd.DataFrame, *, task: str = "") -> Figure:
+    """Per helper objective (a column each): above, the weight W gave it on the steps where it fired,
+    per W update (pmorl lines only); below, its events per training episode, for every line.
+
+    Both frames have columns label, seed, env_step, helper, value (`compare.helper_curves`); the
+    lines are means over seeds with 95% Student-t bands. A weight that stays high while the events
+    per episode climb past what the task needs is a helper being farmed.
+    """
+    for frame, name in ((weights, "weights"), (events, "events")):
+        _require(frame, ("label", "seed", "env_step", "helper", "value"), f"helpers {name}")
+    helpers = list(pd.unique(events["helper"]))
+    fig = Figure(figsize=(4.2 * max(len(helpers), 1), 6.4), layout="constrained")
+    axes = fig.subplots(2, max(len(helpers), 1), squeeze=False, sharex=True)
+    colours = _colours()
+    order = list(pd.unique(pd.concat([weights["label"], events["label"]])))
+    colour = {name: colours[i % len(colours)] for i, name in enumerate(order)}
+    for j, helper in enumerate(helpers):
+        for row, frame in enumerate((weights, events)):
+            ax = axes[row][j]
+            part = frame[frame["helper"] == helper]
+            band = curve_band(part, y="value", by=("label",))
+            for name in [n for n in order if n in set(part["label"])]:
+                line = band[band["label"] == name]
+                _draw_band(ax, line, colour[name], "-", _with_seeds(name, band) if j == 0 else "_")
+            ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
+            ax.grid(True, alpha=0.3)
+            ax.set_ylim(bottom=0)
+        axes[0][j].set_title(helper)
+        axes[1][j].set_xlabel(_X_LABEL)
+    axes[0][0].set_ylabel("W's weight where the helper fired")
+    axes[1][0].set_ylabel("helper events per training episode")
+    fig.suptitle(f"What W paid each helper, and how often it was done{f' ({task})' if task else ''}")
+    handles = {}
+    for ax in axes.flat:
+        for handle, name in zip(*ax.get_legend_handles_labels(), strict=True):
+            handles.setdefault(name, handle)
+    fig.legend(list(handles.values()), list(handles), loc="outside lower center", ncol=2,
+               fontsize="small", frameon=False)  # fmt: skip
+    return fig
+
+
 def ablations(final: pd.DataFrame, planner: float | None = None) -> Figure:
     """Final deliveries per variant: each seed a tick, the mean with its 95% Student-t interval.
 

@@ -39,7 +39,7 @@ RUNS_DIR_HELP = "Folder that holds one sub-folder per run."
 # Options with a fixed set of values are Literals: Typer lists the choices in --help and refuses any
 # other value with a usage error before the command starts. The figure names are analysis.compare's
 # FIGURES (a test holds them equal): importing that module here would slow every command's start.
-Figure = Literal["fig3a", "fig3b", "weights", "ablations", "all"]
+Figure = Literal["fig3a", "fig3b", "weights", "ablations", "helpers", "all"]
 TableFormat = Literal["table", "long", "csv", "markdown"]
 BenchFormat = Literal["table", "markdown"]
 Engine = Literal[ENGINES]  # type: ignore[valid-type]
@@ -512,6 +512,11 @@ def compare_command(
         help="Fold the expert runs evaluated on validation episodes into one row, the weighting they "
         "choose, scored on the evaluation episodes; --no-best-fixed lists them with their validation scores.",
     ),
+    metric: str = typer.Option(
+        "",
+        help="Compare this column of the final evaluation instead of the task's score (e.g. success_rate, "
+        "return_shaping), or 'return': the sum of every objective's return.",
+    ),
 ) -> None:
     """Final evaluation deliveries per group: the mean with its 95% t interval, the IQM, the
     difference to the dqn baseline with Welch's interval, the probability that a run beats a baseline
@@ -533,6 +538,7 @@ def compare_command(
             skip_bad=skip_bad,
             best_fixed=best_fixed,
             baseline=(key.strip(), value.strip()),
+            metric=metric.strip() or None,
             say=_note,
         )
     if fmt == "csv":
@@ -549,7 +555,9 @@ def compare_command(
 @app.command("plot")
 def plot_command(
     figure: Figure = typer.Argument(
-        ..., help="The figure to draw; all: fig3a, fig3b and weights into runs/figures/."
+        ...,
+        help="The figure to draw (helpers: W's weight of each helper and how often it was done); "
+        "all: fig3a, fig3b and weights into runs/figures/.",
     ),
     runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every finished run)."),
     runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
