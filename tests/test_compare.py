@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 from typer.testing import CliRunner
@@ -118,6 +119,21 @@ def test_compare_folds_the_validation_runs_into_one_best_fixed_row(trained_pool)
     told = []
     compare_runs(trained_pool, group_by=["method"], planner=False, say=told.append)
     assert len(told) == 1 and "chosen among 2 weightings" in told[0]
+
+
+def test_compare_metric_compares_another_column_of_the_final_evaluation_and_refuses_an_unknown_one(
+    trained_pool,
+):
+    from prefmorl_cli.experiment.store import open_run
+
+    table = compare_runs(trained_pool, group_by=["method"], planner=False, metric="crash_rate")
+    dqn = [open_run(p) for p in trained_pool.iterdir() if p.name.startswith("dqn")]
+    crashes = sorted(run.manifest["summary"]["crash_rate"] for run in dqn)
+    assert table.set_index("method").loc["dqn", "mean"] == pytest.approx(sum(crashes) / len(crashes))
+    with pytest.raises(ValueError, match="--metric 'return'"):  # the benchmark's evaluations hold no returns
+        compare_runs(trained_pool, group_by=["method"], planner=False, metric="return")
+    with pytest.raises(ValueError, match="--metric 'nope' is in no run's final evaluation"):
+        compare_runs(trained_pool, group_by=["method"], planner=False, metric="nope")
 
 
 def test_compare_without_best_fixed_lists_every_weighting_with_its_validation_score(trained_pool):
@@ -283,3 +299,17 @@ def test_compare_prints_t_welch_and_improvement_intervals_and_says_so(tmp_path):
     )
     assert f"1.00 [{3 / (3 + z2):.2f}, 1.00]" in row  # every tuned run beats every dqn run
     assert "mean: Student-t; diff_vs_dqn: Welch" in result.output and "iqm: no interval" in result.output
+
+
+def test_summary_metric_sums_every_objectives_return_for_return_and_reads_other_columns_as_they_are():
+    pytest.importorskip("minigrid")
+    from prefmorl_cli.analysis.compare import summary_metric
+    from prefmorl_cli.config import TaskConfig
+
+    config = TrainConfig(task=TaskConfig(name="minigrid-doorkey"))
+    summary = {"return_goal": 0.5, "return_key": 1.0, "return_door": 2.0, "return_minigrid_reward": 0.25,
+               "success_rate": 0.5}  # fmt: skip
+    assert summary_metric(summary, config, "return") == pytest.approx(3.75)
+    assert summary_metric(summary, config) == 0.5  # the task's score: its success rate
+    assert summary_metric(summary, config, "return_door") == 2.0
+    assert np.isnan(summary_metric({"return_goal": 1.0}, config, "return"))
