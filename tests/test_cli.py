@@ -267,7 +267,7 @@ def test_help_lists_the_choices_of_every_enumerated_option():
         (["runs"], "<table|long|csv|markdown>"),
         (["sweep"], "<local|ray>"),
         (["eval"], "<none|ansi>"),
-        (["plot"], "<fig3a|fig3b|weights|ablations|all>"),
+        (["plot"], "<fig3a|fig3b|weights|ablations|helpers|all>"),
         (["bench", "train"], "<table|markdown>"),
     ):
         result = runner.invoke(app, [*command, "--help"], env={"COLUMNS": "200"})

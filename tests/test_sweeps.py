@@ -185,6 +185,7 @@ def test_a_bad_engine_or_sweep_file_is_a_one_line_error(tmp_path):
     assert "Traceback" not in missing.output + engine.output
 
 
+@pytest.mark.xdist_group("ray")
 def test_the_ray_engine_gives_exactly_the_local_engine_results(tmp_path):
     pytest.importorskip("ray")
     configs = load_sweep(write(tmp_path)).configs
@@ -200,6 +201,7 @@ def test_the_ray_engine_gives_exactly_the_local_engine_results(tmp_path):
         assert a.manifest["summary"] == b.manifest["summary"]
 
 
+@pytest.mark.xdist_group("ray")
 def test_ray_address_auto_without_a_cluster_is_a_clear_error(tmp_path):
     pytest.importorskip("ray")
     result = CliRunner().invoke(
