@@ -89,7 +89,10 @@ def run_contract(args: list[str], runs_dir: Path, may_train: bool = False) -> No
     touched = {Path(p).relative_to(runs_dir).parts[:2] for p in changed if Path(p) != runs_dir}
     names = {parts[0] for parts in touched if parts[0] != ".locks"}
     locks = {parts[1] for parts in touched if parts[0] == ".locks" and len(parts) > 1}
-    assert len(names) <= 1 and locks <= {f"{name}.lock" for name in names}, (args, sorted(changed))
+    # A train of settings an earlier example already trained (`0` and `-0`) skips the finished run:
+    # it takes that run's lock and changes nothing else.
+    finished = {f"{row.run_id}.lock" for row in list_runs(runs_dir) if row.status == "finished"}
+    assert len(names) <= 1 and locks <= {f"{name}.lock" for name in names} | finished, (args, sorted(changed))
     for row in list_runs(runs_dir):
         if row.run_id in names:
             assert (row.status, row.health) == ("finished", "ok"), (args, row)

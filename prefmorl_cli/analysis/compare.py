@@ -668,9 +668,9 @@ _DELIVERY_EVENTS = {"charging": "charges", "acceleration": "pickups"}
 def helper_curves(runs: Sequence[Run], bins: int = 20) -> tuple[pd.DataFrame, pd.DataFrame]:
     """What W paid each helper, and how often each method's agents made the helper's event.
 
-    `weights`: label, seed, env_step, helper, value: per W round of the pmorl runs (the mean over
-    its updates), W's mean weight on the steps where the helper fired (`w_<name>` of
-    weights.parquet). `events`: the same keys,
+    `weights`: label, seed, env_step, helper, value: for the pmorl runs, W's mean weight on the
+    steps where the helper fired (`w_<name>` of weights.parquet), averaged over the W updates in
+    each of `bins` equal stretches of the budget. `events`: the same keys,
     the mean count of the helper's events per training episode in each of `bins` equal stretches
     of the budget (a door opened three times in an episode counts 3), for every run. The helpers
     are the pmorl runs' (else every objective but the primary) of the runs' task.
@@ -685,23 +685,26 @@ def helper_curves(runs: Sequence[Run], bins: int = 20) -> tuple[pd.DataFrame, pd
     weight_rows, event_rows = [], []
     for run in runs:
         keys = {"label": labels[run.run_id], "seed": run.config.seed}
+        stretch = max(run.config.total_steps // bins, 1)
+
+        def middle(steps: pd.Series, stretch: int = stretch) -> pd.Series:
+            # Seeds reach their W rounds and episode ends at different steps: one point per stretch.
+            return (steps // stretch).clip(upper=bins - 1) * stretch + stretch // 2
+
         if run.config.method == "pmorl":
             table = run.read_table("weights")
             for helper in helpers:
                 part = table[table["metric"] == f"w_{helper}"]
-                # A round's updates share its env step: one point per round, their mean.
-                mean = part.groupby("env_step")["value"].mean()
+                mean = part["value"].groupby(middle(part["env_step"])).mean()
                 weight_rows.append(
                     pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), "helper": helper, **keys})
                 )
         episodes = run.read_table("episodes")
-        stretch = max(run.config.total_steps // bins, 1)
-        middle = (episodes["env_step"] // stretch).clip(upper=bins - 1) * stretch + stretch // 2
         for helper in helpers:
             column = _DELIVERY_EVENTS.get(helper, helper) if is_delivery(run.config) else f"return_{helper}"
             if column not in episodes:
                 continue
-            mean = episodes[column].groupby(middle).mean()
+            mean = episodes[column].groupby(middle(episodes["env_step"])).mean()
             event_rows.append(
                 pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), "helper": helper, **keys})
             )
