@@ -1,5 +1,11 @@
+import os
+
 import pytest
 import torch
+
+# pytest-xdist's workers start with COLUMNS=80, which rich would fix as the CLI console's width at
+# import; without it the console follows the COLUMNS a test passes to `CliRunner.invoke`, as in one process.
+os.environ.pop("COLUMNS", None)
 
 
 @pytest.fixture(autouse=True, scope="session")
