@@ -313,3 +313,15 @@ def test_summary_metric_sums_every_objectives_return_for_return_and_reads_other_
     assert summary_metric(summary, config) == 0.5  # the task's score: its success rate
     assert summary_metric(summary, config, "return_door") == 2.0
     assert np.isnan(summary_metric({"return_goal": 1.0}, config, "return"))
+
+
+def test_the_lunar_landers_return_weighs_the_engines_power_as_gymnasiums_lunar_lander_does():
+    pytest.importorskip("mo_gymnasium")
+    pytest.importorskip("Box2D")
+    from prefmorl_cli.analysis.compare import summary_metric
+    from prefmorl_cli.config import TaskConfig
+
+    config = TrainConfig(task=TaskConfig(name="gym", env_id="mo-lunar-lander-v3"))
+    summary = {"return_landing": 100.0, "return_shaping": 50.0, "return_main_fuel": -100.0,
+               "return_side_fuel": -100.0}  # fmt: skip
+    assert summary_metric(summary, config, "return") == pytest.approx(100 + 50 - 30 - 3)

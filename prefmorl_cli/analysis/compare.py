@@ -41,18 +41,22 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
 PAPER_GAMMA = 0.9
 
 
-#: `--metric` value that sums every objective's return: the task's reward with all weights 1 (for
-#: the lunar lander, Gymnasium's own LunarLander return).
+#: `--metric` value that sums the objectives' returns by the task's `scalar_weights` (the lunar
+#: lander: Gymnasium's own LunarLander return), else with every weight 1.
 TOTAL_RETURN = "return"
 
 
 def summary_metric(summary: Mapping[str, Any], config: TrainConfig, metric: str | None = None) -> float:
     """The value of `metric` in a final evaluation summary (default: the task's score); `return`
-    is the sum of the objectives' returns. NaN when the summary lacks it."""
+    is the objectives' returns summed by the task's `scalar_weights` (else all 1). NaN when the
+    summary lacks it."""
     task = task_of(config)
     if metric == TOTAL_RETURN and TOTAL_RETURN not in summary:
         parts = [summary.get(f"return_{name}") for name in task.objective_names]
-        return math.nan if any(p is None for p in parts) else float(sum(parts))
+        weights = task.scalar_weights or (1.0,) * len(parts)
+        if any(p is None for p in parts):
+            return math.nan
+        return float(sum(w * p for w, p in zip(weights, parts, strict=True)))
     value = summary.get(metric or task.score_column, math.nan)
     return math.nan if value is None else float(value)
 
@@ -63,7 +67,8 @@ def metric_label(config: TrainConfig, metric: str | None = None) -> str:
     if metric is None or metric == task.score_column:
         return task.score_label
     if metric == TOTAL_RETURN:
-        return "return (every objective weighted 1)"
+        weights = task_of(config).scalar_weights
+        return "return" if weights else "return (every objective weighted 1)"
     return metric.replace("_", " ")
 
 

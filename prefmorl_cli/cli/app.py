@@ -515,7 +515,7 @@ def compare_command(
     metric: str = typer.Option(
         "",
         help="Compare this column of the final evaluation instead of the task's score (e.g. success_rate, "
-        "return_shaping), or 'return': the sum of every objective's return.",
+        "return_shaping), or 'return': the objectives' returns summed as the env's own reward does.",
     ),
 ) -> None:
     """Final evaluation deliveries per group: the mean with its 95% t interval, the IQM, the

@@ -83,6 +83,10 @@ class Task:
     summarise: Callable[[pd.DataFrame], dict[str, float]] | None = None
     """Optional summary of an evaluation's episode frame; None: the mean of every column (booleans
     as rates: `success_rate`, `termination_rate`)."""
+    scalar_weights: tuple[float, ...] | None = None
+    """Optional weights of the reward vector that give the env's own scalar reward (Gymnasium's
+    LunarLander reward: 1, 1, 0.3, 0.03), by which `compare --metric return` sums the returns;
+    None: every objective weighs 1."""
     packages: tuple[str, ...] = ()
     """Importable modules the env needs beyond prefmorl's own dependencies (checked before a run)."""
     extra: str | None = None

@@ -39,6 +39,9 @@ def _landed(returns: np.ndarray, terminated: bool) -> bool:
 #: Success measures of MO-Gymnasium envs that have one (the share of evaluation episodes with it is
 #: `success_rate`); the score stays the primary return.
 KNOWN_SUCCESS: dict[str, Any] = {"mo-lunar-lander-v3": _landed}
+#: Weights that turn an env's reward vector into its single-objective counterpart's reward: MO-Gymnasium's
+#: lunar lander reports the engines' unscaled power, which Gymnasium's LunarLander charges 0.3 and 0.03.
+KNOWN_SCALAR_WEIGHTS: dict[str, tuple[float, ...]] = {"mo-lunar-lander-v3": (1.0, 1.0, 0.3, 0.03)}
 #: Ids that MO-Gymnasium registers without the "mo-" prefix (so a missing install can be named).
 _MO_IDS = {
     "four-room-v0",
@@ -143,5 +146,6 @@ def _gym_task(env_id: str, kwargs_json: str) -> Task:
         make_env=lambda **kwargs: make_gym_env(env_id, **kwargs),
         objective_names=names,
         success=KNOWN_SUCCESS.get(env_id) if names == KNOWN_OBJECTIVES.get(env_id) else None,
+        scalar_weights=KNOWN_SCALAR_WEIGHTS.get(env_id) if names == KNOWN_OBJECTIVES.get(env_id) else None,
         description=f"Gymnasium env {env_id} (vector reward of {dim})",
     )
