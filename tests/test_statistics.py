@@ -466,3 +466,14 @@ def percentile_bootstrap_coverage(distribution: str, n: int, seed: int = 0, resa
 def test_the_percentile_bootstrap_over_five_seeds_falls_short_of_the_coverage_bar(distribution):
     measured = percentile_bootstrap_coverage(distribution, 5)
     assert all(value < BAR[distribution] for value in measured.values()), measured
+
+
+def test_compare_table_grouped_by_seed_lists_every_run_on_its_own():
+    final = pd.DataFrame(
+        {"method": ["dqn", "dqn", "pmorl", "pmorl"], "seed": [0, 1, 0, 1], "value": [1.0, 2.0, 4.0, 7.0]}
+    )
+    table = compare_table(final, group_by=["method", "seed"], value="value")
+    assert table["seeds"].tolist() == [1, 1, 1, 1]
+    pmorl = table[table["method"] == "pmorl"].set_index("seed")
+    assert pmorl["mean"].tolist() == [4.0, 7.0]
+    assert pmorl["diff_vs_dqn"].tolist() == [3.0, 5.0]  # each seed against the baseline's same seed

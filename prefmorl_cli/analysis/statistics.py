@@ -205,7 +205,8 @@ def compare_table(
     keys = list(group_by)
     if baseline_key not in keys:
         raise ValueError(f"group_by must include {baseline_key!r} to find the baseline of each group")
-    required = [*keys, "seed", value]
+    per_run = list(dict.fromkeys([*keys, "seed"]))  # grouping by seed lists every run on its own
+    required = [*per_run, value]
     missing = [c for c in required if c not in final.columns]
     if missing:
         raise ValueError(f"compare_table: missing columns {', '.join(missing)}")
@@ -213,10 +214,10 @@ def compare_table(
     columns = [*keys, "seeds", "mean", "mean_low", "mean_high", "iqm", diff_col, "diff_low", "diff_high",
                p_col, "p_low", "p_high"]  # fmt: skip
     runs = final.loc[final[value].notna(), required]
-    repeated = runs.duplicated(subset=[*keys, "seed"], keep=False)
+    repeated = runs.duplicated(subset=per_run, keep=False)
     if repeated.any():
         first = runs.loc[repeated].iloc[0]
-        where = ", ".join(f"{k}={first[k]}" for k in [*keys, "seed"])
+        where = ", ".join(f"{k}={first[k]}" for k in per_run)
         raise ValueError(f"compare_table: more than one run with {where}")
     if runs.empty:
         return pd.DataFrame(columns=columns)
