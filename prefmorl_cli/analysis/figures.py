@@ -118,7 +118,8 @@ def fig3b(curves: pd.DataFrame, *, score: str = "deliveries per episode") -> Fig
 
 def helpers_figure(weights: pd.DataFrame, events: pd.DataFrame, *, task: str = "") -> Figure:
     """Per helper objective (a column each): above, the weight W gave it on the steps where it fired,
-    per W update (pmorl lines only); below, its events per training episode, for every line.
+    per W update (pmorl lines only); below, its return per training episode (for an event that pays
+    1, how often it happened), for every line.
 
     Both frames have columns label, seed, env_step, helper, value (`compare.helper_curves`); the
     lines are means over seeds with 95% Student-t bands. A weight that stays high while the events
@@ -142,11 +143,12 @@ def helpers_figure(weights: pd.DataFrame, events: pd.DataFrame, *, task: str = "
                 _draw_band(ax, line, colour[name], "-", _with_seeds(name, band) if j == 0 else "_")
             ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
             ax.grid(True, alpha=0.3)
-            ax.set_ylim(bottom=0)
+            if row == 0 or ax.dataLim.ymin >= 0:  # a cost (the lunar lander's fuel) is a negative return
+                ax.set_ylim(bottom=0)
         axes[0][j].set_title(helper)
         axes[1][j].set_xlabel(_X_LABEL)
     axes[0][0].set_ylabel("W's weight where the helper fired")
-    axes[1][0].set_ylabel("helper events per training episode")
+    axes[1][0].set_ylabel("helper's return per training episode")
     fig.suptitle(f"What W paid each helper, and how often it was done{f' ({task})' if task else ''}")
     handles = {}
     for ax in axes.flat:
