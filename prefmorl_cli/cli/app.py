@@ -147,7 +147,7 @@ def train_command(config: TrainConfig, runs_dir: Path, name: str, overwrite: boo
     final = outcome.summary
     title = f"{config.method}, {len(config.objective_indices)} objective(s), gamma {config.dqn.gamma}"
     console.print(eval_table(f"{title}, after {final['env_step']:,} env steps", final))
-    console.print(f"run folder: {outcome.run.path}")
+    console.print(f"run folder: {outcome.run.path}", soft_wrap=True)  # a path stays one line
 
 
 def eval_table(title: str, summary: dict, early_crash: tuple[int, float] | None = None) -> Table:
@@ -587,7 +587,7 @@ def plot_command(
                 skip_bad=skip_bad,
                 say=_warn,
             )
-            console.print(f"wrote {path}")
+            console.print(f"wrote {path}", soft_wrap=True)  # a path stays one line
 
 
 @app.command("horizon")
