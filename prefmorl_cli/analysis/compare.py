@@ -666,8 +666,12 @@ def fig3a_gamma(runs: Sequence[Run]) -> float:
     return gammas[0]
 
 
-#: Efficient Delivery's episode columns that count a helper's events (elsewhere: `return_<name>`).
-_DELIVERY_EVENTS = {"charging": "charges", "acceleration": "pickups"}
+def _binned(values: pd.Series, steps: pd.Series, stretch: int, bins: int, **keys: Any) -> pd.DataFrame:
+    """The mean of `values` in each of `bins` stretches of `stretch` env steps, at the stretch's
+    middle: seeds reach their W rounds and episode ends at different steps, so that they pool."""
+    middle = (steps // stretch).clip(upper=bins - 1) * stretch + stretch // 2
+    mean = values.groupby(middle).mean()
+    return pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), **keys})
 
 
 def helper_curves(runs: Sequence[Run], bins: int = 20) -> tuple[pd.DataFrame, pd.DataFrame]:
@@ -685,34 +689,34 @@ def helper_curves(runs: Sequence[Run], bins: int = 20) -> tuple[pd.DataFrame, pd
     indices = sorted({i for r in learned for i in r.config.objective_indices[1:]}) or [
         i for i in range(len(task.objective_names)) if i != task.primary
     ]
-    helpers = [task.objective_names[i] for i in indices]
     labels = {r.run_id: name for r, name in zip(runs, curve_labels(runs), strict=True)}
     weight_rows, event_rows = [], []
     for run in runs:
-        keys = {"label": labels[run.run_id], "seed": run.config.seed}
         stretch = max(run.config.total_steps // bins, 1)
-
-        def middle(steps: pd.Series, stretch: int = stretch) -> pd.Series:
-            # Seeds reach their W rounds and episode ends at different steps: one point per stretch.
-            return (steps // stretch).clip(upper=bins - 1) * stretch + stretch // 2
-
+        keys = {"label": labels[run.run_id], "seed": run.config.seed}
         if run.config.method == "pmorl":
             table = run.read_table("weights")
-            for helper in helpers:
-                part = table[table["metric"] == f"w_{helper}"]
-                mean = part["value"].groupby(middle(part["env_step"])).mean()
+            for i in indices:
+                part = table[table["metric"] == f"w_{task.objective_names[i]}"]
                 weight_rows.append(
-                    pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), "helper": helper, **keys})
+                    _binned(
+                        part["value"], part["env_step"], stretch, bins, helper=task.objective_names[i], **keys
+                    )
                 )
         episodes = run.read_table("episodes")
-        for helper in helpers:
-            column = _DELIVERY_EVENTS.get(helper, helper) if is_delivery(run.config) else f"return_{helper}"
-            if column not in episodes:
-                continue
-            mean = episodes[column].groupby(middle(episodes["env_step"])).mean()
-            event_rows.append(
-                pd.DataFrame({"env_step": mean.index, "value": mean.to_numpy(), "helper": helper, **keys})
-            )
+        for i in indices:
+            column = task.objective_column(i)
+            if column in episodes:
+                event_rows.append(
+                    _binned(
+                        episodes[column],
+                        episodes["env_step"],
+                        stretch,
+                        bins,
+                        helper=task.objective_names[i],
+                        **keys,
+                    )  # fmt: skip
+                )
     columns = ["label", "seed", "env_step", "helper", "value"]
 
     def frame(rows: list[pd.DataFrame]) -> pd.DataFrame:

@@ -80,6 +80,8 @@ class Task:
     episode_metrics: Callable[[np.ndarray, bool], dict[str, Any]] | None = None
     """Optional `episode_metrics(returns, terminated)`: the task's own columns of an episode record;
     None: `return_<name>` per objective, `success` (where defined) and `terminated`."""
+    objective_columns: tuple[str, ...] | None = None
+    """With `episode_metrics`: the episode column that holds each objective's return, in order."""
     summarise: Callable[[pd.DataFrame], dict[str, float]] | None = None
     """Optional summary of an evaluation's episode frame; None: the mean of every column (booleans
     as rates: `success_rate`, `termination_rate`)."""
@@ -98,6 +100,12 @@ class Task:
     def score_column(self) -> str:
         """The evaluation-summary column of the score."""
         return self.score or f"return_{self.objective_names[self.primary]}"
+
+    def objective_column(self, index: int) -> str:
+        """The episode-record column of objective `index`'s return."""
+        if self.objective_columns is not None:
+            return self.objective_columns[index]
+        return f"return_{self.objective_names[index]}"
 
     def default_helpers(self) -> tuple[int, ...]:
         """The helpers a setting uses when it names none."""

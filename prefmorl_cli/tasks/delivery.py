@@ -45,6 +45,7 @@ TASK = register_task(
         reference_label="planner",
         weight_map="prefmorl_cli.analysis.figures:weight_maps",
         episode_metrics=episode_metrics,
+        objective_columns=("deliveries", "charges", "pickups"),
         description="the benchmark: a UAV delivers packages, recharges, picks up accelerators",
     )
 )

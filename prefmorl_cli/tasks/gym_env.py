@@ -139,13 +139,14 @@ def _gym_task(env_id: str, kwargs_json: str) -> Task:
     finally:
         env.close()
     names = KNOWN_OBJECTIVES.get(env_id)
-    if names is None or len(names) != dim:
+    known = names is not None and len(names) == dim  # the success and weights read these objectives
+    if not known:
         names = tuple(f"r{i}" for i in range(dim))
     return Task(
         name=env_id,
         make_env=lambda **kwargs: make_gym_env(env_id, **kwargs),
         objective_names=names,
-        success=KNOWN_SUCCESS.get(env_id) if names == KNOWN_OBJECTIVES.get(env_id) else None,
-        scalar_weights=KNOWN_SCALAR_WEIGHTS.get(env_id) if names == KNOWN_OBJECTIVES.get(env_id) else None,
+        success=KNOWN_SUCCESS.get(env_id) if known else None,
+        scalar_weights=KNOWN_SCALAR_WEIGHTS.get(env_id) if known else None,
         description=f"Gymnasium env {env_id} (vector reward of {dim})",
     )
