@@ -480,20 +480,22 @@ PRESETS: dict[str, dict[str, Any]] = {
 
 @dataclass(frozen=True)
 class Selection:
-    """Where a preset was chosen: the runs (method, seeds, evaluation episodes) whose scores kept it."""
+    """Where a preset was chosen: the runs (method, seeds, episode sets) whose scores kept it."""
 
     seeds: tuple[int, ...]
-    eval_seed: int
+    eval_seeds: tuple[int, ...]
+    """The episode sets (`eval_seed`) its choice looked at."""
     methods: tuple[str, ...] = ("pmorl",)
 
 
-#: The provenance of the presets sweeps/study.toml chose (its rounds set no eval_seed, so they were
-#: decided on the evaluation episodes): a run of one on these seeds and episodes is flattered by the
-#: choice, and `prefmorl compare` marks it. `wide` was kept in round 1 on seeds 0-2; `tuned` in round 5,
-#: after seeds 3 and 4 were added to decide it.
+#: The provenance of the presets. sweeps/study.toml chose them on the evaluation episodes (its rounds
+#: set no eval_seed): `wide` in round 1 on seeds 0-2, `tuned` in round 5 after seeds 3 and 4 were added
+#: to decide it. sweeps/study-validation.toml decided both again on seeds 0-4's validation episodes.
+#: A run of one on these seeds, evaluated on either episode set, is flattered by the choice (the
+#: seeds played a part in it), and `prefmorl compare` marks it.
 PRESET_SELECTION: dict[str, Selection] = {
-    "wide": Selection(seeds=(0, 1, 2), eval_seed=EVALUATION_SEED),
-    "tuned": Selection(seeds=(0, 1, 2, 3, 4), eval_seed=EVALUATION_SEED),
+    "wide": Selection(seeds=(0, 1, 2, 3, 4), eval_seeds=(EVALUATION_SEED, VALIDATION_SEED)),
+    "tuned": Selection(seeds=(0, 1, 2, 3, 4), eval_seeds=(EVALUATION_SEED, VALIDATION_SEED)),
 }
 
 

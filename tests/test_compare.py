@@ -15,6 +15,7 @@ from prefmorl_cli.analysis.compare import (
     choose_best_fixed,
     compare_runs,
     is_validation,
+    legend,
 )
 from prefmorl_cli.cli.app import app
 from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED, DQNConfig, TrainConfig
@@ -37,7 +38,11 @@ def _candidate(runs_dir, weights, seed, validation, gamma=0.9, eval_seed=VALIDAT
         eval_episodes=20,
         dqn=dataclasses.replace(SMALL, gamma=gamma),
     )
+    from prefmorl_cli.experiment.store import RUN_TABLES, SCHEMAS
+
     run = create_run(runs_dir, config)
+    for name in RUN_TABLES:  # empty tables, so that the store reads the run as finished and OK
+        run.write_table(name, SCHEMAS[name].empty_table().to_pandas())
     torch.manual_seed(1_000 * seed + int(100 * sum(weights)))
     run.save_checkpoint({"dqn": DQN(OBS_DIM, N_ACTIONS, config.dqn).state_dict(), "weights": None})
     run.mark_finished({"deliveries": validation})
@@ -119,6 +124,27 @@ def test_compare_folds_the_validation_runs_into_one_best_fixed_row(trained_pool)
     told = []
     compare_runs(trained_pool, group_by=["method"], planner=False, say=told.append)
     assert len(told) == 1 and "chosen among 2 weightings" in told[0]
+
+
+def test_best_fixed_is_reported_on_fresh_seeds_when_there_are_some_and_marked_when_not(tmp_path):
+    for seed, (good, bad) in enumerate([(6.0, 2.0), (7.0, 3.0)]):
+        _candidate(tmp_path, (1.0, 0.1, 1.0), seed, good)
+        _candidate(tmp_path, (1.0, 0.5, 0.5), seed, bad)
+    # Only the grid: its own seeds, re-evaluated on the evaluation episodes, and marked as chosen there.
+    grid = compare_runs(tmp_path, group_by=["method"], planner=False, baseline=("method", "best-fixed"))
+    assert grid["method"].tolist() == ["best-fixed"] and grid["selected_on"].tolist() == ["best-fixed"]
+    assert "best-fixed on seeds 0-1 and eval_seed 2000000" in " ".join(legend(grid))
+    # The chosen weighting on seeds 5-7, evaluated on the evaluation episodes: those are the row.
+    for seed, score in zip((5, 6, 7), (5.0, 5.5, 6.5), strict=True):
+        _candidate(tmp_path, (1.0, 0.1, 1.0), seed, score, eval_seed=EVALUATION_SEED)
+    _candidate(tmp_path, (1.0, 0.5, 0.5), 8, 9.0, eval_seed=EVALUATION_SEED)  # another weighting stays expert
+    told = []
+    table = compare_runs(
+        tmp_path, group_by=["method"], planner=False, baseline=("method", "best-fixed"), say=told.append
+    ).set_index("method")
+    assert table.loc["best-fixed", "seeds"] == 3 and table.loc["best-fixed", "mean"] == pytest.approx(17 / 3)
+    assert table.loc["best-fixed", "selected_on"] == "" and table.loc["expert", "mean"] == 9.0
+    assert any("on seeds 5-7, which its choice did not see" in line for line in told)
 
 
 def test_compare_metric_compares_another_column_of_the_final_evaluation_and_refuses_an_unknown_one(
@@ -218,17 +244,19 @@ def test_curves_give_runs_of_other_settings_lines_of_their_own(trained_pool):
     }
 
 
-def test_a_preset_is_marked_selected_on_the_seeds_and_episodes_it_was_chosen_on():
+def test_a_preset_is_marked_selected_on_the_seeds_it_was_chosen_on_on_either_episode_set():
     from prefmorl_cli.analysis.compare import selected_on
     from prefmorl_cli.config import PRESET_SELECTION, preset_settings, with_settings
 
     def config(preset, seed, **more):
         return with_settings(TrainConfig(), {**preset_settings(preset), "seed": seed, **more})
 
-    assert PRESET_SELECTION["tuned"].seeds == (0, 1, 2, 3, 4) and PRESET_SELECTION["wide"].seeds == (0, 1, 2)
+    assert PRESET_SELECTION["tuned"].seeds == (0, 1, 2, 3, 4) == PRESET_SELECTION["wide"].seeds
     assert [selected_on(config("tuned", seed)) for seed in (0, 4, 5, 9)] == ["tuned", "tuned", "", ""]
-    # wide alone was chosen on seeds 0-2 only; a config built on a preset carries its choice.
-    assert [selected_on(config("wide", seed)) for seed in (2, 3)] == ["wide", ""]
+    # The validation episodes its choice was checked on flatter it as much as the evaluation ones.
+    assert selected_on(config("tuned", 3, eval_seed=VALIDATION_SEED)) == "tuned"
+    # A config built on a preset carries its choice.
+    assert [selected_on(config("wide", seed)) for seed in (4, 5)] == ["wide", ""]
     assert selected_on(config("tuned", 1, **{"dqn.prioritized_replay": True})) == "tuned"
     # Other episodes, another method or no preset: not chosen there.
     assert selected_on(config("tuned", 0, eval_seed=EVALUATION_SEED + 1)) == ""
@@ -267,8 +295,8 @@ def test_compare_marks_and_footnotes_a_row_reported_on_the_seeds_its_preset_was_
     rows = {line.split(" | ")[0]: line for line in chosen.output.splitlines() if line.startswith("| ")}
     # The pmorl runs were chosen on; the preset's dqn baseline was not (the study chose for pmorl).
     assert "| tuned | 3 \N{DAGGER} |" in rows["| pmorl"] and "| tuned | 3 |" in rows["| dqn"]
-    assert "\N{DAGGER} has runs on the seeds and episodes its preset was chosen on" in chosen.output
-    assert "tuned on seeds 0-4 and eval_seed 1000000" in chosen.output
+    assert "\N{DAGGER} has runs on the seeds its preset or weighting was chosen on" in chosen.output
+    assert "tuned on seeds 0-4 and eval_seed 1000000 and 2000000" in chosen.output
     assert "\N{DAGGER}" not in fresh.output and "| 3 |" in fresh.output
     # csv: the preset is named in a column of its own.
     csv = runner.invoke(

@@ -140,10 +140,11 @@ def _setting_changes(config: TrainConfig) -> dict[str, object]:
 
 
 def selected_on(config: TrainConfig) -> str:
-    """The preset in `config` that was chosen on this run's own seed and evaluation episodes, or "".
+    """The preset in `config` that was chosen on this run's own seed, or "" (see `PRESET_SELECTION`).
 
-    A preset chosen on some seeds' scores (`PRESET_SELECTION`) flatters a run of it on those seeds
-    and episodes: the choice kept what did well there. Of several, the one with the most settings.
+    A preset chosen on some seeds' scores (`PRESET_SELECTION`) flatters a run of it on those seeds,
+    on the episodes the choice looked at: the choice kept what did well there. Of several, the one
+    with the most settings.
     """
     start = dataclasses.replace(TrainConfig(), method=config.method)
     changes = _setting_changes(config)
@@ -152,7 +153,7 @@ def selected_on(config: TrainConfig) -> str:
         if (
             config.method not in selection.methods
             or config.seed not in selection.seeds
-            or config.eval_seed != selection.eval_seed
+            or config.eval_seed not in selection.eval_seeds
         ):
             continue
         own = _setting_changes(with_settings(start, PRESETS[name]))
@@ -254,7 +255,7 @@ def compare_runs(
     episodes; without it they are rows of their own, scored on the validation episodes. A named run
     that is unfinished or corrupt is an error unless `skip_bad`. `say` gets one line for each run
     left out and for each weighting chosen. Column `selected_on` names, per row, the presets chosen
-    on the seeds and evaluation episodes of some of its runs (`selected_on`).
+    on the seeds of some of its runs (`selected_on`).
     """
     from prefmorl_cli.analysis.statistics import compare_table
 
@@ -262,7 +263,8 @@ def compare_runs(
     runs = select_runs(runs_dir, names, skip_bad=skip_bad, say=say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
-    rows = [run_facts(run, metric) for run in runs if not (best_fixed and is_validation(run.config))]
+    shown = [run for run in runs if not (best_fixed and is_validation(run.config))]
+    rows = [run_facts(run, metric) for run in shown]
     if metric is not None and all(math.isnan(row["score"]) for row in rows):
         known = ", ".join(sorted({k for run in runs for k in (run.manifest.get("summary") or {})}))
         raise ValueError(
@@ -270,6 +272,7 @@ def compare_runs(
         )
     reference = {run.run_id: planner_reference(run.config) for run in runs} if planner else {}
     labels = {metric_label(run.config, metric) for run in runs}
+    chosen_on: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {}
     if best_fixed:
         pool = [run for run in runs if is_validation(run.config)]
         for choice in choose_best_fixed(pool, metric):
@@ -280,15 +283,27 @@ def compare_runs(
                 f"{task_of(choice.runs[0].config).score_label} {choice.validation:.2f} over "
                 f"{len(choice.runs)} seeds ({where})"
             )
+            # The row is the method "best-fixed", scored where every row is: its variant is what
+            # the grid shares (the chosen weights are said above, the validation seed is undone).
+            fresh = fresh_best_fixed(choice, shown)
+            if fresh:
+                seeds = sorted(shown[i].config.seed for i in fresh)
+                say(f"best-fixed: reported on the weighting's {len(fresh)} runs on {_seeds(seeds)}, "
+                    "which its choice did not see")  # fmt: skip
+                for i in fresh:
+                    rows[i].update(method="best-fixed", variant=_grid_variant(choice.runs[0]))
+                continue
             for run, score in zip(choice.runs, choice.reported, strict=True):
-                # The row is the method "best-fixed", scored where every row is: its variant is what
-                # the grid shares (the chosen weights are said above, the validation seed is undone).
                 delivered = score if is_delivery(run.config) else math.nan
                 rows.append({**run_facts(run), "method": "best-fixed", "deliveries": delivered,
                              "score": score, "eval_seed": EVALUATION_SEED,
-                             "variant": _grid_variant(run)})  # fmt: skip
+                             "variant": _grid_variant(run), "selected_on": BEST_FIXED})  # fmt: skip
                 if planner:
                     reference[run.run_id] = planner_reference(reported(run.config))
+            chosen_on[BEST_FIXED] = (
+                tuple(sorted(run.config.seed for run in choice.runs)),
+                (VALIDATION_SEED,),
+            )
     if not rows:
         raise StoreError(f"no finished runs to compare in {runs_dir}")
     facts = pd.DataFrame(rows)
@@ -314,12 +329,31 @@ def compare_runs(
         table = table.merge(means, on=list(group_by), how="left")
         table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
     table.attrs["score_label"] = " / ".join(sorted(labels))
+    table.attrs["chosen_on"] = chosen_on
     return table
 
 
 def _grid_variant(run: Run) -> str:
     """The variant a best-fixed grid shares: its runs' settings but the weights and validation seed."""
     return variant(dataclasses.replace(reported(run.config), expert_weights=TrainConfig().expert_weights))
+
+
+#: The method name of the best-fixed row, and the name its choice is marked by in `selected_on`.
+BEST_FIXED = "best-fixed"
+
+
+def fresh_best_fixed(choice: BestFixed, runs: Sequence[Run]) -> list[int]:
+    """Indices in `runs` of the chosen weighting's runs on seeds its choice did not see: expert runs
+    of the same setting and weights, evaluated on the evaluation episodes."""
+    setting = identity(dataclasses.replace(reported(choice.runs[0].config), seed=0))
+    seen = {run.config.seed for run in choice.runs}
+    return [
+        i
+        for i, run in enumerate(runs)
+        if run.config.method == "expert"
+        and run.config.seed not in seen
+        and identity(dataclasses.replace(run.config, seed=0)) == setting
+    ]
 
 
 def is_validation(config: TrainConfig) -> bool:
@@ -442,7 +476,7 @@ def _reference_line(config: TrainConfig) -> float | None:
     return None if math.isnan(value) else value
 
 
-#: Marks a row holding runs of a preset chosen on those runs' own seeds and evaluation episodes.
+#: Marks a row holding runs of a preset chosen on those runs' own seeds.
 SELECTED_MARK = "\N{DAGGER}"
 
 
@@ -478,12 +512,16 @@ def legend(frame: pd.DataFrame) -> list[str]:
     ]
     cells = frame["selected_on"].fillna("") if "selected_on" in frame else []
     names = sorted({name for cell in cells for name in cell.split(", ") if name})
+    where = {name: (selection.seeds, selection.eval_seeds) for name, selection in PRESET_SELECTION.items()}
+    where.update(frame.attrs.get("chosen_on", {}))
     if names:
-        chosen = "; ".join(f"{name} on {_seeds(PRESET_SELECTION[name].seeds)} and eval_seed "
-                           f"{PRESET_SELECTION[name].eval_seed}" for name in names)  # fmt: skip
+        chosen = "; ".join(
+            f"{name} on {_seeds(where[name][0])} and eval_seed " + " and ".join(map(str, where[name][1]))
+            for name in names
+        )
         lines.append(
-            f"{SELECTED_MARK} has runs on the seeds and episodes its preset was chosen on, so its numbers "
-            f"are optimistic: {chosen}. Report a preset on seeds its choice did not see."
+            f"{SELECTED_MARK} has runs on the seeds its preset or weighting was chosen on, so its numbers "
+            f"are optimistic: {chosen}. Report a choice on seeds it did not see."
         )
     return lines
 

@@ -521,7 +521,8 @@ def compare_command(
     """Final evaluation deliveries per group: the mean with its 95% t interval, the IQM, the
     difference to the dqn baseline with Welch's interval, the probability that a run beats a baseline
     run with its interval, and the mean as % of the scripted planner's. A row marked with a dagger
-    holds runs of a preset chosen on those same seeds and evaluation episodes."""
+    holds runs on the seeds its preset or fixed weighting was chosen on; best-fixed is reported on
+    the chosen weighting's runs on other seeds when the store has some."""
     from prefmorl_cli.analysis.compare import TITLE, compare_runs, legend, table_cells
     from prefmorl_cli.cli.tables import Rows, show
 
