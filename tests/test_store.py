@@ -320,6 +320,29 @@ def test_a_crash_mid_write_keeps_the_previous_file_intact(run, monkeypatch):
     assert visible_and_hidden(run.path)[1] == []
 
 
+def test_a_sigterm_during_a_checkpoint_write_stops_the_run_after_the_file_is_whole(run, monkeypatch):
+    import signal
+
+    from prefmorl_cli.experiment.runner import Terminated, sigterm_as_interrupt
+
+    real_save = torch.save
+
+    def save_interrupted(obj, handle):  # SIGTERM lands while torch's zip writer is mid-file
+        os.kill(os.getpid(), signal.SIGTERM)
+        real_save(obj, handle)
+
+    monkeypatch.setattr(torch, "save", save_interrupted)
+    state = {"x": torch.arange(50_000.0)}
+    with sigterm_as_interrupt(), pytest.raises(Terminated):
+        run.save_resume_point(1_000, state)
+    monkeypatch.undo()
+    # It stopped as SIGTERM stops a run (not torch's "unexpected pos" RuntimeError), after the write.
+    (point,) = run.path.glob("checkpoints/step-*.pt")
+    assert torch.equal(torch.load(point, weights_only=True)["x"], state["x"])
+    assert visible_and_hidden(run.path / "checkpoints")[1] == []
+    assert signal.getsignal(signal.SIGTERM) is not None
+
+
 @pytest.mark.parametrize(
     "spoil",
     [

@@ -2,9 +2,12 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import gymnasium as gym
 import numpy as np
 import pytest
+import torch
 from gymnasium import spaces
 
 from prefmorl_cli.config import OBJECTIVE_NAMES
@@ -363,6 +366,26 @@ def test_efficient_delivery_run_ids_and_records_do_not_change_with_tasks():
     ]  # fmt: skip
 
 
+#: The digest of `test_efficient_delivery_trains_bit_for_bit_as_before_tasks`'s run as the code before
+#: the task interface (commit f740342) gives it, per CPU vendor and torch dispatch level: the matrix
+#: kernels, and so the float results, are chosen per CPU (docs/runs.md#reproducibility; an Intel CPU
+#: with AVX2 forced matches neither). Each was measured with that commit and with the current code.
+BEFORE_TASKS_DIGEST = {
+    ("GenuineIntel", "AVX512"): "724d14af1111b867",  # Intel Xeon
+    ("AuthenticAMD", "AVX2"): "d6772a6fd634f217",  # AMD EPYC
+}
+
+
+def cpu_kind() -> tuple[str, str]:
+    """(CPU vendor, torch's CPU dispatch level) of this machine; the vendor is "" off Linux."""
+    cpuinfo = Path("/proc/cpuinfo")
+    text = cpuinfo.read_text() if cpuinfo.exists() else ""
+    vendor = next(
+        (line.split(":", 1)[1].strip() for line in text.splitlines() if line.startswith("vendor_id")), ""
+    )
+    return vendor, torch.backends.cpu.get_cpu_capability()
+
+
 def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
     """The frames and Q-network of a short pmorl run hash to what they were before the task interface."""
     import hashlib
@@ -385,4 +408,7 @@ def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
     for key, value in result.agent.state_dict().items():
         digest.update(key.encode())
         digest.update(value.numpy().tobytes() if hasattr(value, "numpy") else repr(value).encode())
-    assert digest.hexdigest()[:16] == "724d14af1111b867"
+    kind = cpu_kind()
+    if kind not in BEFORE_TASKS_DIGEST:
+        pytest.skip(f"no digest recorded for {kind} CPUs; add this machine's from commit f740342")
+    assert digest.hexdigest()[:16] == BEFORE_TASKS_DIGEST[kind]

@@ -42,9 +42,12 @@ import os
 import platform
 import re
 import shutil
+import signal
 import socket
 import subprocess
-from collections.abc import Callable, Mapping, Sequence
+import threading
+from collections.abc import Callable, Iterator, Mapping, Sequence
+from contextlib import contextmanager
 from dataclasses import dataclass
 from datetime import UTC, datetime
 from hashlib import sha256
@@ -307,19 +310,47 @@ def temp_path(path: Path) -> Path:
 def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
     """Call `write` on a temp file next to `path`, fsync it, then move it over `path` in one step.
 
-    On any failure the temp file is removed and `path` is left as it was.
+    On any failure the temp file is removed and `path` is left as it was. A Ctrl-C or SIGTERM that
+    arrives meanwhile takes effect once the file is in place (`signals_deferred`).
     """
     tmp = temp_path(path)
+    with signals_deferred():
+        try:
+            with open(tmp, "wb") as handle:
+                write(handle)
+                handle.flush()
+                os.fsync(handle.fileno())
+            os.replace(tmp, path)
+        except BaseException:
+            tmp.unlink(missing_ok=True)
+            raise
+        _fsync_dir(path.parent)
+
+
+@contextmanager
+def signals_deferred() -> Iterator[None]:
+    """SIGINT and SIGTERM held for the duration, then delivered to the handlers they would have met.
+
+    A handler that raises (Ctrl-C's KeyboardInterrupt, the runner's SIGTERM) would otherwise raise
+    inside whatever the block calls, and not every library lets it through: torch.save's zip writer
+    turns it into "RuntimeError: unexpected pos", so a stopped run was marked failed instead of
+    killed. Main thread only (signals are handled there); elsewhere a no-op.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    held: list[int] = []
+    previous = {sig: signal.signal(sig, lambda signum, frame: held.append(signum)) for sig in _DEFERRED}
     try:
-        with open(tmp, "wb") as handle:
-            write(handle)
-            handle.flush()
-            os.fsync(handle.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+        yield
+    finally:
+        for sig, handler in previous.items():
+            signal.signal(sig, handler)
+        for sig in dict.fromkeys(held):
+            signal.raise_signal(sig)  # the restored handler runs as this returns
+
+
+_DEFERRED = (signal.SIGINT, signal.SIGTERM)
 
 
 def _fsync_dir(folder: Path) -> None:
