@@ -18,3 +18,9 @@ def one_torch_thread():
     with threadpool_limits(1):  # NumPy's BLAS too, as the CLI and sweep workers run
         yield
     torch.set_num_threads(previous)
+
+
+def pytest_collection_modifyitems(config, items):
+    # Tests marked `long` first: pytest-xdist hands tests to its workers in this order, and a long
+    # one handed out last keeps one worker busy while the other has nothing left to do.
+    items.sort(key=lambda item: item.get_closest_marker("long") is None)

@@ -210,6 +210,7 @@ def test_eval_renders_an_episode_in_the_terminal_and_as_a_gif(tmp_path):
     assert gif.read_bytes()[:6] in (b"GIF87a", b"GIF89a")
 
 
+@pytest.mark.long
 def test_runs_lists_every_run_and_compare_and_plot_read_them(tmp_path):
     for method, seed in (("pmorl", "0"), ("pmorl", "1"), ("dqn", "0"), ("dqn", "1")):
         assert train_tiny(tmp_path, "--method", method, "--seed", seed).exit_code == 0
@@ -376,11 +377,27 @@ def test_bench_sb3_prints_both_trainers_on_the_same_budget():
     assert "stable-baselines3 DQN" in result.output and "prefmorl dqn" in result.output
 
 
-def test_bench_train_prints_speed_memory_and_where_the_time_goes():
+@pytest.fixture(scope="module")
+def short_bench():
+    """One real `bench_train` of 2,000 steps with 2 members, shared by the tests that read it (it
+    starts five training processes)."""
+    from prefmorl_cli.bench import bench_train
+
+    return bench_train(steps=2_000, members=2)
+
+
+@pytest.mark.long
+@pytest.mark.xdist_group("bench")  # with the other user of the module's `short_bench`
+def test_bench_train_prints_speed_memory_and_where_the_time_goes(short_bench, monkeypatch):
+    from prefmorl_cli import bench
+
+    asked = []
+    monkeypatch.setattr(bench, "bench_train", lambda **kwargs: asked.append(kwargs) or short_bench)
     result = runner.invoke(
         app, ["bench", "train", "--steps", "2000", "--members", "2"], env={"COLUMNS": "250"}
     )
     assert result.exit_code == 0, result.output
+    assert asked == [{"steps": 2_000, "seed": 0, "members": 2}]
     for text in ("pmorl, 1 seed", "dqn, 1 seed", "pmorl, 2 seeds together", "env steps/s/core", "w_fit"):
         assert text in result.output, text
     # The floor under each job, and the make-reproduce job's products one by one.
@@ -393,10 +410,12 @@ def test_bench_train_prints_speed_memory_and_where_the_time_goes():
         assert text in result.output, text
 
 
-def test_bench_train_shares_cover_the_wall_time():
-    from prefmorl_cli.bench import PHASES, bench_train
+@pytest.mark.long
+@pytest.mark.xdist_group("bench")
+def test_bench_train_shares_cover_the_wall_time(short_bench):
+    from prefmorl_cli.bench import PHASES
 
-    results = bench_train(steps=2_000, members=2)
+    results = short_bench
     assert [r.name for r in results] == [
         "pmorl, 1 seed",
         "dqn, 1 seed",

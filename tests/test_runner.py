@@ -95,6 +95,7 @@ def test_resuming_in_process_from_a_checkpoint_ends_as_the_uninterrupted_run(tmp
         assert torch.equal(x, y)
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("method", ["pmorl", "dqn"])
 def test_a_run_killed_with_sigkill_resumes_to_exactly_the_uninterrupted_result(tmp_path, method):
     config = tiny(method=method)
@@ -114,6 +115,7 @@ def test_a_run_killed_with_sigkill_resumes_to_exactly_the_uninterrupted_result(t
     assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
 
 
+@pytest.mark.long
 def test_sigterm_marks_the_run_killed_and_its_checkpoint_resumes(tmp_path):
     config = tiny()
     train_and_store(config, tmp_path / "straight")
@@ -132,6 +134,7 @@ def test_sigterm_marks_the_run_killed_and_its_checkpoint_resumes(tmp_path):
     assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
 
 
+@pytest.mark.long
 def test_a_corrupt_newest_checkpoint_is_reported_and_the_older_one_used(tmp_path):
     config = tiny(method="dqn")
     run_dir = tmp_path / run_id_for(config)

@@ -149,6 +149,7 @@ def test_one_failing_run_costs_only_itself(tmp_path):
     assert sorted(o["status"] for o in state.outcomes) == ["failed", "trained", "trained", "trained"]
 
 
+@pytest.mark.long
 def test_four_sweeps_started_at_once_train_each_run_exactly_once(tmp_path):
     spec, runs = write(tmp_path), tmp_path / "runs"
     command = [sys.executable, "-m", "prefmorl_cli", "sweep", str(spec), "--runs-dir", str(runs)]
@@ -164,6 +165,7 @@ def test_four_sweeps_started_at_once_train_each_run_exactly_once(tmp_path):
         assert json.loads((row.path / "manifest.json").read_text())["attempts"] == 1, row.run_id
 
 
+@pytest.mark.long
 def test_the_sweep_command_reports_its_outcomes_and_a_second_call_does_nothing(tmp_path):
     runner = CliRunner()
     spec, runs = write(tmp_path), tmp_path / "runs"
@@ -185,6 +187,7 @@ def test_a_bad_engine_or_sweep_file_is_a_one_line_error(tmp_path):
     assert "Traceback" not in missing.output + engine.output
 
 
+@pytest.mark.long
 @pytest.mark.xdist_group("ray")
 def test_the_ray_engine_gives_exactly_the_local_engine_results(tmp_path):
     pytest.importorskip("ray")
@@ -212,6 +215,7 @@ def test_ray_address_auto_without_a_cluster_is_a_clear_error(tmp_path):
     assert "Traceback" not in result.output
 
 
+@pytest.mark.long
 def test_sigterm_to_a_sweep_marks_its_running_runs_killed_and_the_next_sweep_resumes_them(tmp_path):
     text = TINY.replace("total_steps = 1_500", "total_steps = 8_000").replace("seed = [0, 1]", "seed = [0]")
     spec, runs = write(tmp_path, text), tmp_path / "runs"

@@ -108,6 +108,7 @@ def numpy_tiny(method: str, **overrides) -> TrainConfig:
     return dataclasses.replace(config, dqn=dataclasses.replace(config.dqn, backend="numpy"))
 
 
+@pytest.mark.long
 @pytest.mark.parametrize("method", ["pmorl", "dqn", "expert"])
 def test_seeds_trained_together_give_exactly_what_each_gives_alone(method):
     configs = [numpy_tiny(method, seed=seed) for seed in (3, 4, 5)]
@@ -201,6 +202,7 @@ def assert_indistinguishable(curves: dict[str, np.ndarray]) -> None:
         assert test.pvalue > 0.01, (point, reference[:, point], fast[:, point])
 
 
+@pytest.mark.long
 def test_the_numpy_backend_learns_as_the_torch_reference_does():
     assert_indistinguishable(backends_curves(range(6), 15_000, "dqn"))
 
