@@ -134,6 +134,13 @@ def test_best_fixed_is_reported_on_fresh_seeds_when_there_are_some_and_marked_wh
     grid = compare_runs(tmp_path, group_by=["method"], planner=False, baseline=("method", "best-fixed"))
     assert grid["method"].tolist() == ["best-fixed"] and grid["selected_on"].tolist() == ["best-fixed"]
     assert "best-fixed on seeds 0-1 and eval_seed 2000000" in " ".join(legend(grid))
+    # A pmorl run on the validation episodes is no candidate: a row of its own, scored there.
+    config = TrainConfig(method="pmorl", seed=3, eval_seed=VALIDATION_SEED, eval_episodes=20, dqn=SMALL)
+    _finished(tmp_path, config, 4.5)
+    rows = compare_runs(
+        tmp_path, group_by=["method", "variant"], planner=False, baseline=("method", "best-fixed")
+    )
+    assert rows.set_index("method").loc["pmorl", "mean"] == 4.5 and len(rows) == 2
     # The chosen weighting on seeds 5-7, evaluated on the evaluation episodes: those are the row.
     for seed, score in zip((5, 6, 7), (5.0, 5.5, 6.5), strict=True):
         _candidate(tmp_path, (1.0, 0.1, 1.0), seed, score, eval_seed=EVALUATION_SEED)

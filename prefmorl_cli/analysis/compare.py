@@ -252,7 +252,8 @@ def compare_runs(
     holds. With `planner`, the mean as % of the scripted
     planner's. With `best_fixed`, the expert runs evaluated on the validation episodes are one row,
     `best-fixed`: the weighting they choose (`choose_best_fixed`), scored on the evaluation
-    episodes; without it they are rows of their own, scored on the validation episodes. A named run
+    episodes; without it they are rows of their own, scored on the validation episodes. Runs of
+    other methods on the validation episodes (a choice among presets) are rows scored there. A named run
     that is unfinished or corrupt is an error unless `skip_bad`. `say` gets one line for each run
     left out and for each weighting chosen. Column `selected_on` names, per row, the presets chosen
     on the seeds of some of its runs (`selected_on`).
@@ -263,7 +264,9 @@ def compare_runs(
     runs = select_runs(runs_dir, names, skip_bad=skip_bad, say=say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
-    shown = [run for run in runs if not (best_fixed and is_validation(run.config))]
+    # The expert runs on validation episodes are best-fixed's candidates; any other run is a row.
+    candidate = [best_fixed and is_validation(run.config) and run.config.method == "expert" for run in runs]
+    shown = [run for run, is_candidate in zip(runs, candidate, strict=True) if not is_candidate]
     rows = [run_facts(run, metric) for run in shown]
     if metric is not None and all(math.isnan(row["score"]) for row in rows):
         known = ", ".join(sorted({k for run in runs for k in (run.manifest.get("summary") or {})}))
@@ -274,7 +277,7 @@ def compare_runs(
     labels = {metric_label(run.config, metric) for run in runs}
     chosen_on: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {}
     if best_fixed:
-        pool = [run for run in runs if is_validation(run.config)]
+        pool = [run for run, is_candidate in zip(runs, candidate, strict=True) if is_candidate]
         for choice in choose_best_fixed(pool, metric):
             weights = ", ".join(f"{w:g}" for w in choice.weights)
             where = f"gamma {choice.gamma:g}, {_grid_variant(choice.runs[0])}"
