@@ -27,9 +27,16 @@ from prefmorl_cli.experiment.store import list_runs
 runner = CliRunner()
 
 
+#: Derandomized: the same examples on every run. A random draw can be a valid setting that costs
+#: minutes (100,000 evaluation episodes, a 4096-wide network, 10^6 steps), which made a test run's
+#: length a matter of luck (one drew such a train and ran for over 15 minutes). Set
+#: PREFMORL_FUZZ_EXPLORE=1 to draw fresh examples (and allow for the time).
+EXPLORE = bool(os.environ.get("PREFMORL_FUZZ_EXPLORE"))
 FUZZ = settings(
     max_examples=15,
     deadline=None,
+    derandomize=not EXPLORE,
+    database=None,
     suppress_health_check=[HealthCheck.function_scoped_fixture, HealthCheck.too_slow],
 )
 
