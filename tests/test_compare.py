@@ -38,15 +38,8 @@ def _candidate(runs_dir, weights, seed, validation, gamma=0.9, eval_seed=VALIDAT
         eval_episodes=20,
         dqn=dataclasses.replace(SMALL, gamma=gamma),
     )
-    from prefmorl_cli.experiment.store import RUN_TABLES, SCHEMAS
-
-    run = create_run(runs_dir, config)
-    for name in RUN_TABLES:  # empty tables, so that the store reads the run as finished and OK
-        run.write_table(name, SCHEMAS[name].empty_table().to_pandas())
     torch.manual_seed(1_000 * seed + int(100 * sum(weights)))
-    run.save_checkpoint({"dqn": DQN(OBS_DIM, N_ACTIONS, config.dqn).state_dict(), "weights": None})
-    run.mark_finished({"deliveries": validation})
-    return run
+    return _finished(runs_dir, config, validation)
 
 
 def test_best_fixed_picks_the_best_mean_validation_score_among_weightings_with_every_seed(tmp_path):
@@ -272,7 +265,8 @@ def test_a_preset_is_marked_selected_on_the_seeds_it_was_chosen_on_on_either_epi
 
 
 def _finished(runs_dir, config, deliveries):
-    """A run that reads back as finished: empty tables, an untrained agent and a chosen score."""
+    """A run that reads back as finished: empty tables, an untrained agent (from torch's current
+    seed) and a chosen score."""
     from prefmorl_cli.experiment.store import RUN_TABLES, SCHEMAS
 
     run = create_run(runs_dir, config)
@@ -280,6 +274,7 @@ def _finished(runs_dir, config, deliveries):
         run.write_table(name, SCHEMAS[name].empty_table().to_pandas())
     run.save_checkpoint({"dqn": DQN(OBS_DIM, N_ACTIONS, config.dqn).state_dict(), "weights": None})
     run.mark_finished({"deliveries": deliveries})
+    return run
 
 
 def _tuned_store(runs_dir, seeds):

@@ -21,6 +21,7 @@ from prefmorl_cli.config import (
     VALIDATION_SEED,
     EnvConfig,
     LearnerConfig,
+    Selection,
     TrainConfig,
     identity,
     with_settings,
@@ -264,9 +265,11 @@ def compare_runs(
     runs = select_runs(runs_dir, names, skip_bad=skip_bad, say=say)
     if not runs:
         raise StoreError(f"no finished runs in {runs_dir}")
-    # The expert runs on validation episodes are best-fixed's candidates; any other run is a row.
-    candidate = [best_fixed and is_validation(run.config) and run.config.method == "expert" for run in runs]
-    shown = [run for run, is_candidate in zip(runs, candidate, strict=True) if not is_candidate]
+
+    def candidate(run: Run) -> bool:  # best-fixed's candidates; any other run is a row
+        return best_fixed and is_validation(run.config) and run.config.method == "expert"
+
+    shown = [run for run in runs if not candidate(run)]
     rows = [run_facts(run, metric) for run in shown]
     if metric is not None and all(math.isnan(row["score"]) for row in rows):
         known = ", ".join(sorted({k for run in runs for k in (run.manifest.get("summary") or {})}))
@@ -275,9 +278,9 @@ def compare_runs(
         )
     reference = {run.run_id: planner_reference(run.config) for run in runs} if planner else {}
     labels = {metric_label(run.config, metric) for run in runs}
-    chosen_on: dict[str, tuple[tuple[int, ...], tuple[int, ...]]] = {}
+    chosen_on: dict[str, Selection] = {}
     if best_fixed:
-        pool = [run for run, is_candidate in zip(runs, candidate, strict=True) if is_candidate]
+        pool = [run for run in runs if candidate(run)]
         for choice in choose_best_fixed(pool, metric):
             weights = ", ".join(f"{w:g}" for w in choice.weights)
             where = f"gamma {choice.gamma:g}, {_grid_variant(choice.runs[0])}"
@@ -303,10 +306,8 @@ def compare_runs(
                              "variant": _grid_variant(run), "selected_on": BEST_FIXED})  # fmt: skip
                 if planner:
                     reference[run.run_id] = planner_reference(reported(run.config))
-            chosen_on[BEST_FIXED] = (
-                tuple(sorted(run.config.seed for run in choice.runs)),
-                (VALIDATION_SEED,),
-            )
+            seeds = tuple(sorted(run.config.seed for run in choice.runs))
+            chosen_on[BEST_FIXED] = Selection(seeds, eval_seeds=(VALIDATION_SEED,), methods=("expert",))
     if not rows:
         raise StoreError(f"no finished runs to compare in {runs_dir}")
     facts = pd.DataFrame(rows)
@@ -332,7 +333,7 @@ def compare_runs(
         table = table.merge(means, on=list(group_by), how="left")
         table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
     table.attrs["score_label"] = " / ".join(sorted(labels))
-    table.attrs["chosen_on"] = chosen_on
+    table.attrs["chosen_on"] = chosen_on  # the best-fixed choice's `Selection`, for `legend`
     return table
 
 
@@ -515,11 +516,11 @@ def legend(frame: pd.DataFrame) -> list[str]:
     ]
     cells = frame["selected_on"].fillna("") if "selected_on" in frame else []
     names = sorted({name for cell in cells for name in cell.split(", ") if name})
-    where = {name: (selection.seeds, selection.eval_seeds) for name, selection in PRESET_SELECTION.items()}
-    where.update(frame.attrs.get("chosen_on", {}))
+    where = {**PRESET_SELECTION, **frame.attrs.get("chosen_on", {})}
     if names:
         chosen = "; ".join(
-            f"{name} on {_seeds(where[name][0])} and eval_seed " + " and ".join(map(str, where[name][1]))
+            f"{name} on {_seeds(where[name].seeds)} and eval_seed "
+            + " and ".join(map(str, where[name].eval_seeds))
             for name in names
         )
         lines.append(
