@@ -611,7 +611,7 @@ def time_training(configs: list[dict[str, Any]], runs_dir: str) -> dict[str, Any
 
     from prefmorl_cli.config import from_dict
 
-    runner.one_thread()
+    runner.training_process()
     timer = _PhaseTimer()
     train_configs = [from_dict(TrainConfig, c) for c in configs]
     with wrapped(timer.calls()), counting_work() as work:

@@ -186,3 +186,25 @@ def test_a_run_whose_process_died_is_listed_as_crashed(tmp_path):
     assert [row.status for row in list_runs(tmp_path)] == ["crashed"]
     run._update_manifest(pid=os.getpid(), heartbeat=run.manifest["heartbeat"])
     assert [row.status for row in list_runs(tmp_path)] == ["running"]
+
+
+def test_a_training_process_stores_and_resumes_runs_without_importing_torchs_compiler(tmp_path):
+    """`training_process` keeps torch._dynamo (seconds of import) out of a run's process, and the
+    optimisers it no longer routes through it still save and load their state."""
+    script = f"""
+import sys
+from prefmorl_cli.experiment.runner import training_process, train_and_store, load_agent
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
+training_process()
+config = TrainConfig(total_steps=1_200, num_envs=4, eval_every=1_200, eval_episodes=2,
+    checkpoint_every=400, dqn=DQNConfig(hidden=(8,), learning_starts=200, buffer_size=1_000, batch_size=16),
+    learner=LearnerConfig(hidden=(8,), episodes_per_round=1, updates_per_round=2, buffer_capacity=10, top_k=2))
+from pathlib import Path
+run = train_and_store(config, Path({str(tmp_path)!r}))
+agent, learner = load_agent(run.run)
+agent.optimizer.load_state_dict(agent.optimizer.state_dict())
+learner.load_state_dict(learner.state_dict())
+print("torch._dynamo" in sys.modules)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, check=True)
+    assert done.stdout.strip().splitlines()[-1] == "False"

@@ -102,9 +102,9 @@ def _note(message: str) -> None:
 
 
 def _set_threads() -> None:
-    from prefmorl_cli.experiment.runner import one_thread
+    from prefmorl_cli.experiment.runner import training_process
 
-    one_thread()
+    training_process()
 
 
 def _param(name: str, annotation: Any, default: Any) -> inspect.Parameter:

@@ -311,6 +311,32 @@ def one_thread() -> None:
     threadpool_limits(1)
 
 
+#: The `torch.optim.Optimizer` methods that import torch's compiler (`torch._dynamo`) on first call.
+_COMPILER_GUARDED = ("add_param_group", "state_dict", "load_state_dict", "zero_grad")
+
+
+def training_process() -> None:
+    """Set a process up to train: one compute thread (`one_thread`), and no import of torch's compiler.
+
+    Every `torch.optim.Optimizer` method in `_COMPILER_GUARDED` is wrapped so that, on its first call,
+    it imports `torch._dynamo` (2.3 s, see docs/performance.md) only to mark itself as not to be
+    compiled. Nothing here runs `torch.compile`, so the mark is the method itself, set before that
+    first call; where torch's compiler is already imported, or the wrapper is not the one this torch
+    build is known to use, nothing is changed and torch imports it as usual.
+    """
+    import sys
+
+    import torch
+
+    one_thread()
+    if "torch._dynamo" in sys.modules:
+        return
+    for name in _COMPILER_GUARDED:
+        method = getattr(torch.optim.Optimizer, name).__dict__.get("__wrapped__")
+        if method is not None and method.__code__.co_name == name:
+            method.__dynamo_disable = method
+
+
 @contextmanager
 def sigterm_as_interrupt() -> Iterator[None]:
     """Turn SIGTERM into `Terminated` (Python's default would skip every `finally`)."""

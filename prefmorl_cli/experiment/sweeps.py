@@ -238,10 +238,10 @@ def run_group(
     `status` is "trained", "skipped" (finished before), "elsewhere" (another process holds the
     run's lock), "failed" or "killed". Seeds of one setting in a group train as one ensemble.
     """
-    from prefmorl_cli.experiment.runner import one_thread, train_and_store_many
+    from prefmorl_cli.experiment.runner import train_and_store_many, training_process
     from prefmorl_cli.experiment.store import run_id_for
 
-    one_thread()
+    training_process()
     configs = [c if isinstance(c, TrainConfig) else from_dict(TrainConfig, dict(c)) for c in configs]
     start = time.monotonic()
     try:
