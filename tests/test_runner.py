@@ -198,7 +198,8 @@ from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
 training_process()
 config = TrainConfig(total_steps=1_200, num_envs=4, eval_every=1_200, eval_episodes=2,
     checkpoint_every=400, dqn=DQNConfig(hidden=(8,), learning_starts=200, buffer_size=1_000, batch_size=16),
-    learner=LearnerConfig(hidden=(8,), episodes_per_round=1, updates_per_round=2, buffer_capacity=10, top_k=2))
+    learner=LearnerConfig(hidden=(8,), episodes_per_round=1, updates_per_round=2, buffer_capacity=10,
+        top_k=2))
 from pathlib import Path
 run = train_and_store(config, Path({str(tmp_path)!r}))
 agent, learner = load_agent(run.run)
