@@ -135,6 +135,9 @@ class TrajectoryBuffer:
         self._trajectories: list[Trajectory] = []
         self._ages: list[int] = []
         self._counter = 0
+        # The stacked returns of `_trajectories`, kept in step with it: an eviction ranks them all,
+        # and stacking 300 return vectors anew took a quarter of that.
+        self._evaluations: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self._trajectories)
@@ -157,7 +160,12 @@ class TrajectoryBuffer:
         """(len, n) float64 returns of the stored trajectories, in `trajectories` order."""
         if not self._trajectories:
             return np.zeros((0, 0), dtype=np.float64)
-        return np.stack([t.evaluation for t in self._trajectories])
+        return self._stacked_evaluations().copy()
+
+    def _stacked_evaluations(self) -> np.ndarray:
+        if self._evaluations is None or len(self._evaluations) != len(self._trajectories):
+            self._evaluations = np.stack([t.evaluation for t in self._trajectories])
+        return self._evaluations
 
     def ranking(self) -> np.ndarray:
         """Indices into `trajectories`, best first by `tpd.rank`."""
@@ -170,6 +178,8 @@ class TrajectoryBuffer:
     def add(self, trajectory: Trajectory) -> None:
         """Store `trajectory`, evicting one other (or itself) when the buffer overflows."""
         self._check_compatible(trajectory)
+        if self._evaluations is not None and len(self._evaluations) == len(self._trajectories):
+            self._evaluations = np.concatenate([self._evaluations, trajectory.evaluation[None]])
         self._trajectories.append(trajectory)
         self._ages.append(self._counter)
         self._counter += 1
@@ -177,6 +187,8 @@ class TrajectoryBuffer:
             victim = self._victim()
             del self._trajectories[victim]
             del self._ages[victim]
+            if self._evaluations is not None:
+                self._evaluations = np.delete(self._evaluations, victim, axis=0)
 
     def extend(self, trajectories: Iterable[Trajectory]) -> None:
         """Add trajectories one at a time, in order."""
@@ -274,6 +286,7 @@ class TrajectoryBuffer:
         ]
         order = np.argsort(ages, kind="stable")
         self._trajectories = [trajectories[i] for i in order]
+        self._evaluations = None
         self._ages = [int(age) for age in ages[order]]
         self._counter = int(state["counter"])
         if self._trajectories:
@@ -295,7 +308,7 @@ class TrajectoryBuffer:
         """Index of the trajectory to evict from an overflowing buffer."""
         if self.retention == "fifo":
             return 0
-        protected = tpd.best(self.evaluations(), self.top_k, self.ages(), self.primary)
+        protected = tpd.best(self._stacked_evaluations(), self.top_k, self.ages(), self.primary)
         # The lists are in insertion order, so the first unprotected entry is the oldest one.
         return int(np.flatnonzero(~protected)[0])
 

@@ -92,16 +92,33 @@ class WeightNetwork(nn.Module):
         nn.init.zeros_(self.head.weight)
         nn.init.zeros_(self.head.bias)
 
+    def _heads(self, obs: torch.Tensor) -> torch.Tensor:
+        """The MLP's head outputs: `head(body(obs))`, op for op, without the module calls.
+
+        Every W step runs this under autograd; calling the body's and the head's modules (their
+        hook checks and dispatch) took ~15% of that forward pass for the same aten operations.
+        Forward hooks on the submodules are therefore not run.
+        """
+        h = obs
+        for module in self.body:
+            if isinstance(module, nn.Linear):
+                h = F.linear(h, module.weight, module.bias)
+            elif isinstance(module, nn.ReLU) and not module.inplace:
+                h = torch.relu(h)  # what nn.ReLU's forward calls
+            else:
+                h = module(h)
+        return F.linear(h, self.head.weight, self.head.bias)
+
     def _objective_logits(self, obs: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid weights of the action-blind variants, (B, n_objectives)."""
         if self.inputs == "constant":
             return self.constant.expand(obs.shape[0], -1)
-        return self.head(self.body(obs))
+        return self._heads(obs)
 
     def logits(self, obs: torch.Tensor) -> torch.Tensor:
         """Pre-sigmoid weights, (B, n_objectives, n_actions)."""
         if self.inputs == "state-action":
-            return self.head(self.body(obs)).view(-1, self.n_objectives, self.n_actions)
+            return self._heads(obs).view(-1, self.n_objectives, self.n_actions)
         return self._objective_logits(obs).unsqueeze(2).expand(-1, -1, self.n_actions)
 
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
@@ -154,6 +171,34 @@ def _head_offsets(network: WeightNetwork) -> np.ndarray:
     return offsets
 
 
+def _zeros(network: WeightNetwork, rows: int, width: int) -> np.ndarray:
+    """Read-only (rows, width) float32 zeros, the leading rows of one array kept per width.
+
+    NumPy's maximum against the scalar 0 takes a loop about 5x slower than against a contiguous
+    array of zeros (74 against 14 us on a fit's 1,228 x 64 activations); the rows vary from call to
+    call, so one array per width is kept and grown, and its leading rows are contiguous.
+    """
+    cache = network.__dict__.setdefault("_zeros", {})
+    zeros = cache.get(width)
+    if zeros is None or len(zeros) < rows:
+        zeros = np.zeros((max(rows, 2 * (0 if zeros is None else len(zeros))), width), dtype=np.float32)
+        zeros.flags.writeable = False
+        cache[width] = zeros
+    return zeros[:rows]
+
+
+def _row_starts(network: WeightNetwork, rows: int, width: int) -> np.ndarray:
+    """(rows, 1) int64 flat index of each row's first head output in a C-contiguous (rows, width) array."""
+    cache = network.__dict__.setdefault("_row_starts", {})
+    starts = cache.get(width)
+    if starts is None or len(starts) < rows:
+        size = max(rows, 2 * (0 if starts is None else len(starts)))
+        starts = np.arange(0, size * width, width, dtype=np.int64)[:, None]
+        starts.flags.writeable = False
+        cache[width] = starts
+    return starts[:rows]
+
+
 class _Forward:
     """W's forward pass in NumPy on views of the torch parameters, kept for the backward pass."""
 
@@ -173,7 +218,7 @@ class _Forward:
             for weight, bias in self.layers[:-1]:
                 h = h @ weight.T
                 h += bias
-                np.maximum(h, 0.0, out=h)
+                np.maximum(h, _zeros(network, rows, h.shape[1]), out=h)
                 self.activations.append(h)
             weight, bias = self.layers[-1]
             head = h @ weight.T
@@ -181,7 +226,7 @@ class _Forward:
             self.head_shape = head.shape
             # Flat index of head output (row, objective i, action a): i * n_actions + a for W(s, a).
             width = head.shape[1]
-            self.columns = np.arange(0, rows * width, width)[:, None] + _head_offsets(network)
+            self.columns = _row_starts(network, rows, width) + _head_offsets(network)
             if network.inputs == "state-action":
                 self.columns += np.asarray(actions)[:, None]
                 logits = head.reshape(-1)[self.columns]
