@@ -37,7 +37,7 @@ from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
 from prefmorl_cli.experiment.runner import one_thread  # noqa: E402
 from prefmorl_cli.preference import tpd  # noqa: E402
 from prefmorl_cli.preference.trajectory_buffer import Trajectory  # noqa: E402
-from prefmorl_cli.preference.weight_learner import WeightLearner, _draw_pairs, _EventSteps, _Pairs  # noqa: E402
+from prefmorl_cli.preference.weight_learner import WeightLearner, _draw_pairs, EventSteps, _Pairs  # noqa: E402
 
 BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
 OBS_DIM, N_ACTIONS, N_OBJECTIVES = 10, 4, 3
@@ -305,7 +305,7 @@ def synthetic_trajectories(count: int, events: int, rng: np.random.Generator) ->
     ]
 
 
-def w_pairs(learner: WeightLearner, steps: _EventSteps, n: int, rng: np.random.Generator) -> _Pairs:
+def w_pairs(learner: WeightLearner, steps: EventSteps, n: int, rng: np.random.Generator) -> _Pairs:
     """One update's pairs, drawn and labelled as `WeightLearner.fit` does (ties skipped)."""
     config = learner.config
     a, b = _draw_pairs(n, config.pairs_per_update, rng)
@@ -319,7 +319,7 @@ def w_pairs(learner: WeightLearner, steps: _EventSteps, n: int, rng: np.random.G
 def w_case(events: int, rng: np.random.Generator) -> None:
     config = LearnerConfig()
     trajectories = synthetic_trajectories(config.buffer_capacity, events, rng)
-    steps = _EventSteps(trajectories, OBS_DIM, N_OBJECTIVES)
+    steps = EventSteps(trajectories, OBS_DIM, N_OBJECTIVES)
     learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
     # Heads away from zero, so that the check below compares a step with a non-trivial gradient.
     torch.nn.init.normal_(learner.network.head.weight, std=0.1)

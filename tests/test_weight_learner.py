@@ -978,7 +978,7 @@ def low_battery_weights(learner: WeightLearner) -> np.ndarray:
 
 def test_windows_hold_the_events_of_their_steps_and_are_labelled_by_the_returns_from_their_start() -> None:
     trajs = delayed_value_trajectories(np.random.default_rng(0), 2)
-    steps = weights_module._EventSteps(trajs, OBS_DIM, N_OBJECTIVES, times=True)
+    steps = weights_module.EventSteps(trajs, OBS_DIM, N_OBJECTIVES, times=True)
     rows, segment, evaluations = weights_module._windows(
         steps, np.array([0, 1, 0, 1]), np.array([8, 8, 11, 0]), 5
     )

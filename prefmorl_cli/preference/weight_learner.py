@@ -309,7 +309,7 @@ class _Pairs:
     n_hold: int
 
 
-class _EventSteps:
+class EventSteps:
     """The event steps of a list of trajectories, concatenated once so a fit never loops over them."""
 
     def __init__(
@@ -395,7 +395,7 @@ class WeightLearner:
         """R_hat of each trajectory under the current W, (len(trajectories),) float64."""
         if len(trajectories) == 0:
             return np.zeros(0, dtype=np.float64)
-        steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives)
+        steps = EventSteps(trajectories, self.obs_dim, self.n_objectives)
         rows, segment = steps.rows(np.arange(len(trajectories)))
         if self.config.backend == "numpy":
             returns = self._numpy_returns(steps, rows, segment, len(trajectories))[0]
@@ -405,7 +405,7 @@ class WeightLearner:
         return returns.astype(np.float64)
 
     def _segment_returns(
-        self, steps: _EventSteps, rows: np.ndarray, segment: np.ndarray, count: int
+        self, steps: EventSteps, rows: np.ndarray, segment: np.ndarray, count: int
     ) -> torch.Tensor:
         """R_hat of `count` items, item `segment[j]` summing event row `rows[j]`, in one forward pass."""
         returns = torch.zeros(count, dtype=torch.float32)
@@ -418,7 +418,7 @@ class WeightLearner:
         return returns.index_add(0, torch.as_tensor(segment), step_rewards)
 
     def _numpy_returns(
-        self, steps: _EventSteps, rows: np.ndarray, segment: np.ndarray, count: int
+        self, steps: EventSteps, rows: np.ndarray, segment: np.ndarray, count: int
     ) -> tuple[np.ndarray, _Forward | None]:
         """R_hat (float32) of `count` items as `_segment_returns`, with the forward pass behind it."""
         if rows.size == 0:
@@ -430,8 +430,17 @@ class WeightLearner:
 
     # -- fitting ---------------------------------------------------------------------------------
 
-    def fit(self, trajectories: Sequence[Trajectory], rng: np.random.Generator) -> list[dict[str, Any]]:
+    def event_steps(self, trajectories: Sequence[Trajectory]) -> EventSteps:
+        """The event steps of `trajectories` concatenated as `fit` reads them (with their event times
+        when window pairs need them), to hand to `fit` and to whatever else reads the same steps."""
+        return EventSteps(trajectories, self.obs_dim, self.n_objectives, times=self.config.segment_length > 0)
+
+    def fit(
+        self, trajectories: Sequence[Trajectory], rng: np.random.Generator, steps: EventSteps | None = None
+    ) -> list[dict[str, Any]]:
         """Run `updates_per_round` Bradley-Terry steps on TPD pairs; one record per update with labels.
+
+        `steps` is `event_steps(trajectories)` when the caller has it already (built here otherwise).
 
         Each record: "loss" (train BCE of the step), "holdout_accuracy" (share of the held-out pairs
         with a strict label whose predicted order matches it, NaN if there are none),
@@ -449,7 +458,8 @@ class WeightLearner:
         # what the Pareto tie-break in the labels is worth to W, and keeping the same trajectories
         # (retention has its own switch) keeps that the one difference between the two runs.
         windows = cfg.segment_length > 0
-        steps = _EventSteps(trajectories, self.obs_dim, self.n_objectives, times=windows)
+        if steps is None:
+            steps = self.event_steps(trajectories)
         n_pairs = min(cfg.pairs_per_update, n * (n - 1) // 2)
         if windows and steps.times is None:
             raise ValueError("window pairs need the event times of every trajectory")
@@ -478,7 +488,7 @@ class WeightLearner:
         return records
 
     def _compared(
-        self, steps: _EventSteps, a: np.ndarray, b: np.ndarray, starts: np.ndarray | None
+        self, steps: EventSteps, a: np.ndarray, b: np.ndarray, starts: np.ndarray | None
     ) -> tuple[np.ndarray, np.ndarray]:
         """The return vectors TPD labels each pair by: whole episodes, or from each window's start on."""
         if starts is None:
@@ -488,7 +498,7 @@ class WeightLearner:
 
     def _pairs(
         self,
-        steps: _EventSteps,
+        steps: EventSteps,
         a: np.ndarray,
         b: np.ndarray,
         starts: np.ndarray | None,
@@ -512,7 +522,7 @@ class WeightLearner:
             count, pos_a, pos_b = 2 * m, np.arange(m), np.arange(m, 2 * m)
         return _Pairs(rows, segment, count, evaluations, pos_a, pos_b, target, n_hold)
 
-    def _step(self, steps: _EventSteps, pairs: _Pairs, labels: np.ndarray) -> dict[str, Any]:
+    def _step(self, steps: EventSteps, pairs: _Pairs, labels: np.ndarray) -> dict[str, Any]:
         fit_step = self._numpy_fit_step if self.config.backend == "numpy" else self._torch_fit_step
         # R_hat of every item before the step: held-out pairs are scored on them.
         returns, loss = fit_step(steps, pairs)
@@ -540,7 +550,7 @@ class WeightLearner:
             "train_pairs": int(len(labels) - n_hold),
         }
 
-    def _torch_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
+    def _torch_fit_step(self, steps: EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
         """One Bradley-Terry step by autograd; R_hat of the items before it and the training loss."""
         returns = self._segment_returns(steps, pairs.rows, pairs.segment, pairs.count)
         diff = returns[torch.as_tensor(pairs.pos_a)] - returns[torch.as_tensor(pairs.pos_b)]
@@ -562,7 +572,7 @@ class WeightLearner:
                 self.optimizer.step()
         return returns.detach().numpy(), float(loss.item())
 
-    def _numpy_fit_step(self, steps: _EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
+    def _numpy_fit_step(self, steps: EventSteps, pairs: _Pairs) -> tuple[np.ndarray, float]:
         """The same step as `_torch_fit_step` with a hand-written backward pass and Adam in NumPy."""
         rows, segment, m = pairs.rows, pairs.segment, pairs.count
         returns, forward = self._numpy_returns(steps, rows, segment, m)
@@ -610,7 +620,7 @@ def pearson(x: np.ndarray, y: np.ndarray) -> float:
 
 
 def _windows(
-    steps: _EventSteps, trajectories: np.ndarray, starts: np.ndarray, length: int
+    steps: EventSteps, trajectories: np.ndarray, starts: np.ndarray, length: int
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Window j of trajectory `trajectories[j]` from step `starts[j]`: its event rows (`length` steps
     from the start; 0 = none), the window each row belongs to, and each window's return vector from

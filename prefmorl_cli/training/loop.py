@@ -23,6 +23,7 @@ from prefmorl_cli.training.evaluation import evaluate_task, make_task_env
 
 if TYPE_CHECKING:
     from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
+    from prefmorl_cli.preference.weight_learner import EventSteps
 
 #: Efficient Delivery's action count (a run reads its own from its task's env).
 N_ACTIONS = 4
@@ -490,27 +491,41 @@ def fit_weights(
 ) -> list[dict[str, Any]]:
     """One round of W updates, each record with the mean weight of every objective (`names`, in the
     order the learner sees them) where it fired."""
-    records = learner.fit(trajectories.trajectories, rng)
+    stored = trajectories.trajectories
+    if len(stored) < 2:  # no pairs to fit on
+        return []
+    # The fit and the mean weights read the same concatenated steps: built once per round.
+    steps = learner.event_steps(stored)
+    records = learner.fit(stored, rng, steps=steps)
     if not records:
         return []
-    means = mean_event_weights(learner, trajectories.trajectories, names)
+    means = mean_event_weights(learner, stored, names, steps=steps)
     return [{"env_step": env_step, **record, **means} for record in records]
 
 
 def mean_event_weights(
-    learner: WeightLearner, trajectories: list[Trajectory], names: Sequence[str]
+    learner: WeightLearner,
+    trajectories: list[Trajectory],
+    names: Sequence[str],
+    steps: EventSteps | None = None,
 ) -> dict[str, float]:
     """Mean w_i(s, a) over the stored steps where objective i fired (the only steps where w_i matters).
 
     Averaging over steps where the objective fired, with the action actually taken, avoids mixing
-    in heads for (objective, action) pairs that never fire and so never train.
+    in heads for (objective, action) pairs that never fire and so never train. `steps` is
+    `learner.event_steps(trajectories)` when the caller has it.
     """
-    events = [t for t in trajectories if t.num_events]
-    if not events:
-        return {}
-    obs = np.concatenate([t.obs for t in events])
-    actions = np.concatenate([t.actions for t in events])
-    objectives = np.concatenate([t.objectives for t in events])
+    if steps is None:
+        events = [t for t in trajectories if t.num_events]
+        if not events:
+            return {}
+        obs = np.concatenate([t.obs for t in events])
+        actions = np.concatenate([t.actions for t in events])
+        objectives = np.concatenate([t.objectives for t in events])
+    else:
+        if not len(steps.actions):
+            return {}
+        obs, actions, objectives = steps.obs, steps.actions, steps.objectives
     w = learner.weights(obs, actions)
     means = {}
     for i in range(objectives.shape[1]):
