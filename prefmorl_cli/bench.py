@@ -327,8 +327,10 @@ COUNTED_CALLS: tuple[tuple[Any, Callable[..., Any], Callable[..., None]], ...] =
     (DQN, DQN.q_values_numpy, _count_q_forward),
     (WeightLearner, WeightLearner._step, _count_w_step),
     (WeightLearner, WeightLearner.weights, _count_w_pass),
-    # The replay reward's W pass: `loop.numpy_reward` calls it by the name the loop imported it as.
+    # The replay reward's W pass: `loop.numpy_reward` calls it by the name the loop imported it as,
+    # and `loop.rewards_together` each member's products.
     (loop, weight_learner.numpy_weights, _count_reward),
+    (loop, weight_learner.numpy_heads, _count_reward),
 )
 
 
@@ -534,6 +536,7 @@ PHASE_CALLS: tuple[tuple[Any, Callable[..., Any], str], ...] = (
     (QEnsemble, QEnsemble.act, "act"),
     (ReplayBuffer, ReplayBuffer.sample, "dqn"),
     (WeightLearner, WeightLearner.reward, "dqn"),
+    (loop, loop.rewards_together, "dqn"),
     (DQN, DQN.update, "dqn"),
     (QEnsemble, QEnsemble.update, "dqn"),
     (loop, loop.fit_weights, "w_fit"),

@@ -198,7 +198,8 @@ def test_short_runs_make_every_call_the_bench_times_or_counts(tmp_path) -> None:
     torch_dqn = dataclasses.replace(_tiny().dqn, backend="torch")
     with wrapped([(owner, function, spy) for owner, function in dict.fromkeys(targets)]):
         for config in (
-            _tiny(dqn=numpy_dqn),  # pmorl on the ensemble: the NumPy reward
+            _tiny(dqn=numpy_dqn),  # pmorl on the ensemble: W's rewards of all members together
+            _tiny(dqn=dataclasses.replace(numpy_dqn, n_step=2)),  # n-step windows: the NumPy reward
             _tiny(dqn=torch_dqn),  # pmorl on the torch DQN: W's own reward
             _tiny(method="dqn", dqn=torch_dqn),  # fixed weights
         ):

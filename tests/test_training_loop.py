@@ -311,3 +311,39 @@ def test_prioritized_replay_settings_out_of_range_are_refused():
         with pytest.raises(ValueError, match="priority_beta"):
             validate(TrainConfig(dqn=dataclasses.replace(base, priority_beta=beta)))
     validate(TrainConfig(dqn=dataclasses.replace(base, priority_alpha=0.0, priority_beta=1.0)))
+
+
+@pytest.mark.parametrize(
+    ("inputs", "helper_max"), [("state-action", 1.0), ("state-action", 4.0), ("state", 1.0)]
+)
+def test_rewards_of_members_together_are_bit_for_bit_each_members_own(inputs, helper_max):
+    """`rewards_together` gives every member exactly the rewards its own `numpy_reward` gives, also
+    for members with no event in their batch, and for batches without any event."""
+    from prefmorl_cli.preference.weight_learner import WeightLearner
+    from prefmorl_cli.training.loop import numpy_reward, rewards_together
+
+    rng = np.random.default_rng(7)
+    config = LearnerConfig(hidden=(16, 16), weight_inputs=inputs, helper_weight_max=helper_max)
+    learners = []
+    for k in range(4):
+        torch.manual_seed(k)
+        learner = WeightLearner(10, 4, 3, config)
+        with torch.no_grad():  # away from the zeroed heads, so that the members differ
+            for param in learner.network.parameters():
+                param.add_(torch.randn_like(param))
+        learners.append(learner)
+    members, size = len(learners), 64
+    for share in (0.0, 0.05, 0.3, 1.0):
+        obs = rng.standard_normal((members, size, 10)).astype(np.float32)
+        actions = rng.integers(0, 4, size=(members, size))
+        objectives = np.where(
+            rng.random((members, size, 3)) < share, rng.standard_normal((members, size, 3)), 0
+        )
+        objectives = objectives.astype(np.float32)
+        objectives[1] = 0.0  # a member without any event
+        together = rewards_together([member.network for member in learners], obs, actions, objectives)
+        for k, learner in enumerate(learners):
+            session = type("S", (), {"learner": learner})()
+            own = numpy_reward(session)(obs[k], actions[k], objectives[k])
+            assert together[k].dtype == np.float32
+            assert np.array_equal(together[k].view(np.int32), own.view(np.int32)), (share, k)

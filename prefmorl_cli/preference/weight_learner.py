@@ -38,7 +38,16 @@ from prefmorl_cli.preference import tpd
 from prefmorl_cli.preference.flat_adam import FlatAdam
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, event_times
 
-__all__ = ["WEIGHT_INPUTS", "WeightInputs", "WeightLearner", "WeightNetwork", "numpy_weights", "pearson"]
+__all__ = [
+    "WEIGHT_INPUTS",
+    "WeightInputs",
+    "WeightLearner",
+    "WeightNetwork",
+    "numpy_head_weights",
+    "numpy_heads",
+    "numpy_weights",
+    "pearson",
+]
 
 
 WeightInputs = Literal["state-action", "state", "constant"]
@@ -199,6 +208,63 @@ def _row_starts(network: WeightNetwork, rows: int, width: int) -> np.ndarray:
     return starts[:rows]
 
 
+def numpy_heads(network: WeightNetwork, obs: np.ndarray) -> np.ndarray:
+    """W's head outputs (rows, heads) for float32 observations (rows, obs_dim), in NumPy: the MLP's
+    matrix products on `obs` alone (a network with an input; "constant" has none)."""
+    return _activations(network, obs)[-1]
+
+
+def numpy_head_weights(network: WeightNetwork, head: np.ndarray, actions: np.ndarray) -> np.ndarray:
+    """W of the taken actions (rows, n_objectives) from head outputs (rows, heads) of `network`'s
+    kind (any network with the same inputs and helper scale gives the same answer)."""
+    return _head_weights(network, head, _head_columns(network, head.shape, actions))[1]
+
+
+def _activations(network: WeightNetwork, obs: np.ndarray) -> list[np.ndarray]:
+    """[obs, every ReLU output, the head outputs] of the MLP's forward pass, on views of its parameters."""
+    rows = len(obs)
+    layers = _numpy_layers(network)
+    h = obs
+    outputs = [h]
+    # In place where it changes nothing: this runs on every replay batch, where each temporary
+    # array costs about as much as the arithmetic.
+    for weight, bias in layers[:-1]:
+        h = h @ weight.T
+        h += bias
+        np.maximum(h, _zeros(network, rows, h.shape[1]), out=h)
+        outputs.append(h)
+    weight, bias = layers[-1]
+    head = h @ weight.T
+    head += bias
+    outputs.append(head)
+    return outputs
+
+
+def _head_columns(network: WeightNetwork, shape: tuple[int, ...], actions: np.ndarray) -> np.ndarray:
+    """Flat index of head output (row, objective i, action a) in a C-contiguous head array of `shape`:
+    i * n_actions + a for W(s, a), i for W(s)."""
+    columns = _row_starts(network, shape[0], shape[1]) + _head_offsets(network)
+    if network.inputs == "state-action":
+        columns += np.asarray(actions)[:, None]
+    return columns
+
+
+def _head_weights(
+    network: WeightNetwork, head: np.ndarray, columns: np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """(sigmoid of the taken actions' logits, the weights: the sigmoid times the helper scale)."""
+    logits = head.reshape(-1)[columns] if network.inputs == "state-action" else head
+    # This formula (not scipy's expit) is the one every stored run's reward was computed with:
+    # 1 / (1 + exp(-x)) in float32, each operation as it was, written into one array.
+    sigmoid = np.negative(logits, dtype=np.float32)
+    with np.errstate(over="ignore"):
+        np.exp(sigmoid, out=sigmoid)
+    sigmoid += 1.0
+    sigmoid = np.divide(1.0, sigmoid, out=sigmoid)
+    scale = network.scale
+    return sigmoid, sigmoid if scale is None else sigmoid * scale
+
+
 class _Forward:
     """W's forward pass in NumPy on views of the torch parameters, kept for the backward pass."""
 
@@ -209,38 +275,14 @@ class _Forward:
             self.layers: list[tuple[np.ndarray, np.ndarray]] = []
             self.activations: list[np.ndarray] = []
             logits = np.broadcast_to(network.constant.detach().numpy(), (rows, n))
-        else:
-            self.layers = _numpy_layers(network)
-            h = obs
-            self.activations = [h]
-            # In place where it changes nothing: this runs on every replay batch, where each
-            # temporary array costs about as much as the arithmetic.
-            for weight, bias in self.layers[:-1]:
-                h = h @ weight.T
-                h += bias
-                np.maximum(h, _zeros(network, rows, h.shape[1]), out=h)
-                self.activations.append(h)
-            weight, bias = self.layers[-1]
-            head = h @ weight.T
-            head += bias
-            self.head_shape = head.shape
-            # Flat index of head output (row, objective i, action a): i * n_actions + a for W(s, a).
-            width = head.shape[1]
-            self.columns = _row_starts(network, rows, width) + _head_offsets(network)
-            if network.inputs == "state-action":
-                self.columns += np.asarray(actions)[:, None]
-                logits = head.reshape(-1)[self.columns]
-            else:
-                logits = head
-        # This formula (not scipy's expit) is the one every stored run's reward was computed with:
-        # 1 / (1 + exp(-x)) in float32, each operation as it was, written into one array.
-        sigmoid = np.negative(logits, dtype=np.float32)
-        with np.errstate(over="ignore"):
-            np.exp(sigmoid, out=sigmoid)
-        sigmoid += 1.0
-        self.sigmoid = np.divide(1.0, sigmoid, out=sigmoid)
-        scale = network.scale
-        self.weights = self.sigmoid if scale is None else self.sigmoid * scale
+            self.sigmoid, self.weights = _head_weights(network, logits, np.zeros(0, np.int64))
+            return
+        self.layers = _numpy_layers(network)
+        outputs = _activations(network, obs)
+        self.activations, head = outputs[:-1], outputs[-1]
+        self.head_shape = head.shape
+        self.columns = _head_columns(network, head.shape, actions)
+        self.sigmoid, self.weights = _head_weights(network, head, self.columns)
 
     def gradients(self, d_weights: np.ndarray) -> list[np.ndarray]:
         """d loss / d parameter, in `network.parameters()` order, from d loss / d weights (B, n)."""

@@ -16,14 +16,19 @@ from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBa
 from prefmorl_cli.config import TrainConfig, identity, validate
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
-from prefmorl_cli.preference.weight_learner import WeightLearner, numpy_weights
+from prefmorl_cli.preference.weight_learner import (
+    WeightLearner,
+    numpy_head_weights,
+    numpy_heads,
+    numpy_weights,
+)
 from prefmorl_cli.tasks import Task, env_kwargs, is_delivery, task_of
 from prefmorl_cli.tasks.delivery import episode_metrics as delivery_metrics
 from prefmorl_cli.training.evaluation import evaluate_task, make_task_env
 
 if TYPE_CHECKING:
     from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
-    from prefmorl_cli.preference.weight_learner import EventSteps
+    from prefmorl_cli.preference.weight_learner import EventSteps, WeightNetwork
 
 #: Efficient Delivery's action count (a run reads its own from its task's env).
 N_ACTIONS = 4
@@ -205,6 +210,28 @@ def sample_together(
         name: np.empty((count, batch_size, *getattr(replay, name).shape[1:]), getattr(replay, name).dtype)
         for name in BATCH_FIELDS
     }
+    dqn = sessions[0].config.dqn
+    networks = [s.learner.network for s in sessions if s.learner is not None]
+    if (
+        not dqn.prioritized_replay
+        and dqn.n_step == 1
+        and len(networks) == count
+        and all(n.inputs != "constant" for n in networks)
+    ):
+        # Uniform one-step batches of learned weights: W's rewards of all members in one pass.
+        for k, session in enumerate(sessions):
+            session.replay.sample(
+                batch_size, session.replay_rng, out=ReplayBatch(**{n: a[k] for n, a in stacked.items()})
+            )
+        batch = EnsembleBatch(
+            obs=stacked["obs"],
+            actions=stacked["actions"],
+            rewards=rewards_together(networks, stacked["obs"], stacked["actions"], stacked["objectives"]),
+            next_obs=stacked["next_obs"],
+            terminated=stacked["terminated"],
+            truncated=stacked["truncated"],
+        )
+        return batch, None
     step_rewards = np.empty((count, batch_size), dtype=np.float32)
     discounts: list[np.ndarray | None] = []
     weights: list[np.ndarray | None] = []
@@ -230,6 +257,31 @@ def sample_together(
         sample_weights=None if weights[0] is None else np.stack(weights),
     )
     return batch, None if slots[0] is None else slots  # type: ignore[return-value]
+
+
+def rewards_together(
+    networks: Sequence[WeightNetwork], obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray
+) -> np.ndarray:
+    """(K, B) float32: member k's rewards sum_i w_i(s, a) r_i under its own W (`networks[k]`) of its
+    batch (obs (K, B, obs_dim), actions (K, B), objectives (K, B, n)), bit for bit `numpy_reward`'s.
+
+    Only the rows where some objective fired go through W. Each member's matrix products run on
+    its own rows alone, as they do member by member (BLAS rounds a row differently beside other
+    rows); the rest (the gathers, the sigmoid, the weighted sums: elementwise, so each element is
+    what it is in any array) runs once for all members, in a few calls instead of some twenty each.
+    """
+    members, size = objectives.shape[:2]
+    out = np.zeros(members * size, dtype=np.float32)
+    fired = objectives.any(axis=2)
+    rows = np.flatnonzero(fired)
+    if rows.size:
+        ends = np.cumsum(np.count_nonzero(fired, axis=1)).tolist()
+        obs, actions = obs.reshape(members * size, -1)[rows], actions.reshape(-1)[rows]
+        starts = [0, *ends[:-1]]
+        heads = [numpy_heads(n, obs[a:b]) for n, a, b in zip(networks, starts, ends, strict=True) if b > a]
+        w = numpy_head_weights(networks[0], np.concatenate(heads), actions)
+        out[rows] = (w * objectives.reshape(members * size, -1)[rows]).sum(axis=1, dtype=np.float32)
+    return out.reshape(members, size)
 
 
 def n_step_returns(window: NStepBatch, reward: RewardFn, gamma: float) -> tuple[np.ndarray, np.ndarray]:
