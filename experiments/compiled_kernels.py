@@ -37,7 +37,7 @@ from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
 from prefmorl_cli.experiment.runner import one_thread  # noqa: E402
 from prefmorl_cli.preference import tpd  # noqa: E402
 from prefmorl_cli.preference.trajectory_buffer import Trajectory  # noqa: E402
-from prefmorl_cli.preference.weight_learner import WeightLearner, _draw_pairs, EventSteps, _Pairs  # noqa: E402
+from prefmorl_cli.preference.weight_learner import EventSteps, WeightLearner, _draw_pairs, _Pairs  # noqa: E402
 
 BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
 OBS_DIM, N_ACTIONS, N_OBJECTIVES = 10, 4, 3
