@@ -563,6 +563,9 @@ class _PhaseTimer:
         """A `Wrap` whose function counts its time to `phase`."""
 
         def wrap(original: Callable[..., Any]) -> Callable[..., Any]:
+            # `wraps` keeps the function's attributes: a reward built by `loop.numpy_reward` names
+            # its W, which decides how `loop.sample_together` computes the members' rewards.
+            @functools.wraps(original)
             def timed(*args: Any, **kwargs: Any) -> Any:
                 self._enter(phase)
                 try:

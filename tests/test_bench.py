@@ -221,3 +221,14 @@ def test_wrapping_refuses_an_owner_that_does_not_make_the_call() -> None:
         with wrapped([(QEnsemble, QEnsemble.update, lambda f: f), (train, QEnsemble.act, lambda f: f)]):
             pass
     assert vars(QEnsemble)["update"] is before
+
+
+def test_timed_rewards_keep_the_w_they_run_so_members_are_still_rewarded_together() -> None:
+    """The bench times the rewards `numpy_reward` builds; its wrapper must keep their W, or
+    `sample_together` would compute the members' rewards one by one under the bench only."""
+    from prefmorl_cli.bench import _PhaseTimer, wrapped
+
+    session = train.Session(_tiny(dqn=dataclasses.replace(_tiny().dqn, backend="numpy")))
+    with wrapped(_PhaseTimer().calls()):
+        reward = train.numpy_reward(session)
+    assert reward.weight_network is session.learner.network

@@ -211,14 +211,14 @@ def sample_together(
         for name in BATCH_FIELDS
     }
     dqn = sessions[0].config.dqn
-    networks = [s.learner.network for s in sessions if s.learner is not None]
+    networks = [getattr(fn, "weight_network", None) for fn in rewards]
     if (
         not dqn.prioritized_replay
         and dqn.n_step == 1
-        and len(networks) == count
-        and all(n.inputs != "constant" for n in networks)
+        and all(n is not None and n.inputs != "constant" for n in networks)
     ):
-        # Uniform one-step batches of learned weights: W's rewards of all members in one pass.
+        # Uniform one-step batches, each member's reward its W's (`numpy_reward`): all members'
+        # rewards in one pass.
         for k, session in enumerate(sessions):
             session.replay.sample(
                 batch_size, session.replay_rng, out=ReplayBatch(**{n: a[k] for n, a in stacked.items()})
@@ -312,6 +312,9 @@ def numpy_reward(session: Session) -> RewardFn:
             out[rows] = (w * objectives[rows]).sum(axis=1, dtype=np.float32)
         return out
 
+    # The W this reward runs: `sample_together` computes such rewards of all members in one pass
+    # (`rewards_together`, the same numbers).
+    reward.weight_network = network  # type: ignore[attr-defined]
     return reward
 
 
