@@ -163,7 +163,7 @@ class TrajectoryBuffer:
         return self._stacked_evaluations().copy()
 
     def _stacked_evaluations(self) -> np.ndarray:
-        if self._evaluations is None or len(self._evaluations) != len(self._trajectories):
+        if self._evaluations is None:
             self._evaluations = np.stack([t.evaluation for t in self._trajectories])
         return self._evaluations
 
@@ -178,7 +178,7 @@ class TrajectoryBuffer:
     def add(self, trajectory: Trajectory) -> None:
         """Store `trajectory`, evicting one other (or itself) when the buffer overflows."""
         self._check_compatible(trajectory)
-        if self._evaluations is not None and len(self._evaluations) == len(self._trajectories):
+        if self._evaluations is not None:
             self._evaluations = np.concatenate([self._evaluations, trajectory.evaluation[None]])
         self._trajectories.append(trajectory)
         self._ages.append(self._counter)

@@ -24,7 +24,7 @@ from __future__ import annotations
 
 import math
 import typing
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
@@ -180,32 +180,38 @@ def _head_offsets(network: WeightNetwork) -> np.ndarray:
     return offsets
 
 
+def _leading_rows(
+    network: WeightNetwork, name: str, rows: int, build: Callable[[int], np.ndarray]
+) -> np.ndarray:
+    """The first `rows` rows of a read-only array `build(size)` kept on `network` under `name`, built
+    again (at least twice as large) when it is too short: its leading rows are contiguous."""
+    cache = network.__dict__.setdefault("_leading_rows", {})
+    kept = cache.get(name)
+    if kept is None or len(kept) < rows:
+        kept = build(max(rows, 2 * (0 if kept is None else len(kept))))
+        kept.flags.writeable = False
+        cache[name] = kept
+    return kept[:rows]
+
+
 def _zeros(network: WeightNetwork, rows: int, width: int) -> np.ndarray:
-    """Read-only (rows, width) float32 zeros, the leading rows of one array kept per width.
+    """Read-only (rows, width) float32 zeros.
 
     NumPy's maximum against the scalar 0 takes a loop about 5x slower than against a contiguous
     array of zeros (74 against 14 us on a fit's 1,228 x 64 activations); the rows vary from call to
-    call, so one array per width is kept and grown, and its leading rows are contiguous.
+    call, so one array per width is kept and grown.
     """
-    cache = network.__dict__.setdefault("_zeros", {})
-    zeros = cache.get(width)
-    if zeros is None or len(zeros) < rows:
-        zeros = np.zeros((max(rows, 2 * (0 if zeros is None else len(zeros))), width), dtype=np.float32)
-        zeros.flags.writeable = False
-        cache[width] = zeros
-    return zeros[:rows]
+    return _leading_rows(network, f"zeros {width}", rows, lambda size: np.zeros((size, width), np.float32))
 
 
 def _row_starts(network: WeightNetwork, rows: int, width: int) -> np.ndarray:
     """(rows, 1) int64 flat index of each row's first head output in a C-contiguous (rows, width) array."""
-    cache = network.__dict__.setdefault("_row_starts", {})
-    starts = cache.get(width)
-    if starts is None or len(starts) < rows:
-        size = max(rows, 2 * (0 if starts is None else len(starts)))
-        starts = np.arange(0, size * width, width, dtype=np.int64)[:, None]
-        starts.flags.writeable = False
-        cache[width] = starts
-    return starts[:rows]
+    return _leading_rows(
+        network,
+        f"row starts {width}",
+        rows,
+        lambda size: np.arange(0, size * width, width, dtype=np.int64)[:, None],
+    )
 
 
 def numpy_heads(network: WeightNetwork, obs: np.ndarray) -> np.ndarray:
@@ -250,9 +256,10 @@ def _head_columns(network: WeightNetwork, shape: tuple[int, ...], actions: np.nd
 
 
 def _head_weights(
-    network: WeightNetwork, head: np.ndarray, columns: np.ndarray
+    network: WeightNetwork, head: np.ndarray, columns: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(sigmoid of the taken actions' logits, the weights: the sigmoid times the helper scale)."""
+    """(sigmoid of the taken actions' logits, the weights: the sigmoid times the helper scale);
+    `columns` (`_head_columns`) picks the taken actions' heads of W(s, a) and is not read otherwise."""
     logits = head.reshape(-1)[columns] if network.inputs == "state-action" else head
     # This formula (not scipy's expit) is the one every stored run's reward was computed with:
     # 1 / (1 + exp(-x)) in float32, each operation as it was, written into one array.
@@ -275,7 +282,7 @@ class _Forward:
             self.layers: list[tuple[np.ndarray, np.ndarray]] = []
             self.activations: list[np.ndarray] = []
             logits = np.broadcast_to(network.constant.detach().numpy(), (rows, n))
-            self.sigmoid, self.weights = _head_weights(network, logits, np.zeros(0, np.int64))
+            self.sigmoid, self.weights = _head_weights(network, logits, None)
             return
         self.layers = _numpy_layers(network)
         outputs = _activations(network, obs)

@@ -554,33 +554,20 @@ def fit_weights(
     records = learner.fit(stored, rng, steps=steps)
     if not records:
         return []
-    means = mean_event_weights(learner, stored, names, steps=steps)
+    means = mean_event_weights(learner, steps, names)
     return [{"env_step": env_step, **record, **means} for record in records]
 
 
-def mean_event_weights(
-    learner: WeightLearner,
-    trajectories: list[Trajectory],
-    names: Sequence[str],
-    steps: EventSteps | None = None,
-) -> dict[str, float]:
-    """Mean w_i(s, a) over the stored steps where objective i fired (the only steps where w_i matters).
+def mean_event_weights(learner: WeightLearner, steps: EventSteps, names: Sequence[str]) -> dict[str, float]:
+    """Mean w_i(s, a) over the stored steps where objective i fired (the only steps where w_i matters),
+    from the buffer's event steps (`learner.event_steps`).
 
     Averaging over steps where the objective fired, with the action actually taken, avoids mixing
-    in heads for (objective, action) pairs that never fire and so never train. `steps` is
-    `learner.event_steps(trajectories)` when the caller has it.
+    in heads for (objective, action) pairs that never fire and so never train.
     """
-    if steps is None:
-        events = [t for t in trajectories if t.num_events]
-        if not events:
-            return {}
-        obs = np.concatenate([t.obs for t in events])
-        actions = np.concatenate([t.actions for t in events])
-        objectives = np.concatenate([t.objectives for t in events])
-    else:
-        if not len(steps.actions):
-            return {}
-        obs, actions, objectives = steps.obs, steps.actions, steps.objectives
+    if not len(steps.actions):
+        return {}
+    obs, actions, objectives = steps.obs, steps.actions, steps.objectives
     w = learner.weights(obs, actions)
     means = {}
     for i in range(objectives.shape[1]):
