@@ -225,7 +225,21 @@ def test_sigterm_to_a_sweep_marks_its_running_runs_killed_and_the_next_sweep_res
         stderr=subprocess.DEVNULL,
     )
     deadline = time.monotonic() + 120
-    while not list(runs.glob("*/checkpoints/step-*.pt")):
+    # Every run training (started: its attempt counted) and one checkpointed. A worker can reach a
+    # checkpoint before the other has begun its run, and a run stopped before it started is neither
+    # killed nor finished (see the note on issue 23).
+    count = len(load_sweep(spec).configs)
+
+    def attempts() -> list[int]:
+        found = []
+        for path in runs.glob("*/manifest.json"):
+            try:
+                found.append(int(json.loads(path.read_text()).get("attempts", 0)))
+            except (OSError, ValueError):
+                found.append(0)
+        return found
+
+    while not list(runs.glob("*/checkpoints/step-*.pt")) or len(a := attempts()) < count or min(a) < 1:
         assert sweep.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
     sweep.terminate()
