@@ -15,7 +15,8 @@ import pytest
 import torch
 
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig, to_dict
-from prefmorl_cli.experiment.runner import load_agent, train_and_store
+from prefmorl_cli.experiment import runner
+from prefmorl_cli.experiment.runner import Terminated, load_agent, train_and_store
 from prefmorl_cli.experiment.store import RunLock, RunLocked, list_runs, open_run, run_id_for
 from prefmorl_cli.training.loop import train
 
@@ -132,6 +133,54 @@ def test_sigterm_marks_the_run_killed_and_its_checkpoint_resumes(tmp_path):
     outcome = train_and_store(config, runs)
     assert outcome.action == "trained" and outcome.resumed_from >= 2_000
     assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
+
+
+def test_an_interrupt_after_a_run_is_written_and_before_it_trains_marks_it_killed(tmp_path, monkeypatch):
+    """SIGTERM between the manifest's writing and the start of training leaves the run killed,
+    not "running" with its process gone (listed as crashed); it then trains from step 0."""
+    config = tiny(method="dqn", total_steps=2_000)
+
+    def terminated(run, say):
+        raise Terminated()
+
+    monkeypatch.setattr(runner, "_resume_point", terminated)
+    with pytest.raises(Terminated):
+        train_and_store(config, tmp_path / "one")
+    with pytest.raises(Terminated):
+        runner.train_and_store_many(
+            [config, tiny(method="dqn", total_steps=2_000, seed=1)], tmp_path / "many"
+        )
+    for runs in (tmp_path / "one", tmp_path / "many"):
+        manifest = json.loads((runs / run_id_for(config) / "manifest.json").read_text())
+        assert manifest["status"] == "killed" and "SIGTERM" in manifest["error"]
+        assert manifest["attempts"] == 0
+    assert [row.status for row in list_runs(tmp_path / "many")] == ["killed"]  # the second was never written
+    monkeypatch.undo()
+    outcome = train_and_store(config, tmp_path / "one")
+    assert outcome.action == "trained" and outcome.resumed_from == 0
+    assert outcome.run.manifest["attempts"] == 1
+
+
+def test_a_sweep_workers_runs_waiting_behind_an_interrupted_group_are_marked_killed(tmp_path, monkeypatch):
+    """A worker prepares all its runs, then trains them group by group: a SIGTERM during the first
+    group marks the runs of the groups still waiting killed too, and a second call trains them all."""
+    first, waiting = tiny(method="dqn", total_steps=2_000), tiny(method="dqn", total_steps=3_000)
+    real_train = runner.train
+
+    def terminated(*args, **kwargs):
+        raise Terminated()
+
+    monkeypatch.setattr(runner, "train", terminated)
+    with pytest.raises(Terminated):
+        runner.train_and_store_many([first, waiting], tmp_path)
+    statuses = {row.run_id: row.status for row in list_runs(tmp_path)}
+    assert statuses == {run_id_for(first): "killed", run_id_for(waiting): "killed"}
+    waiting_manifest = json.loads((tmp_path / run_id_for(waiting) / "manifest.json").read_text())
+    assert waiting_manifest["attempts"] == 0 and "SIGTERM" in waiting_manifest["error"]
+    monkeypatch.setattr(runner, "train", real_train)
+    outcomes = runner.train_and_store_many([first, waiting], tmp_path)
+    assert [o.action for o in outcomes] == ["trained", "trained"]
+    assert {row.status for row in list_runs(tmp_path)} == {"finished"}
 
 
 @pytest.mark.long

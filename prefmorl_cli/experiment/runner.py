@@ -111,12 +111,13 @@ def train_and_store(
     if not overwrite:
         _stored(config, Path(runs_dir), run_id)  # a damaged run is refused before its lock is touched
     with RunLock(Path(runs_dir), run_id), sigterm_as_interrupt():
-        run = _prepare(config, Path(runs_dir), run_id, overwrite)
-        if run.status == "finished":
-            return Outcome("skipped", run)
-        config = run.config  # the manifest's, so that what is stored is what ran
-        resume = _resume_point(run, say)
-        run.mark_started()
+        with _killed_if_interrupted(Path(runs_dir), [run_id]):
+            run = _prepare(config, Path(runs_dir), run_id, overwrite)
+            if run.status == "finished":
+                return Outcome("skipped", run)
+            config = run.config  # the manifest's, so that what is stored is what ran
+            resume = _resume_point(run, say)
+            run.mark_started()
         try:
             result = train(
                 config,
@@ -147,7 +148,8 @@ def train_and_store_many(
     say = say or (lambda message: None)
     runs_dir = Path(runs_dir)
     outcomes: dict[int, Outcome] = {}
-    with ExitStack() as locks, sigterm_as_interrupt():
+    locked: list[str] = []  # the runs this process holds, whose status is its to keep right
+    with ExitStack() as locks, sigterm_as_interrupt(), _killed_if_interrupted(runs_dir, locked):
         waiting: dict[tuple[str, int], list[tuple[int, Run, tuple[int, dict[str, Any]] | None]]] = {}
         for i, config in enumerate(configs):
             validate(config)
@@ -155,6 +157,7 @@ def train_and_store_many(
             run_id = run_id_for(config)
             try:
                 locks.enter_context(RunLock(runs_dir, run_id))
+                locked.append(run_id)
                 run = _prepare(config, runs_dir, run_id, overwrite=False)
             except RunLocked as exc:
                 outcomes[i] = Outcome("elsewhere", None, message=str(exc), run_id=run_id)
@@ -222,6 +225,28 @@ def _mark_killed(runs: Sequence[Run], stop: KeyboardInterrupt) -> None:
         for run in runs:
             if run.status == "running":
                 run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
+
+
+@contextmanager
+def _killed_if_interrupted(runs_dir: Path, run_ids: Sequence[str]) -> Iterator[None]:
+    """On Ctrl-C or SIGTERM, mark killed every run in `run_ids` (held by this process) still "running".
+
+    A run is "running" from the moment its manifest is written, before it starts training; one
+    prepared but not yet started (or waiting for another group of a sweep worker to finish) would
+    otherwise be left "running" with its process gone, and be listed as crashed.
+    """
+    try:
+        yield
+    except KeyboardInterrupt as stop:
+        runs = []
+        with signals_ignored():
+            for run_id in run_ids:
+                try:
+                    runs.append(open_run(runs_dir / run_id))
+                except StoreError:
+                    pass  # no manifest yet, or a damaged one: nothing of this process's to mark
+        _mark_killed(runs, stop)
+        raise
 
 
 def _mark_failed(run: Run, error: Exception) -> str:
