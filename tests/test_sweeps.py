@@ -225,9 +225,10 @@ def test_sigterm_to_a_sweep_marks_its_running_runs_killed_and_the_next_sweep_res
         stderr=subprocess.DEVNULL,
     )
     deadline = time.monotonic() + 120
-    # Every run training (started: its attempt counted) and one checkpointed. A worker can reach a
-    # checkpoint before the other has begun its run, and a run stopped before it started is neither
-    # killed nor finished (see the note on issue 23).
+    # Every run training (started: its attempt counted) and one checkpointed, so that every run is
+    # stopped mid-training and the attempts below are known. (A worker can reach a checkpoint before
+    # the other has begun its run; a run stopped before it starts is marked killed with no attempt
+    # counted, which tests/test_runner.py checks.)
     count = len(load_sweep(spec).configs)
 
     def attempts() -> list[int]:
