@@ -103,6 +103,8 @@ def main() -> None:
     session, work = trained_session(config)
     learner = session.learner
     assert learner is not None and session.trajectories is not None
+    if not work.w_steps or not work.q_updates:
+        raise SystemExit(f"{steps:,} env steps made no W step or no Q update: give more env steps")
     q_rate = sum(work.q_updates.values()) / steps  # Q updates per env step of one seed
     w_rate = work.w_steps / steps
     rows = round(work.w_rows / work.w_steps)
