@@ -48,6 +48,8 @@ def trained_session(config: TrainConfig) -> tuple[Session, bench.JobWork]:
 
     with bench.counting_work() as work:
         train(config, checkpoint=keep)
+    if "session" not in kept:
+        raise SystemExit(f"{config.total_steps:,} env steps: too few for a checkpoint; give more")
     return kept["session"], work
 
 
@@ -99,7 +101,8 @@ def main() -> None:
     training_process()
     steps = int(sys.argv[1]) if len(sys.argv) > 1 else 50_000
     config = TrainConfig(total_steps=steps, seed=0)
-    config = replace(config, checkpoint_every=min(config.checkpoint_every, steps))
+    # Checkpoints (the hook that hands over the session) come at multiples short of the last step.
+    config = replace(config, checkpoint_every=max(min(config.checkpoint_every, steps // 2), 1))
     session, work = trained_session(config)
     learner = session.learner
     assert learner is not None and session.trajectories is not None
