@@ -61,6 +61,8 @@ baselines: install
 bench: install
 	$(BIN)/prefmorl bench env
 	$(BIN)/prefmorl bench train
+	# How large the products' share could be if only the learning steps took time.
+	$(BIN)/python experiments/products_bound.py
 
 lint: install
 	$(BIN)/ruff check prefmorl_cli tests experiments
