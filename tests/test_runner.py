@@ -17,7 +17,7 @@ import torch
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig, to_dict
 from prefmorl_cli.experiment import runner
 from prefmorl_cli.experiment.runner import Terminated, load_agent, train_and_store
-from prefmorl_cli.experiment.store import RunLock, RunLocked, list_runs, open_run, run_id_for
+from prefmorl_cli.experiment.store import RunLock, RunLocked, create_run, list_runs, open_run, run_id_for
 from prefmorl_cli.training.loop import train
 
 TABLES = ("episodes", "weights", "evals")
@@ -159,6 +159,24 @@ def test_an_interrupt_after_a_run_is_written_and_before_it_trains_marks_it_kille
     outcome = train_and_store(config, tmp_path / "one")
     assert outcome.action == "trained" and outcome.resumed_from == 0
     assert outcome.run.manifest["attempts"] == 1
+
+
+def test_an_interrupt_leaves_a_refused_run_of_another_config_as_it_was(tmp_path, monkeypatch):
+    """A run folder holding another config is refused, not worked on: an interrupt while the
+    worker prepares its next run marks that run killed and leaves the refused one untouched."""
+    mine, next_one = tiny(method="dqn", total_steps=2_000), tiny(method="dqn", total_steps=2_000, seed=1)
+    create_run(tmp_path, tiny(method="dqn", total_steps=3_000), run_id=run_id_for(mine))
+    manifest = tmp_path / run_id_for(mine) / "manifest.json"
+    before = manifest.read_bytes()
+
+    def terminated(run, say):
+        raise Terminated()
+
+    monkeypatch.setattr(runner, "_resume_point", terminated)
+    with pytest.raises(Terminated):
+        runner.train_and_store_many([mine, next_one], tmp_path)
+    assert manifest.read_bytes() == before
+    assert json.loads((tmp_path / run_id_for(next_one) / "manifest.json").read_text())["status"] == "killed"
 
 
 def test_a_sweep_workers_runs_waiting_behind_an_interrupted_group_are_marked_killed(tmp_path, monkeypatch):

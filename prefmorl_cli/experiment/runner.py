@@ -244,7 +244,7 @@ def _killed_if_interrupted(runs_dir: Path, run_ids: Sequence[str]) -> Iterator[N
                 try:
                     runs.append(open_run(runs_dir / run_id))
                 except StoreError:
-                    pass  # no manifest yet, or a damaged one: nothing of this process's to mark
+                    pass  # no manifest yet, a damaged one or another config's: not this process's to mark
         _mark_killed(runs, stop)
         raise
 
