@@ -108,16 +108,16 @@ def train_and_store(
     check_task(config)  # nor a task that cannot be made or an objective it does not have
     say = say or (lambda message: None)
     run_id = run_id or run_id_for(config)
+    runs_dir = Path(runs_dir)
     if not overwrite:
-        _stored(config, Path(runs_dir), run_id)  # a damaged run is refused before its lock is touched
-    with RunLock(Path(runs_dir), run_id), sigterm_as_interrupt():
-        with _killed_if_interrupted(Path(runs_dir), [run_id]):
-            run = _prepare(config, Path(runs_dir), run_id, overwrite)
-            if run.status == "finished":
-                return Outcome("skipped", run)
-            config = run.config  # the manifest's, so that what is stored is what ran
-            resume = _resume_point(run, say)
-            run.mark_started()
+        _stored(config, runs_dir, run_id)  # a damaged run is refused before its lock is touched
+    with RunLock(runs_dir, run_id), sigterm_as_interrupt(), _killed_if_interrupted(runs_dir, [run_id]):
+        run = _prepare(config, runs_dir, run_id, overwrite)
+        if run.status == "finished":
+            return Outcome("skipped", run)
+        config = run.config  # the manifest's, so that what is stored is what ran
+        resume = _resume_point(run, say)
+        run.mark_started()
         try:
             result = train(
                 config,
@@ -126,10 +126,7 @@ def train_and_store(
                 resume=resume[1] if resume else None,
             )
             _finish(run, result)
-        except KeyboardInterrupt as stop:
-            _mark_killed([run], stop)
-            raise
-        except Exception as error:
+        except Exception as error:  # Ctrl-C and SIGTERM are not Exceptions: killed, above
             raise RunFailed(_mark_failed(run, error)) from error
     return Outcome("trained", run, result, resume[0] if resume else 0)
 
@@ -193,10 +190,7 @@ def _train_members(members: list[tuple[int, Run, tuple[int, dict[str, Any]] | No
             results = train_together([run.config for run in runs], hooks, resumes)
         for run, result in zip(runs, results, strict=True):
             _finish(run, result)
-    except KeyboardInterrupt as stop:
-        _mark_killed(runs, stop)
-        raise
-    except Exception as error:
+    except Exception as error:  # Ctrl-C and SIGTERM: `train_and_store_many` marks the runs killed
         # A run whose results were all stored before the error stays finished.
         return {
             i: Outcome("trained", run)
@@ -220,32 +214,27 @@ def _finish(run: Run, result: TrainResult) -> None:
     run.clear_resume_points()
 
 
-def _mark_killed(runs: Sequence[Run], stop: KeyboardInterrupt) -> None:
-    with signals_ignored():  # a second Ctrl-C or SIGTERM must not cut the marking short
-        for run in runs:
-            if run.status == "running":
-                run.mark_killed("terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted")
-
-
 @contextmanager
 def _killed_if_interrupted(runs_dir: Path, run_ids: Sequence[str]) -> Iterator[None]:
     """On Ctrl-C or SIGTERM, mark killed every run in `run_ids` (held by this process) still "running".
 
-    A run is "running" from the moment its manifest is written, before it starts training; one
-    prepared but not yet started (or waiting for another group of a sweep worker to finish) would
-    otherwise be left "running" with its process gone, and be listed as crashed.
+    A run is "running" from the moment its manifest is written, before it starts training, so this
+    covers a run in training as well as one prepared but not yet started (or waiting for another
+    group of a sweep worker to finish), which would otherwise be left "running" with its process
+    gone and be listed as crashed.
     """
     try:
         yield
     except KeyboardInterrupt as stop:
-        runs = []
-        with signals_ignored():
+        reason = "terminated (SIGTERM)" if isinstance(stop, Terminated) else "interrupted"
+        with signals_ignored():  # a second Ctrl-C or SIGTERM must not cut the marking short
             for run_id in run_ids:
                 try:
-                    runs.append(open_run(runs_dir / run_id))
+                    run = open_run(runs_dir / run_id)
                 except StoreError:
-                    pass  # no manifest yet, a damaged one or another config's: not this process's to mark
-        _mark_killed(runs, stop)
+                    continue  # no manifest yet, a damaged one or another config's: not this process's
+                if run.status == "running":
+                    run.mark_killed(reason)
         raise
 
 
