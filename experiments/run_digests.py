@@ -5,45 +5,23 @@ Run it before and after a change and compare the two JSON files; they must be eq
     python experiments/run_digests.py before.json   # on the old commit
     python experiments/run_digests.py after.json    # on the new one
 
-Each digest covers a run's frames (episodes, W's updates, evaluations), its Q-network and Adam state
-and, for pmorl, W's parameters and W's Adam state. The runs span the paths the training loop takes:
-5 pmorl seeds trained together and one alone, dqn, expert, `tuned`, prioritised replay, 3-step
-targets, window pairs, W(s) on two objectives, the NumPy W fit and the torch DQN. Digests depend on
-the CPU kind (docs/runs.md#reproducibility): compare files from one machine. About two minutes on
-one core.
+Each digest (`TrainResult.digest`) covers a run's frames (episodes, W's updates, evaluations), its
+Q-network and Adam state and, for pmorl, W's parameters and W's Adam state. The runs span the paths
+the training loop takes: 5 pmorl seeds trained together and one alone, dqn, expert, `tuned`,
+prioritised replay, 3-step targets, window pairs, W(s) on two objectives, the NumPy W fit and the
+torch DQN. Digests depend on the CPU kind (docs/runs.md#reproducibility): compare files from one
+machine. About two minutes on one core.
 """
 
 from __future__ import annotations
 
-import hashlib
 import json
 import sys
 from dataclasses import replace
 
-import pandas as pd
-
 from prefmorl_cli.config import TrainConfig
 from prefmorl_cli.experiment.runner import training_process
-from prefmorl_cli.training.loop import TrainResult, train, train_together
-
-
-def digest(result: TrainResult) -> str:
-    """The first 16 hex digits of a SHA-256 over a run's frames and every parameter and moment."""
-    sha = hashlib.sha256()
-    for name, frame in result.frames().items():
-        sha.update(name.encode())
-        sha.update(pd.util.hash_pandas_object(frame, index=True).values.tobytes())
-        sha.update(",".join(frame.columns).encode())
-    for key, value in result.agent.state_dict().items():
-        sha.update(key.encode())
-        sha.update(value.numpy().tobytes() if hasattr(value, "numpy") else repr(value).encode())
-    if result.learner is not None:
-        for value in result.learner.network.state_dict().values():
-            sha.update(value.numpy().tobytes())
-        for state in result.learner.optimizer.state_dict()["state"].values():
-            for value in state.values():
-                sha.update(value.numpy().tobytes())
-    return sha.hexdigest()[:16]
+from prefmorl_cli.training.loop import train, train_together
 
 
 def cases(steps: int) -> dict[str, list[TrainConfig]]:
@@ -82,7 +60,7 @@ def main(path: str, steps: int = 60_000) -> None:
     for name, configs in cases(steps).items():
         torch_dqn = configs[0].dqn.backend == "torch"
         results = [train(configs[0])] if torch_dqn else train_together(configs)
-        digests[name] = [digest(r) for r in results]
+        digests[name] = [r.digest() for r in results]
         print(name, digests[name], flush=True)
     with open(path, "w") as out:
         json.dump(digests, out, indent=1)

@@ -388,11 +388,8 @@ def cpu_kind() -> tuple[str, str]:
 
 def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
     """The frames and Q-network of a short pmorl run hash to what they were before the task interface."""
-    import hashlib
     import sys
     from pathlib import Path
-
-    import pandas as pd
 
     sys.path.insert(0, str(Path(__file__).parent))
     from test_training_loop import tiny
@@ -400,15 +397,8 @@ def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
     from prefmorl_cli.training.loop import train
 
     result = train(tiny("pmorl"))
-    digest = hashlib.sha256()
-    for name, frame in result.frames().items():
-        digest.update(name.encode())
-        digest.update(pd.util.hash_pandas_object(frame, index=True).values.tobytes())
-        digest.update(",".join(frame.columns).encode())
-    for key, value in result.agent.state_dict().items():
-        digest.update(key.encode())
-        digest.update(value.numpy().tobytes() if hasattr(value, "numpy") else repr(value).encode())
     kind = cpu_kind()
     if kind not in BEFORE_TASKS_DIGEST:
         pytest.skip(f"no digest recorded for {kind} CPUs; add this machine's from commit f740342")
-    assert digest.hexdigest()[:16] == BEFORE_TASKS_DIGEST[kind]
+    # The frames and the Q-network's state (W's were not part of the digest recorded then).
+    assert result.digest(learner=False) == BEFORE_TASKS_DIGEST[kind]

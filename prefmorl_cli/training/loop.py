@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, NamedTuple
@@ -58,6 +59,26 @@ class TrainResult:
     @property
     def final_eval(self) -> dict[str, Any]:
         return self.evals[-1]
+
+    def digest(self, learner: bool = True) -> str:
+        """The first 16 hex digits of a SHA-256 over the frames and the agent's parameters and Adam
+        state, and with `learner` W's parameters and Adam state: equal digests, bit-for-bit equal runs
+        (on one kind of CPU, see docs/runs.md#reproducibility)."""
+        sha = hashlib.sha256()
+        for name, frame in self.frames().items():
+            sha.update(name.encode())
+            sha.update(pd.util.hash_pandas_object(frame, index=True).values.tobytes())
+            sha.update(",".join(frame.columns).encode())
+        for key, value in self.agent.state_dict().items():
+            sha.update(key.encode())
+            sha.update(value.numpy().tobytes() if hasattr(value, "numpy") else repr(value).encode())
+        if learner and self.learner is not None:
+            for value in self.learner.network.state_dict().values():
+                sha.update(value.numpy().tobytes())
+            for state in self.learner.optimizer.state_dict()["state"].values():
+                for value in state.values():
+                    sha.update(value.numpy().tobytes())
+        return sha.hexdigest()[:16]
 
 
 ProgressFn = Callable[[int, dict[str, Any]], None]
