@@ -135,15 +135,16 @@ def test_sigterm_marks_the_run_killed_and_its_checkpoint_resumes(tmp_path):
     assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
 
 
+def sigterm(*args, **kwargs):
+    """What a SIGTERM raises where it arrives (`runner.sigterm_as_interrupt`)."""
+    raise Terminated()
+
+
 def test_an_interrupt_after_a_run_is_written_and_before_it_trains_marks_it_killed(tmp_path, monkeypatch):
     """SIGTERM between the manifest's writing and the start of training leaves the run killed,
     not "running" with its process gone (listed as crashed); it then trains from step 0."""
     config = tiny(method="dqn", total_steps=2_000)
-
-    def terminated(run, say):
-        raise Terminated()
-
-    monkeypatch.setattr(runner, "_resume_point", terminated)
+    monkeypatch.setattr(runner, "_resume_point", sigterm)
     with pytest.raises(Terminated):
         train_and_store(config, tmp_path / "one")
     with pytest.raises(Terminated):
@@ -168,11 +169,7 @@ def test_an_interrupt_leaves_a_refused_run_of_another_config_as_it_was(tmp_path,
     create_run(tmp_path, tiny(method="dqn", total_steps=3_000), run_id=run_id_for(mine))
     manifest = tmp_path / run_id_for(mine) / "manifest.json"
     before = manifest.read_bytes()
-
-    def terminated(run, say):
-        raise Terminated()
-
-    monkeypatch.setattr(runner, "_resume_point", terminated)
+    monkeypatch.setattr(runner, "_resume_point", sigterm)
     with pytest.raises(Terminated):
         runner.train_and_store_many([mine, next_one], tmp_path)
     assert manifest.read_bytes() == before
@@ -183,19 +180,14 @@ def test_a_sweep_workers_runs_waiting_behind_an_interrupted_group_are_marked_kil
     """A worker prepares all its runs, then trains them group by group: a SIGTERM during the first
     group marks the runs of the groups still waiting killed too, and a second call trains them all."""
     first, waiting = tiny(method="dqn", total_steps=2_000), tiny(method="dqn", total_steps=3_000)
-    real_train = runner.train
-
-    def terminated(*args, **kwargs):
-        raise Terminated()
-
-    monkeypatch.setattr(runner, "train", terminated)
+    monkeypatch.setattr(runner, "train", sigterm)
     with pytest.raises(Terminated):
         runner.train_and_store_many([first, waiting], tmp_path)
     statuses = {row.run_id: row.status for row in list_runs(tmp_path)}
     assert statuses == {run_id_for(first): "killed", run_id_for(waiting): "killed"}
     waiting_manifest = json.loads((tmp_path / run_id_for(waiting) / "manifest.json").read_text())
     assert waiting_manifest["attempts"] == 0 and "SIGTERM" in waiting_manifest["error"]
-    monkeypatch.setattr(runner, "train", real_train)
+    monkeypatch.undo()
     outcomes = runner.train_and_store_many([first, waiting], tmp_path)
     assert [o.action for o in outcomes] == ["trained", "trained"]
     assert {row.status for row in list_runs(tmp_path)} == {"finished"}
