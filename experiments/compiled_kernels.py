@@ -18,7 +18,6 @@ Not part of the package (numba is not a dependency): the README's Speed section 
 from __future__ import annotations
 
 import copy
-import math
 import os
 from collections.abc import Callable
 
@@ -35,9 +34,8 @@ from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch, QEnsemble  # noqa:
 from prefmorl_cli.bench import _seconds_per_call  # noqa: E402
 from prefmorl_cli.config import DQNConfig, LearnerConfig  # noqa: E402
 from prefmorl_cli.experiment.runner import one_thread  # noqa: E402
-from prefmorl_cli.preference import tpd  # noqa: E402
 from prefmorl_cli.preference.trajectory_buffer import Trajectory  # noqa: E402
-from prefmorl_cli.preference.weight_learner import EventSteps, WeightLearner, _draw_pairs, _Pairs  # noqa: E402
+from prefmorl_cli.preference.weight_learner import EventSteps, WeightLearner, _Pairs  # noqa: E402
 
 BETA1, BETA2, ADAM_EPS = 0.9, 0.999, 1e-8
 OBS_DIM, N_ACTIONS, N_OBJECTIVES = 10, 4, 3
@@ -305,15 +303,12 @@ def synthetic_trajectories(count: int, events: int, rng: np.random.Generator) ->
     ]
 
 
-def w_pairs(learner: WeightLearner, steps: EventSteps, n: int, rng: np.random.Generator) -> _Pairs:
-    """One update's pairs, drawn and labelled as `WeightLearner.fit` does (ties skipped)."""
-    config = learner.config
-    a, b = _draw_pairs(n, config.pairs_per_update, rng)
-    labels = tpd.label_pairs(steps.evaluations[a], steps.evaluations[b], learner.primary, config.comparison)
-    keep = ~np.isnan(labels)
-    a, b, labels = a[keep], b[keep], labels[keep]
-    n_hold = min(int(math.floor(config.holdout_fraction * len(labels))), len(labels) - 1)
-    return learner._pairs(steps, a, b, None, labels, n_hold)
+def w_pairs(learner: WeightLearner, steps: EventSteps, rng: np.random.Generator) -> _Pairs:
+    """One update's pairs, drawn and labelled by `WeightLearner.fit`'s own helper (ties skipped)."""
+    drawn = None
+    while drawn is None:
+        drawn = learner._labelled_pairs(steps, None, rng)
+    return drawn[0]
 
 
 def w_case(events: int, rng: np.random.Generator) -> None:
@@ -324,7 +319,7 @@ def w_case(events: int, rng: np.random.Generator) -> None:
     # Heads away from zero, so that the check below compares a step with a non-trivial gradient.
     torch.nn.init.normal_(learner.network.head.weight, std=0.1)
     start = copy.deepcopy(learner.state_dict())
-    pairs = [w_pairs(learner, steps, len(trajectories), rng) for _ in range(40)]
+    pairs = [w_pairs(learner, steps, rng) for _ in range(40)]
     rows = float(np.mean([len(p.rows) for p in pairs]))
 
     params = tuple(layer_arrays(learner.network.state_dict()))

@@ -18,7 +18,6 @@ within each round, so the machine's swings in speed cancel out.
 
 from __future__ import annotations
 
-import math
 import sys
 import time
 from collections.abc import Callable
@@ -32,8 +31,7 @@ from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch, QEnsemble
 from prefmorl_cli.config import TrainConfig
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.experiment.runner import training_process
-from prefmorl_cli.preference import tpd
-from prefmorl_cli.preference.weight_learner import _draw_pairs, _Pairs
+from prefmorl_cli.preference.weight_learner import _Pairs
 from prefmorl_cli.training.loop import N_ACTIONS, Session, train
 
 ROUNDS = 5
@@ -54,20 +52,15 @@ def trained_session(config: TrainConfig) -> tuple[Session, bench.JobWork]:
 
 
 def step_pairs(session: Session, rng: np.random.Generator, count: int) -> list[_Pairs]:
-    """`count` updates' pairs, drawn and labelled as `WeightLearner.fit` draws them."""
+    """`count` updates' pairs, drawn and labelled by `WeightLearner.fit`'s own helper."""
     learner, trajectories = session.learner, session.trajectories.trajectories  # type: ignore[union-attr]
     assert learner is not None
-    steps, config = learner.event_steps(trajectories), learner.config
+    steps = learner.event_steps(trajectories)
     pairs = []
     while len(pairs) < count:
-        a, b = _draw_pairs(len(trajectories), min(config.pairs_per_update, len(trajectories) - 1), rng)
-        ea, eb = steps.evaluations[a], steps.evaluations[b]
-        labels = tpd.label_pairs(ea, eb, learner.primary, config.comparison)
-        keep = ~np.isnan(labels)
-        a, b, labels = a[keep], b[keep], labels[keep]
-        if len(labels):
-            n_hold = min(int(math.floor(config.holdout_fraction * len(labels))), len(labels) - 1)
-            pairs.append(learner._pairs(steps, a, b, None, labels, n_hold))
+        drawn = learner._labelled_pairs(steps, None, rng)
+        if drawn is not None:
+            pairs.append(drawn[0])
     return pairs
 
 

@@ -499,42 +499,52 @@ class WeightLearner:
         Held-out pairs are scored with the network as it was before the step, from the same forward
         pass, so they never influence the weights they are scored on.
         """
-        n = len(trajectories)
-        if n < 2:
+        if len(trajectories) < 2:
             return []
         cfg = self.config
+        if steps is None:
+            steps = self.event_steps(trajectories)
+        horizon = None
+        if cfg.segment_length > 0:
+            if steps.times is None:
+                raise ValueError("window pairs need the event times of every trajectory")
+            # Windows start anywhere an event could still happen, so late-episode decisions are scored too.
+            horizon = int(steps.times.max()) + 1 if steps.times.size else 1
+        records: list[dict[str, Any]] = []
+        for _ in range(cfg.updates_per_round):
+            drawn = self._labelled_pairs(steps, horizon, rng)
+            if drawn is not None:
+                records.append(self._step(steps, *drawn))
+        return records
+
+    def _labelled_pairs(
+        self, steps: EventSteps, horizon: int | None, rng: np.random.Generator
+    ) -> tuple[_Pairs, np.ndarray] | None:
+        """One update's pairs of the trajectories of `steps`, drawn and TPD-labelled, with their
+        labels (window pairs starting before `horizon` when it is given); None if none is kept."""
+        cfg = self.config
+        n = len(steps.lengths)
+        a, b = _draw_pairs(n, min(cfg.pairs_per_update, n * (n - 1) // 2), rng)
+        starts = rng.integers(0, horizon, size=len(a)) if horizon is not None else None
+        ea, eb = self._compared(steps, a, b, starts)
         # `cfg.comparison` changes only these labels, never the buffer's TPD ranking: the ablation asks
         # what the Pareto tie-break in the labels is worth to W, and keeping the same trajectories
         # (retention has its own switch) keeps that the one difference between the two runs.
-        windows = cfg.segment_length > 0
-        if steps is None:
-            steps = self.event_steps(trajectories)
-        n_pairs = min(cfg.pairs_per_update, n * (n - 1) // 2)
-        if windows and steps.times is None:
-            raise ValueError("window pairs need the event times of every trajectory")
-        # Windows start anywhere an event could still happen, so late-episode decisions are scored too.
-        horizon = int(steps.times.max()) + 1 if windows and steps.times.size else 1  # type: ignore[union-attr]
-        records: list[dict[str, Any]] = []
-        for _ in range(cfg.updates_per_round):
-            a, b = _draw_pairs(n, n_pairs, rng)
-            starts = rng.integers(0, horizon, size=len(a)) if windows else None
-            ea, eb = self._compared(steps, a, b, starts)
-            labels = tpd.label_pairs(ea, eb, self.primary, cfg.comparison)
-            incomparable = np.isnan(labels)
-            if cfg.incomparable_label is None:
-                keep = ~incomparable
-                a, b, labels = a[keep], b[keep], labels[keep]
-                starts = None if starts is None else starts[keep]
-            else:
-                labels = np.where(incomparable, cfg.incomparable_label, labels)
-            m = len(labels)
-            if m == 0:
-                continue
-            # Pairs come out of `_draw_pairs` in random order, so the first ones are a random holdout;
-            # at least one pair always trains.
-            n_hold = min(int(math.floor(cfg.holdout_fraction * m)), m - 1)
-            records.append(self._step(steps, self._pairs(steps, a, b, starts, labels, n_hold), labels))
-        return records
+        labels = tpd.label_pairs(ea, eb, self.primary, cfg.comparison)
+        incomparable = np.isnan(labels)
+        if cfg.incomparable_label is None:
+            keep = ~incomparable
+            a, b, labels = a[keep], b[keep], labels[keep]
+            starts = None if starts is None else starts[keep]
+        else:
+            labels = np.where(incomparable, cfg.incomparable_label, labels)
+        m = len(labels)
+        if m == 0:
+            return None
+        # Pairs come out of `_draw_pairs` in random order, so the first ones are a random holdout;
+        # at least one pair always trains.
+        n_hold = min(int(math.floor(cfg.holdout_fraction * m)), m - 1)
+        return self._pairs(steps, a, b, starts, labels, n_hold), labels
 
     def _compared(
         self, steps: EventSteps, a: np.ndarray, b: np.ndarray, starts: np.ndarray | None
