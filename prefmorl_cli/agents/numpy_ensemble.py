@@ -275,11 +275,17 @@ class QEnsemble:
             sample_weights = _checked("sample_weights", sample_weights, shape, "f", "real weights")
             sample_weights = sample_weights.astype(np.float32)
 
-        # The online net sees s and s' in one pass: half the matmul calls of two passes.
-        outputs = self._online.forward(np.concatenate((obs, next_obs), axis=1))
+        if self.config.double_dqn:
+            # The online net sees s and s' in one pass: half the matmul calls of two passes.
+            outputs = self._online.forward(np.concatenate((obs, next_obs), axis=1))
+            next_q_online: np.ndarray | None = outputs[-1][:, size:]
+        else:
+            # The max bootstrap never reads Q_online(s'): a quarter of the update's products saved.
+            outputs = self._online.forward(obs)
+            next_q_online = None
         q_all = outputs[-1]
-        targets = self._td_targets(q_all[:, size:], next_obs, rewards, dones, discounts)
-        index = self._action_index(actions, 2 * size)
+        targets = self._td_targets(next_q_online, next_obs, rewards, dones, discounts)
+        index = self._action_index(actions, q_all.shape[1])
         q_taken = q_all.reshape(-1)[index].reshape(shape)
         td = q_taken - targets
         self._backward(outputs, self._huber_grad(td, actions, sample_weights), size)
@@ -297,7 +303,7 @@ class QEnsemble:
 
     def _td_targets(
         self,
-        next_q_online: np.ndarray,
+        next_q_online: np.ndarray | None,
         next_obs: np.ndarray,
         rewards: np.ndarray,
         dones: np.ndarray,
@@ -305,7 +311,7 @@ class QEnsemble:
     ) -> np.ndarray:
         """y = r + gamma * (1 - done) * Q_target(s', a'), as `DQN.td_targets`; no gradient flows into it."""
         next_q_target = self._target.forward(next_obs)[-1]
-        if self.config.double_dqn:
+        if next_q_online is not None:  # Double DQN
             next_actions = next_q_online.argmax(axis=2)
             next_q = next_q_target.reshape(-1)[self._action_index(next_actions, next_obs.shape[1])]
             next_q = next_q.reshape(next_actions.shape)
