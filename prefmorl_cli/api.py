@@ -37,7 +37,7 @@ from prefmorl_cli.tasks import (
     task_of,
 )
 from prefmorl_cli.tasks.base import env_shape
-from prefmorl_cli.training.evaluation import task_episodes
+from prefmorl_cli.training.evaluation import evaluation_policy, task_episodes
 from prefmorl_cli.training.loop import TrainResult, train
 
 __all__ = ["PrefMORL", "setting_path"]
@@ -138,12 +138,14 @@ class PrefMORL:
         return actions if obs.ndim > 1 else actions[0]
 
     def evaluate(self, episodes: int | None = None, seed: int | None = None) -> dict[str, float]:
-        """Greedy evaluation summary on fixed seeded episodes (default: the run's evaluation episodes)."""
+        """Evaluation summary on fixed seeded episodes (default: the run's evaluation episodes), by the
+        task's protocol (`eval_epsilon`; greedy by default)."""
         result = self._trained()
         config = self.config
         episodes = config.eval_episodes if episodes is None else episodes
         seed = config.eval_seed if seed is None else seed
-        return task_of(config).summary(task_episodes(result.agent.greedy, config, episodes, seed))
+        policy = evaluation_policy(result.agent, config, seed)
+        return task_of(config).summary(task_episodes(policy, config, episodes, seed))
 
     @property
     def score(self) -> float:

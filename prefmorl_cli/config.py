@@ -275,6 +275,9 @@ class TaskConfig:
     helpers: tuple[int, ...] | None = field(default=None, metadata=domain(ge=0, le=1023, length=(0, 1024)))
     """Helper objectives given to pmorl and expert, as indices (1,2; "" for none); none: the task's
     default helpers. Efficient Delivery's are set by --objectives instead."""
+    eval_epsilon: float = field(default=0.0, metadata=domain(ge=0, le=1))
+    """The evaluation protocol, one per task for every method: the share of evaluation steps that take
+    a uniformly random action (0: the greedy policy; 0.05: the DQN papers' epsilon-greedy evaluation)."""
 
 
 @dataclass(frozen=True)
@@ -451,6 +454,7 @@ NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every", "vector_env")
 #: them: left out of the identity at that value, so that adding a switch renames no stored run.
 LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("dqn", "n_step"): 1,
+    ("task", "eval_epsilon"): 0.0,
     ("dqn", "prioritized_replay"): False,
     ("dqn", "priority_alpha"): 0.6,
     ("dqn", "priority_beta"): 0.4,
@@ -463,7 +467,10 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
-LATER_SECTIONS: dict[str, dict[str, Any]] = {"task": dataclasses.asdict(TaskConfig())}
+#: (A section's later fields are compared at their old values too: they are left out of both.)
+LATER_SECTIONS: dict[str, dict[str, Any]] = {
+    "task": {k: v for k, v in dataclasses.asdict(TaskConfig()).items() if ("task", k) not in LATER_FIELDS}
+}
 
 
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep

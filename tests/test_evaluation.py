@@ -1,12 +1,17 @@
-"""Greedy evaluation over fixed seeded episodes."""
+"""Evaluation over fixed seeded episodes, greedy or by the task's epsilon protocol."""
 
 from __future__ import annotations
 
 import numpy as np
 
-from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.config import EnvConfig, TaskConfig, TrainConfig
 from prefmorl_cli.envs import EfficientDelivery
-from prefmorl_cli.training.evaluation import early_crash_rate, evaluate, evaluate_episodes
+from prefmorl_cli.training.evaluation import (
+    early_crash_rate,
+    evaluate,
+    evaluate_episodes,
+    evaluation_policy,
+)
 
 
 def stay_home(obs: np.ndarray) -> np.ndarray:
@@ -55,3 +60,40 @@ def test_evaluation_is_the_same_every_time_for_the_same_seed():
     a = evaluate_episodes(always_right, EnvConfig(), episodes=20, seed=3)
     b = evaluate_episodes(always_right, EnvConfig(), episodes=20, seed=3)
     assert a.equals(b)
+
+
+class _Agent:
+    """Greedy: always "up"; exploring: a uniform action from the generator it is given."""
+
+    n_actions = 4  # Efficient Delivery's
+
+    def greedy(self, obs: np.ndarray) -> np.ndarray:
+        return np.zeros(len(obs), dtype=np.int64)
+
+    def act(self, obs: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray:
+        explore = rng.random(len(obs)) < epsilon
+        return np.where(explore, rng.integers(self.n_actions, size=len(obs)), self.greedy(obs))
+
+
+def test_the_default_protocol_is_the_greedy_policy_itself():
+    agent = _Agent()
+    assert evaluation_policy(agent, TrainConfig(), seed=0) == agent.greedy
+
+
+def test_an_epsilon_protocol_explores_at_its_rate_and_repeats_for_the_same_seed():
+    agent = _Agent()
+    config = TrainConfig(task=TaskConfig(eval_epsilon=0.5))
+    obs = np.zeros((4000, 10), dtype=np.float32)
+    first = evaluation_policy(agent, config, seed=3)(obs)
+    # Half the steps explore, and 3 of 4 random actions are not the greedy one.
+    assert abs((first != 0).mean() - 0.5 * 3 / 4) < 0.03
+    assert np.array_equal(evaluation_policy(agent, config, seed=3)(obs), first)
+    assert not np.array_equal(evaluation_policy(agent, config, seed=4)(obs), first)
+
+
+def test_an_epsilon_protocol_leaves_a_policy_that_cannot_leave_home():
+    # Staying home greedily never crashes; with every step random the agent wanders off and delivers.
+    config = TrainConfig(task=TaskConfig(eval_epsilon=1.0))
+    policy = evaluation_policy(_Agent(), config, seed=0)
+    assert evaluate(stay_home, EnvConfig(), episodes=10, seed=0).length == 100.0
+    assert evaluate(policy, EnvConfig(), episodes=10, seed=0) != evaluate(stay_home, EnvConfig(), 10, 0)

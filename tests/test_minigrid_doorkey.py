@@ -383,3 +383,25 @@ def test_runs_resolve_to_minigrids_reward_for_the_expert_and_key_door_for_the_le
     assert config.objective_indices == objectives
     if weights is not None:
         assert config.expert_weights == weights
+
+
+def test_stored_doorkey_runs_keep_their_ids_under_the_greedy_protocol_and_epsilon_renames():
+    from prefmorl_cli.config import TaskConfig, TrainConfig, from_dict, to_dict, with_settings
+    from prefmorl_cli.experiment.store import run_id_for
+    from prefmorl_cli.tasks import resolve
+
+    # The ids of sweeps/minigrid-doorkey.toml's pmorl seed 0 and a default expert run, as the code
+    # gave them before the evaluation protocol was a setting.
+    task = TaskConfig(name="minigrid-doorkey", env_kwargs={"size": 5})
+    pmorl = with_settings(
+        resolve(TrainConfig(method="pmorl", total_steps=75_000, task=task)),
+        {"dqn.gamma": 0.99, "dqn.bootstrap_on_truncation": True},
+    )
+    assert run_id_for(pmorl) == "minigrid-doorkey-pmorl-obj3-g0.99-s0-d21d0012"
+    expert = resolve(TrainConfig(method="expert", task=TaskConfig(name="minigrid-doorkey")))
+    assert run_id_for(expert) == "minigrid-doorkey-expert-obj2-g0.9-s0-25eb4d4a"
+    # A manifest written before the setting has no eval_epsilon: it reads as greedy, with its id.
+    old = to_dict(pmorl)
+    del old["task"]["eval_epsilon"]
+    assert from_dict(TrainConfig, old).task.eval_epsilon == 0.0
+    assert run_id_for(with_settings(pmorl, {"task.eval_epsilon": 0.05})) != run_id_for(pmorl)

@@ -133,12 +133,13 @@ def test_run_id_is_readable_deterministic_and_differs_between_configs():
 def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_once_changed():
     import dataclasses
 
-    from prefmorl_cli.config import LATER_FIELDS, DQNConfig
+    from prefmorl_cli.config import LATER_FIELDS, DQNConfig, TaskConfig
 
     # The id of the default pmorl run since before these switches existed (the Figure 3 runs keep it).
     assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
     changed = {
         ("dqn", "n_step"): TrainConfig(dqn=DQNConfig(n_step=3)),
+        ("task", "eval_epsilon"): TrainConfig(task=TaskConfig(eval_epsilon=0.05)),
         ("dqn", "prioritized_replay"): TrainConfig(dqn=DQNConfig(prioritized_replay=True)),
         ("dqn", "priority_alpha"): TrainConfig(dqn=DQNConfig(prioritized_replay=True, priority_alpha=0.5)),
         ("dqn", "priority_beta"): TrainConfig(dqn=DQNConfig(prioritized_replay=True, priority_beta=0.6)),

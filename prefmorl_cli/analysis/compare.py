@@ -429,7 +429,7 @@ def choose_best_fixed(pool: Sequence[Run], metric: str | None = None) -> list[Be
     in sorted order), its runs re-evaluated greedily on the evaluation episodes (`reported`: their
     `metric`, see `summary_metric`)."""
     from prefmorl_cli.experiment.runner import load_agent
-    from prefmorl_cli.training.evaluation import evaluate_task
+    from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy
 
     table = best_fixed_candidates(pool)
     choices = []
@@ -439,7 +439,8 @@ def choose_best_fixed(pool: Sequence[Run], metric: str | None = None) -> list[Be
         for run in best["runs"]:
             agent, _ = load_agent(run)
             config = reported(run.config)
-            summary = evaluate_task(agent.greedy, config, config.eval_episodes, config.eval_seed)
+            policy = evaluation_policy(agent, config, config.eval_seed)
+            summary = evaluate_task(policy, config, config.eval_episodes, config.eval_seed)
             scores.append(summary_metric(summary, config))
             values.append(summary_metric(summary, config, metric))
         choices.append(

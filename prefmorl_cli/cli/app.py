@@ -233,9 +233,15 @@ def eval_command(
         90, min=1, help="Also report the share of episodes that crashed before this step."
     ),
 ) -> None:
-    """Evaluate a stored agent (or the scripted planner) greedily on fixed seeded episodes."""
+    """Evaluate a stored agent (or the scripted planner) on fixed seeded episodes, by the run's protocol
+    (greedy unless its task sets eval_epsilon)."""
     from prefmorl_cli.experiment.store import resolve_runs
-    from prefmorl_cli.training.evaluation import early_crash_rate, evaluate_episodes, summarise
+    from prefmorl_cli.training.evaluation import (
+        early_crash_rate,
+        evaluate_episodes,
+        evaluation_policy,
+        summarise,
+    )
 
     _set_threads()
     with clear_errors():
@@ -250,13 +256,15 @@ def eval_command(
         if config.task.name != "efficient-delivery":
             from prefmorl_cli.experiment.runner import load_agent
             from prefmorl_cli.tasks import task_of
-            from prefmorl_cli.training.evaluation import task_episodes
+            from prefmorl_cli.training.evaluation import evaluation_policy, task_episodes
 
             if planner or render == "ansi" or gif is not None:
                 raise ValueError("--planner, --render and --gif are Efficient Delivery's")
             agent, _ = load_agent(stored)
-            summary = task_of(config).summary(task_episodes(agent.greedy, config, episodes, first_seed))
-            title = f"{stored.run_id}: greedy evaluation, {episodes} episodes from seed {first_seed}"
+            policy = evaluation_policy(agent, config, first_seed)
+            summary = task_of(config).summary(task_episodes(policy, config, episodes, first_seed))
+            protocol = "greedy" if config.task.eval_epsilon == 0 else f"epsilon {config.task.eval_epsilon:g}"
+            title = f"{stored.run_id}: {protocol} evaluation, {episodes} episodes from seed {first_seed}"
             console.print(eval_table(title, summary))
             return
         if planner:
@@ -269,7 +277,7 @@ def eval_command(
             from prefmorl_cli.experiment.runner import load_agent
 
             agent, _ = load_agent(stored)
-            name, policy, player = stored.run_id, agent.greedy, None
+            name, policy, player = stored.run_id, evaluation_policy(agent, config, first_seed), None
             frame = evaluate_episodes(policy, config.env, episodes, first_seed)
         if render == "ansi" or gif is not None:
             from prefmorl_cli.cli.playback import play_episode

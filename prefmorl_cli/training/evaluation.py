@@ -1,11 +1,18 @@
-"""Greedy evaluation on a fixed set of seeded episodes, the same for every method."""
+"""Evaluation on a fixed set of seeded episodes, by the task's protocol, the same for every method.
+
+The protocol is `TaskConfig.eval_epsilon`: 0 plays the greedy policy (Efficient Delivery's, and every
+run stored before the setting existed); above 0, each step takes a uniformly random action with that
+probability, as the DQN papers evaluate (Dopamine's `dqn_nature.gin`, "Hyperparameters used in Mnih
+et al. (2015)": `DQNAgent.epsilon_eval = 0.05`). A greedy policy on MiniGrid's partial view can loop
+forever where the same agent with a little noise reaches the goal (docs/other-tasks.md).
+"""
 
 from __future__ import annotations
 
 from collections.abc import Callable
 from dataclasses import asdict, dataclass
 from functools import partial
-from typing import Any
+from typing import Any, Protocol
 
 import numpy as np
 import pandas as pd
@@ -31,6 +38,27 @@ class EvalSummary:
 
     def to_dict(self) -> dict[str, float]:
         return asdict(self)
+
+
+class Actor(Protocol):
+    """What an evaluation plays: a DQN agent's greedy and epsilon-greedy actions."""
+
+    def greedy(self, obs: np.ndarray) -> np.ndarray: ...
+
+    def act(self, obs: np.ndarray, epsilon: float, rng: np.random.Generator) -> np.ndarray: ...
+
+
+def evaluation_policy(agent: Actor, config: TrainConfig, seed: int) -> Policy:
+    """The run's task protocol as a policy: `agent.greedy`, or epsilon-greedy at `task.eval_epsilon`.
+
+    The exploring steps draw from a generator seeded by `seed` (the first episode's seed), made anew
+    for each evaluation: an evaluation is a function of the agent and its episodes, as a greedy one is.
+    """
+    epsilon = config.task.eval_epsilon
+    if epsilon == 0:
+        return agent.greedy
+    rng = np.random.default_rng(seed)
+    return lambda obs: agent.act(obs, epsilon, rng)
 
 
 def make_env(config: EnvConfig, num_envs: int, **kwargs) -> DeliveryVectorEnv:

@@ -25,7 +25,7 @@ from prefmorl_cli.preference.weight_learner import (
 )
 from prefmorl_cli.tasks import Task, env_kwargs, is_delivery, task_of
 from prefmorl_cli.tasks.delivery import episode_metrics as delivery_metrics
-from prefmorl_cli.training.evaluation import evaluate_task, make_task_env
+from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy, make_task_env
 
 if TYPE_CHECKING:
     from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
@@ -467,10 +467,11 @@ class Session:
         return self.env_steps >= self.next_eval or self.env_steps >= self.config.total_steps
 
     def evaluate(self) -> None:
-        """Greedy evaluation of the current agent on the fixed evaluation episodes, recorded."""
+        """The current agent on the fixed evaluation episodes, by the task's protocol; recorded."""
         config = self.config
         self.next_eval += config.eval_every
-        summary = evaluate_task(self.agent.greedy, config, config.eval_episodes, config.eval_seed)
+        policy = evaluation_policy(self.agent, config, config.eval_seed)
+        summary = evaluate_task(policy, config, config.eval_episodes, config.eval_seed)
         self.result.evals.append({"env_step": self.env_steps, **summary})
 
     @property
