@@ -96,6 +96,47 @@ def test_door_farming_counts_every_reopening():
     assert env.door_opens == 21
 
 
+def test_a_first_opening_door_pays_once_while_every_opening_is_still_counted():
+    env = DoorKeyVector(size=5, door_reward="first")
+    env.reset(seed=SEED)
+    rewards, steps = _play(env, SCRIPT)
+    # The unlock (step 8) pays; the reopening (step 10) opens the door again but pays nothing.
+    assert np.flatnonzero(rewards[:, DOOR]).tolist() == [8]
+    assert [s[4]["door_opens"] for s in steps[7:11]] == [0, 1, 1, 2]
+    env.reset(seed=SEED)
+    rewards, _ = _play(env, SCRIPT[:9] + [TOGGLE] * 40)
+    assert rewards[:, DOOR].sum() == 1.0 and env.door_opens == 21
+    # The other objectives are the every-opening env's, step for step.
+    every = DoorKeyVector(size=5)
+    every.reset(seed=SEED)
+    same, _ = _play(every, SCRIPT[:9] + [TOGGLE] * 40)
+    assert np.array_equal(np.delete(rewards, DOOR, axis=1), np.delete(same, DOOR, axis=1))
+
+
+def test_evaluation_counts_door_openings_from_the_env_state_under_either_door_reward():
+    from prefmorl_cli.config import TaskConfig, TrainConfig
+    from prefmorl_cli.tasks import resolve
+    from prefmorl_cli.training.evaluation import task_episodes
+
+    def farm_after_unlock(obs: np.ndarray) -> np.ndarray:
+        return np.full(len(obs), TOGGLE)  # seed 2's agent faces the door: nothing opens without the key
+
+    def scripted(door_reward: str) -> tuple:
+        task = TaskConfig(name="minigrid-doorkey", env_kwargs={"size": 5, "door_reward": door_reward})
+        config = resolve(TrainConfig(method="dqn", task=task))
+        step = iter(SCRIPT[:9] + [TOGGLE] * 6 + [FORWARD, FORWARD, RIGHT, FORWARD, FORWARD])
+        frame = task_episodes(lambda obs: np.array([next(step)]), config, 1, SEED)
+        return frame, task_episodes(farm_after_unlock, config, 3, SEED)
+
+    every, stuck = scripted("every")
+    first, _ = scripted("first")
+    # Unlock, then close and reopen three times, then walk to the goal: four openings.
+    assert every.loc[0, "door_openings"] == 4 and every.loc[0, "return_door"] == 4.0
+    assert first.loc[0, "door_openings"] == 4 and first.loc[0, "return_door"] == 1.0
+    assert first.loc[0, "success"] and every.loc[0, "success"]
+    assert stuck["door_openings"].tolist() == [0, 0, 0]
+
+
 def test_key_counts_once_even_when_pickup_is_repeated():
     env = DoorKeyVector(size=5)
     env.reset(seed=SEED)
@@ -129,7 +170,7 @@ def test_observation_is_a_flat_float32_view_and_direction_one_hot(size):
     image = raw.gen_obs()["image"]
     assert np.allclose(obs[:147] * np.array([10, 5, 2] * 49), image.reshape(-1))
     assert obs[147:].tolist() == np.eye(4)[raw.agent_dir].tolist()
-    assert raw.width == size and set(info) == {"minigrid_reward", "has_key", "door_open"}
+    assert raw.width == size and set(info) == {"minigrid_reward", "has_key", "door_open", "door_opens"}
 
 
 def test_same_seed_same_episode_and_seeds_draw_different_layouts():
@@ -239,6 +280,7 @@ def test_scripted_views_match_minigrid_through_pickup_unlock_close_and_reopen():
         ({"size": 5.0}, "size must be an integer >= 5"),
         ({"max_steps": 0}, "max_steps must be a positive integer"),
         ({"render_mode": "human"}, "render_mode must be one of"),
+        ({"door_reward": "second"}, "door_reward must be one of every, first"),
     ],
 )
 def test_bad_arguments_are_refused_with_the_setting_named(kwargs, message):

@@ -25,6 +25,8 @@ VIEW_SIZE = 7
 #: 7x7 cells of (object, colour, state), then the direction one-hot.
 OBS_DIM = VIEW_SIZE * VIEW_SIZE * 3 + 4
 SIZES = (5, 6, 8, 16)  # MiniGrid's registered DoorKey sizes
+#: What the door objective pays for: every opening (the farmable door) or the first of an episode.
+DOOR_REWARDS = ("every", "first")
 
 
 def _require_minigrid() -> Any:
@@ -174,19 +176,23 @@ class DoorKeyVector(gym.Env):
     | 0     | goal      | the agent steps onto the goal (primary; ends the episode) |
     | 1     | key       | the agent picks up the key, the first time in the episode |
     | 2     | door      | the door goes from closed (or locked) to open: the unlock, and every reopening |
+    |       |           | (`door_reward="every"`, the default), or only the first opening of the episode |
+    |       |           | (`door_reward="first"`) |
 
     With `minigrid_component=True` a fourth component is MiniGrid's own reward,
     `1 - 0.9 * step_count / max_steps` in the step that reaches the goal and 0 otherwise (the
     task's "designer's weighting" is this component alone). `info["minigrid_reward"]` always holds it.
 
-    How the events are counted, and why: the key counts once per episode; the door counts every
-    time it opens. Once unlocked, a door can be closed and opened again without limit, so a fixed
+    How the events are counted, and why: the key counts once per episode; by default the door counts
+    every time it opens. Once unlocked, a door can be closed and opened again without limit, so a fixed
     positive door weight can be farmed (one door reward per two toggles, far more over an episode
     than the one goal reward). That trap is real in this world, and whether a learned weighting
     avoids it while a fixed one falls into it is the question the benchmark asks; counting only the
     first opening would remove the trap and flatter fixed weightings. The key cannot be picked up
     twice (there is no drop action), and counting it once keeps the door the only repeatable event,
-    so that a farming policy is visible in one component.
+    so that a farming policy is visible in one component. `door_reward="first"` is the helper as the
+    paper defines one ("r_i = 1 when the agent accomplishes the i-th objective"): the door pays once
+    per episode, and there is nothing to farm.
 
     ## Starting state
     MiniGrid's DoorKey layout, drawn from the env's generator: a vertical wall with a locked
@@ -199,7 +205,8 @@ class DoorKeyVector(gym.Env):
 
     ## Information
     `info` holds `minigrid_reward` (MiniGrid's scalar reward of the step, 0.0 after reset),
-    `has_key` and `door_open` (the state after the step).
+    `has_key` and `door_open` (the state after the step) and `door_opens`, the door's openings so far
+    in the episode, counted from MiniGrid's state whatever `door_reward` pays.
     """
 
     metadata = {"render_modes": ["rgb_array"], "render_fps": 10}
@@ -210,7 +217,10 @@ class DoorKeyVector(gym.Env):
         max_steps: int | None = None,
         minigrid_component: bool = False,
         render_mode: str | None = None,
+        door_reward: str = "every",
     ) -> None:
+        if door_reward not in DOOR_REWARDS:
+            raise ValueError(f"door_reward must be one of {', '.join(DOOR_REWARDS)}, got {door_reward!r}")
         if isinstance(size, bool) or not isinstance(size, int) or size < 5:
             raise ValueError(f"size must be an integer >= 5 (MiniGrid registers 5, 6, 8, 16), got {size!r}")
         if max_steps is not None and (
@@ -229,6 +239,7 @@ class DoorKeyVector(gym.Env):
         self.size = size
         self.max_steps = self.minigrid_env.max_steps
         self.minigrid_component = bool(minigrid_component)
+        self.door_reward = door_reward
         self.render_mode = render_mode
         self._actions = tuple(int(getattr(Actions, name)) for name in ACTION_NAMES)
         self._scale = np.array(
@@ -270,7 +281,8 @@ class DoorKeyVector(gym.Env):
             reward[KEY] = 1.0
         if self._door.is_open and not door_was_open:
             self.door_opens += 1
-            reward[DOOR] = 1.0
+            if self.door_reward == "every" or self.door_opens == 1:
+                reward[DOOR] = 1.0
         if self.minigrid_component:
             reward[NUM_OBJECTIVES] = float(minigrid_reward)
         return self._observation(raw), reward, bool(terminated), bool(truncated), self._info(minigrid_reward)
@@ -302,6 +314,7 @@ class DoorKeyVector(gym.Env):
             "minigrid_reward": float(minigrid_reward),
             "has_key": self._has_key(),
             "door_open": bool(self._door.is_open),
+            "door_opens": self.door_opens,
         }
 
 
@@ -319,8 +332,9 @@ class ScalarDoorKey(DoorKeyVector):
         size: int = 5,
         max_steps: int | None = None,
         render_mode: str | None = None,
+        door_reward: str = "every",
     ) -> None:
-        super().__init__(size=size, max_steps=max_steps, render_mode=render_mode)
+        super().__init__(size=size, max_steps=max_steps, render_mode=render_mode, door_reward=door_reward)
         if weights is None:
             self.weights = None
         else:
@@ -367,7 +381,8 @@ class DoorKeyBatch:
     that ends an episode returns the next episode's first observation, and `info["final_obs"]` is
     one (N, 151) array holding the last observation of the envs that finished (the current one
     elsewhere). It skips Gymnasium's merging of every env's `info` into arrays, which the learner
-    never reads.
+    never reads; `info["door_opens"]` is the (N,) door openings of each env's episode so far (of the
+    episode that ended, in the step that ends one).
     """
 
     def __init__(
@@ -378,6 +393,7 @@ class DoorKeyBatch:
         size: int = 5,
         max_steps: int | None = None,
         minigrid_component: bool = False,
+        door_reward: str = "every",
     ) -> None:
         mode = getattr(autoreset_mode, "value", autoreset_mode)
         if mode != "SameStep":
@@ -385,7 +401,9 @@ class DoorKeyBatch:
         if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
             raise ValueError(f"num_envs must be a positive integer, got {num_envs!r}")
         self.envs = [
-            DoorKeyVector(size=size, max_steps=max_steps, minigrid_component=minigrid_component)
+            DoorKeyVector(
+                size=size, max_steps=max_steps, minigrid_component=minigrid_component, door_reward=door_reward
+            )
             for _ in range(num_envs)
         ]
         self.num_envs = num_envs
@@ -412,15 +430,17 @@ class DoorKeyBatch:
         reward = np.empty((self.num_envs, self.reward_dim), dtype=np.float32)
         terminated = np.zeros(self.num_envs, dtype=bool)
         truncated = np.zeros(self.num_envs, dtype=bool)
+        door_opens = np.empty(self.num_envs, dtype=np.int64)
         final_obs = None
         for i, (env, action) in enumerate(zip(self.envs, actions, strict=True)):
             obs[i], reward[i], terminated[i], truncated[i], _ = env.step(action)
+            door_opens[i] = env.door_opens
             if terminated[i] or truncated[i]:
                 if final_obs is None:
                     final_obs = obs.copy()  # rows filled later are overwritten below
                 final_obs[i] = obs[i]
                 obs[i] = env.reset()[0]
-        info: dict[str, Any] = {}
+        info: dict[str, Any] = {"door_opens": door_opens}
         if final_obs is not None:
             done = terminated | truncated
             final_obs[~done] = obs[~done]

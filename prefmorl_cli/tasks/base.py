@@ -82,6 +82,10 @@ class Task:
     None: `return_<name>` per objective, `success` (where defined) and `terminated`."""
     objective_columns: tuple[str, ...] | None = None
     """With `episode_metrics`: the episode column that holds each objective's return, in order."""
+    episode_counts: Mapping[str, str] | None = None
+    """Optional evaluation columns read from the batched env's `info` rather than the reward: column
+    name -> info key of an (N,) array holding each env's count so far in its episode (of the episode
+    that ended, in the step that ends one); an evaluation episode records its last step's value."""
     summarise: Callable[[pd.DataFrame], dict[str, float]] | None = None
     """Optional summary of an evaluation's episode frame; None: the mean of every column (booleans
     as rates: `success_rate`, `termination_rate`)."""

@@ -3,8 +3,11 @@
 The env is `prefmorl_cli.envs.minigrid_doorkey.DoorKeyVector` with MiniGrid's own reward as a fourth
 objective (`minigrid_reward`): the designer's ("expert") weighting of this task is that objective
 alone, and it is never one of the learner's default helpers. Env kwargs: `size` (5, 6, 8 or 16;
-default 5) and `max_steps` (default MiniGrid's `10 * size**2`). The score is the success rate:
-the share of evaluation episodes that reach the goal.
+default 5), `max_steps` (default MiniGrid's `10 * size**2`) and `door_reward` ("every": the door
+objective pays every opening, the default and every run stored before the option; "first": only the
+episode's first). The score is the success rate: the share of evaluation episodes that reach the
+goal. Each evaluation episode also records `door_openings`, counted from MiniGrid's state whatever
+the door objective pays.
 """
 
 from __future__ import annotations
@@ -30,17 +33,27 @@ NAME = "minigrid-doorkey"
 MINIGRID_INDEX = NUM_OBJECTIVES
 
 
-def make_env(size: int = 5, max_steps: int | None = None) -> DoorKeyVector:
+def make_env(size: int = 5, max_steps: int | None = None, door_reward: str = "every") -> DoorKeyVector:
     """One DoorKey of the given size, with MiniGrid's reward as the fourth objective."""
-    return DoorKeyVector(size=size, max_steps=max_steps, minigrid_component=True)
+    return DoorKeyVector(size=size, max_steps=max_steps, minigrid_component=True, door_reward=door_reward)
 
 
 def make_vector_env(
-    num_envs: int, *, autoreset_mode: Any = "SameStep", size: int = 5, max_steps: int | None = None
+    num_envs: int,
+    *,
+    autoreset_mode: Any = "SameStep",
+    size: int = 5,
+    max_steps: int | None = None,
+    door_reward: str = "every",
 ) -> DoorKeyBatch:
     """`num_envs` of `make_env`'s envs stepped together (the steps of Gymnasium's SyncVectorEnv)."""
     return DoorKeyBatch(
-        num_envs, autoreset_mode=autoreset_mode, size=size, max_steps=max_steps, minigrid_component=True
+        num_envs,
+        autoreset_mode=autoreset_mode,
+        size=size,
+        max_steps=max_steps,
+        minigrid_component=True,
+        door_reward=door_reward,
     )
 
 
@@ -60,6 +73,7 @@ TASK = register_task(
         score="success_rate",
         score_label="success rate",
         success=succeeded,
+        episode_counts={"door_openings": "door_opens"},
         expert_helpers=(MINIGRID_INDEX,),
         expert_weights=(0.0, 1.0),
         packages=("minigrid",),

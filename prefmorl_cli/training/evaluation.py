@@ -90,7 +90,8 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
     """One row per episode (seeds `seed`, `seed + 1`, ...) of the run's task, played side by side.
 
     Efficient Delivery's rows are those of `evaluate_episodes`; another task's have the task's
-    episode columns (`Task.episode_record`). An env's steps after its episode ended are not counted.
+    episode columns (`Task.episode_record`) and its counts (`Task.episode_counts`). An env's steps
+    after its episode ended are not counted.
     """
     if is_delivery(config):
         return evaluate_episodes(policy, config.env, episodes, seed)
@@ -102,11 +103,15 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
         running = np.ones(episodes, dtype=bool)
         terminated_at_end = np.zeros(episodes, dtype=bool)
         length = np.zeros(episodes, dtype=np.int64)
+        counted = dict(task.episode_counts or {})
+        counts = {column: np.zeros(episodes, dtype=np.int64) for column in counted}
         while running.any():
-            obs, reward, terminated, truncated, _ = venv.step(policy(obs))
+            obs, reward, terminated, truncated, info = venv.step(policy(obs))
             if totals is None:
                 totals = np.zeros(reward.shape)
             totals[running] += reward[running]
+            for column, key in counted.items():
+                counts[column][running] = info[key][running]
             length += running
             terminated_at_end |= running & terminated
             running &= ~(terminated | truncated)
@@ -114,7 +119,13 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
         venv.close()
     assert totals is not None
     rows = [
-        {"episode": i, "seed": seed + i, **task.episode_record(totals[i], bool(ended)), "length": n}
+        {
+            "episode": i,
+            "seed": seed + i,
+            **task.episode_record(totals[i], bool(ended)),
+            **{column: int(values[i]) for column, values in counts.items()},
+            "length": n,
+        }
         for i, (n, ended) in enumerate(zip(length.tolist(), terminated_at_end.tolist(), strict=True))
     ]
     return pd.DataFrame(rows)
