@@ -14,10 +14,11 @@ import pandas as pd
 import pytest
 import torch
 
-from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig, to_dict
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig, to_dict
 from prefmorl_cli.experiment import runner
 from prefmorl_cli.experiment.runner import Terminated, load_agent, train_and_store
 from prefmorl_cli.experiment.store import RunLock, RunLocked, create_run, list_runs, open_run, run_id_for
+from prefmorl_cli.tasks import resolve
 from prefmorl_cli.training.loop import train
 
 TABLES = ("episodes", "weights", "evals")
@@ -38,6 +39,31 @@ def tiny(**overrides) -> TrainConfig:
     )
     settings.update(overrides)
     return TrainConfig(**settings)
+
+
+def tiny_lander(method: str = "expert") -> TrainConfig:
+    """A short Lunar Lander run (one env, the sweep's DQN semantics) with a checkpoint every 1,000 steps."""
+    return resolve(
+        tiny(
+            method=method,
+            total_steps=3_000,
+            num_envs=1,
+            eval_every=1_500,
+            eval_episodes=2,
+            expert_weights=(1.0, 1.0, 0.3, 0.03),
+            task=TaskConfig(name="gym", env_id="mo-lunar-lander-v3"),
+            dqn=DQNConfig(
+                gamma=0.99,
+                hidden=(32, 32),
+                learning_starts=200,
+                buffer_size=2_000,
+                batch_size=32,
+                train_freq=1,
+                double_dqn=False,
+                bootstrap_on_truncation=True,
+            ),
+        )
+    )
 
 
 def assert_same_run(a: Path, b: Path) -> None:
@@ -94,6 +120,40 @@ def test_resuming_in_process_from_a_checkpoint_ends_as_the_uninterrupted_run(tmp
         pd.testing.assert_frame_equal(frame, resumed.frames()[name], check_exact=True)
     for x, y in zip(full.agent.online.parameters(), resumed.agent.online.parameters(), strict=True):
         assert torch.equal(x, y)
+
+
+@pytest.mark.parametrize("method", ["expert", "pmorl"])
+def test_a_lunar_lander_run_resumed_in_process_ends_as_the_uninterrupted_run(method):
+    config = tiny_lander(method)
+    states = {}
+    full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
+    assert sorted(states) == [1_000, 2_000]  # Gymnasium's envs are rebuilt from resets and actions
+    resumed = train(config, resume=states[2_000])
+    assert full.digest() == resumed.digest()
+    assert train(config).digest() == full.digest()  # saving the envs' state changes nothing
+
+
+@pytest.mark.long
+@pytest.mark.parametrize("method", ["expert", "pmorl"])
+def test_a_sigkilled_lunar_lander_run_resumes_to_exactly_the_uninterrupted_result(tmp_path, method):
+    config = tiny_lander(method)
+    train_and_store(config, tmp_path / "straight")
+    runs = tmp_path / "killed"
+    process = worker(config, runs)
+    run_dir = runs / run_id_for(config)
+    wait_for_checkpoint(run_dir, 2_000, process)
+    process.kill()
+    process.wait()
+    assert [row.status for row in list_runs(runs)] == ["crashed"]
+    assert worker(config, runs).wait() == 0
+    manifest = json.loads((run_dir / "manifest.json").read_text())
+    assert manifest["status"] == "finished" and manifest["attempts"] == 2
+    assert_same_run(tmp_path / "straight" / run_id_for(config), run_dir)
+    straight = open_run(tmp_path / "straight" / run_id_for(config)).load_checkpoint()
+    resumed = open_run(run_dir).load_checkpoint()
+    for key in ("online", "target"):
+        for name, value in straight["dqn"][key].items():
+            assert torch.equal(value, resumed["dqn"][key][name])
 
 
 @pytest.mark.long

@@ -163,6 +163,48 @@ def test_gym_vector_env_gives_vector_rewards_and_same_step_final_observations():
         venv.close()
 
 
+def _lunar_landers(count: int) -> GymVectorEnv:
+    task = gym_task("mo-lunar-lander-v3")
+    return GymVectorEnv([task.env] * count, reward_dim=4)
+
+
+def test_gym_vector_env_rebuilt_from_its_state_continues_bit_for_bit_mid_episode():
+    rng = np.random.default_rng(0)
+    actions = rng.integers(4, size=(700, 2))  # random landers end and autoreset on the way
+    venv = _lunar_landers(2)
+    venv.reset(seed=[3, 4])
+    for a in actions[:350]:
+        venv.step(a)
+    state = venv.state_dict()
+    assert [len(a) for a in state["actions"]] != [350, 350]  # some episode ended: autoreset reset it
+    rebuilt = _lunar_landers(2)
+    rebuilt.reset(seed=[8, 9])  # any other state: loading replaces it
+    rebuilt.load_state_dict(state)
+    for a in actions[350:]:
+        for x, y in zip(venv.step(a), rebuilt.step(a), strict=True):
+            if isinstance(x, dict):
+                assert x.keys() == y.keys()
+                x, y = x.get("final_obs"), y.get("final_obs")
+            np.testing.assert_array_equal(x, y)
+    venv.close()
+    rebuilt.close()
+
+
+def test_gym_vector_env_refuses_a_state_it_cannot_rebuild_exactly():
+    venv = _lunar_landers(1)
+    venv.reset(seed=[5])
+    venv.step(np.array([2]))
+    state = venv.state_dict()
+    state["obs"] = state["obs"] + np.float32(1.0)  # not where reset 5 and action 2 lead
+    with pytest.raises(ValueError, match="not rebuilt exactly"):
+        _lunar_landers(1).load_state_dict(state)
+    async_envs = GymVectorEnv([lambda: Chain()], reward_dim=2, mode="async")
+    assert not async_envs.resumable
+    with pytest.raises(ValueError, match="async"):
+        async_envs.state_dict()
+    async_envs.close()
+
+
 def test_check_env_shape_refuses_non_flat_observations():
     env = Chain()
     env.observation_space = spaces.Box(0.0, 1.0, (2, 2), dtype=np.float32)

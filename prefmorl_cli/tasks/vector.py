@@ -5,10 +5,17 @@ process) or `AsyncVectorEnv` (a process per env, for slow envs) with SAME_STEP a
 semantics the training loop relies on (and that `DeliveryVectorEnv` gives with
 `autoreset_mode="SameStep"`): the step that ends an episode returns the next episode's first
 observation, and the last one is in `info["final_obs"]`, here one dense (N, obs) float32 array.
+
+A Gymnasium env (a Box2D world, a MiniGrid grid) cannot be snapshotted, but it can be rebuilt: an
+episode is a function of how it was reset (the seed, or the env's generator state when reset without
+one, as autoreset does) and of the actions taken since. `GymVectorEnv` records both for each env,
+and `load_state_dict` resets a fresh env the same way and replays the actions, then checks that it
+reached the saved observation bit for bit (else ValueError: that env is not rebuilt exactly).
 """
 
 from __future__ import annotations
 
+import copy
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -27,13 +34,41 @@ class _VectorRewardSyncVectorEnv(SyncVectorEnv):
         self._rewards = np.zeros((self.num_envs, reward_dim), dtype=np.float64)
 
 
+class _ResetPoint(gym.Wrapper):
+    """Records how its env was last reset: the seed, or the generator state it was reset from."""
+
+    def __init__(self, env: gym.Env) -> None:
+        super().__init__(env)
+        self.point: dict[str, Any] | None = None
+
+    def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None) -> Any:
+        self.point = {
+            "seed": seed,
+            # Without a seed the env draws its next episode from its own generator's current state.
+            "generator": None if seed is not None else self.unwrapped.np_random.bit_generator.state,
+            "options": copy.deepcopy(options),
+        }
+        return self.env.reset(seed=seed, options=options)
+
+    def reset_from(self, point: dict[str, Any]) -> Any:
+        """Reset exactly as `point` (a `self.point`) says the env was reset."""
+        if point["seed"] is None:
+            self.unwrapped.np_random.bit_generator.state = copy.deepcopy(point["generator"])
+        return self.reset(seed=point["seed"], options=copy.deepcopy(point["options"]))
+
+
+def _recording(make: Callable[[], gym.Env]) -> Callable[[], gym.Env]:
+    return lambda: _ResetPoint(make())
+
+
 class GymVectorEnv:
     """N envs of a task stepped together with Gymnasium's vector API and SAME_STEP autoreset.
 
     `step` returns float32 observations (N, obs), float32 rewards (N, k), the termination and
     truncation flags, and Gymnasium's info dict with `final_obs` made one (N, obs) array (rows of
-    envs that did not finish hold their current observation). It has no `state_dict`: a run on
-    such an env is not resumed mid-way (it starts over).
+    envs that did not finish hold their current observation). In sync mode `state_dict` records
+    each env's last reset and the actions since, from which `load_state_dict` rebuilds the envs
+    (`resumable`); the async mode's envs live in other processes and are not recorded.
     """
 
     def __init__(
@@ -45,15 +80,19 @@ class GymVectorEnv:
         if mode not in VECTOR_MODES:
             raise ValueError(f"vector mode must be one of {', '.join(VECTOR_MODES)}, got {mode!r}")
         self.reward_dim = int(reward_dim)
+        self.resumable = mode == "sync"
         if mode == "async":
             self.venv: gym.vector.VectorEnv = AsyncVectorEnv(
                 list(env_fns), autoreset_mode=AutoresetMode.SAME_STEP
             )
         else:
             self.venv = _VectorRewardSyncVectorEnv(
-                list(env_fns), self.reward_dim, autoreset_mode=AutoresetMode.SAME_STEP
+                [_recording(fn) for fn in env_fns], self.reward_dim, autoreset_mode=AutoresetMode.SAME_STEP
             )
         self.num_envs = self.venv.num_envs
+        # The actions each env took since its last reset, and the last observations returned.
+        self._actions: list[list[Any]] = [[] for _ in range(self.num_envs)]
+        self._obs: np.ndarray | None = None
         self.single_observation_space = self.venv.single_observation_space
         self.single_action_space = self.venv.single_action_space
 
@@ -61,11 +100,22 @@ class GymVectorEnv:
         self, *, seed: int | Sequence[int | None] | None = None, options: dict[str, Any] | None = None
     ) -> tuple[np.ndarray, dict[str, Any]]:
         obs, info = self.venv.reset(seed=seed if seed is None or isinstance(seed, int) else list(seed))
-        return np.asarray(obs, dtype=np.float32), info
+        self._actions = [[] for _ in range(self.num_envs)]
+        self._obs = np.asarray(obs, dtype=np.float32)
+        return self._obs.copy(), info
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
-        obs, reward, terminated, truncated, info = self.venv.step(np.asarray(actions))
+        actions = np.asarray(actions)
+        obs, reward, terminated, truncated, info = self.venv.step(actions)
         obs = np.asarray(obs, dtype=np.float32)
+        if self.resumable:
+            ends = (np.asarray(terminated) | np.asarray(truncated)).tolist()
+            for i, (action, done) in enumerate(zip(actions.tolist(), ends, strict=True)):
+                if done:
+                    self._actions[i].clear()  # autoreset: the env's next episode has begun
+                else:
+                    self._actions[i].append(action)
+            self._obs = obs.copy()
         reward = np.asarray(reward, dtype=np.float32).reshape(self.num_envs, self.reward_dim)
         if "final_obs" in info:
             dense = obs.copy()
@@ -73,6 +123,43 @@ class GymVectorEnv:
                 dense[i] = info["final_obs"][i]
             info = dict(info, final_obs=dense)
         return obs, reward, np.asarray(terminated, bool), np.asarray(truncated, bool), info
+
+    def state_dict(self) -> dict[str, Any]:
+        """Each env's last reset and its actions since, and the last observations (copies)."""
+        if not self.resumable:
+            raise ValueError("envs stepped in other processes (async) are not recorded")
+        if self._obs is None:
+            raise ValueError("the envs have not been reset yet")
+        return {
+            "resets": [copy.deepcopy(env.point) for env in self.venv.envs],
+            "actions": [np.asarray(a, dtype=np.int64) for a in self._actions],
+            "obs": self._obs.copy(),
+        }
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        """Rebuild every env from `state_dict()` output: reset as it was, replay its actions, and
+        check that it shows the saved observation bit for bit (ValueError naming the env if not)."""
+        if not self.resumable:
+            raise ValueError("envs stepped in other processes (async) cannot be rebuilt")
+        resets, actions = state["resets"], state["actions"]
+        if len(resets) != self.num_envs or len(actions) != self.num_envs:
+            raise ValueError(f"the state holds {len(resets)} envs, not {self.num_envs}")
+        obs = np.empty_like(np.asarray(state["obs"], dtype=np.float32))
+        for i, (env, point, taken) in enumerate(zip(self.venv.envs, resets, actions, strict=True)):
+            first, _ = env.reset_from(point)
+            last = first
+            for action in np.asarray(taken).tolist():
+                last, _, terminated, truncated, _ = env.step(action)
+                if terminated or truncated:
+                    raise ValueError(f"env {i} ended its episode while its actions were replayed")
+            obs[i] = np.asarray(last, dtype=np.float32)
+            self._actions[i] = np.asarray(taken).tolist()
+        if not np.array_equal(obs, np.asarray(state["obs"], dtype=np.float32)):
+            bad = np.flatnonzero((obs != np.asarray(state["obs"])).any(axis=1)).tolist()
+            raise ValueError(
+                f"envs {bad} were not rebuilt exactly: their observation differs from the saved one"
+            )
+        self._obs = obs
 
     def close(self) -> None:
         self.venv.close()

@@ -480,14 +480,15 @@ class Session:
 
     @property
     def resumable(self) -> bool:
-        """Whether the envs can be snapshotted, so that a checkpoint resumes the run exactly."""
-        return hasattr(self.envs, "state_dict")
+        """Whether the envs can be saved (snapshotted, or rebuilt from their resets and actions:
+        `GymVectorEnv` in sync mode), so that a checkpoint resumes the run exactly."""
+        return bool(getattr(self.envs, "resumable", hasattr(self.envs, "state_dict")))
 
     def checkpoint_due(self) -> bool:
         """Whether the last batch of env steps crossed a multiple of `checkpoint_every` (not the last).
 
-        Never for envs without a `state_dict` (Gymnasium's vector API): a run on them starts over
-        rather than resume with envs in another state than the uninterrupted run's.
+        Never for envs that cannot be saved (Gymnasium's async vector API): a run on them starts
+        over rather than resume with envs in another state than the uninterrupted run's.
         """
         every = self.config.checkpoint_every
         if self.env_steps >= self.config.total_steps or not self.resumable:
