@@ -112,9 +112,9 @@ def train_seed(seed: int, steps: int, config: TrainConfig) -> dict[str, Any]:
 
     torch.set_num_threads(1)
     model = DQN("MlpPolicy", gym.make(GYM_ID), seed=seed, device="cpu", verbose=0, **ZOO_DQN)
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     model.learn(total_timesteps=steps)
-    seconds = time.perf_counter() - start
+    seconds, cpu_seconds = time.perf_counter() - start, time.process_time() - cpu_start
 
     @torch.no_grad()
     def greedy(obs: np.ndarray) -> np.ndarray:
@@ -125,6 +125,8 @@ def train_seed(seed: int, steps: int, config: TrainConfig) -> dict[str, Any]:
         "seed": seed,
         "steps": steps,
         "seconds": seconds,
+        # CPU time of this process: env steps per CPU second are steps per core whatever else runs.
+        "cpu_seconds": cpu_seconds,
         "stable_baselines3": stable_baselines3.__version__,
     }
 
@@ -164,8 +166,9 @@ def train_command(args: argparse.Namespace) -> None:
         print(
             f"seed {seed}: LunarLander return {record['return']:.1f}, landing rate "
             f"{record['landing_rate']:.2f}, {record['seconds']:.0f} s "
-            f"({steps_per_second(record):.0f} env steps/s); Gymnasium's own LunarLander-v3 return on "
-            f"the same seeds {record['gym_return']:.1f}"
+            f"({steps_per_second(record):.0f} env steps/s, "
+            f"{record['steps'] / record['cpu_seconds']:.0f} per CPU second); Gymnasium's own "
+            f"LunarLander-v3 return on the same seeds {record['gym_return']:.1f}"
         )
 
 
@@ -229,7 +232,8 @@ def table_command(args: argparse.Namespace) -> None:
             print(f"{key}, prefmorl - SB3: {diff:.2f} [{low:.2f}, {high:.2f}] (Welch, 95%)")
     if theirs:
         speed = np.mean([steps_per_second(r) for r in theirs.values()])
-        print(f"SB3 trained at {speed:.0f} env steps/s on average")
+        per_core = np.mean([r["steps"] / r["cpu_seconds"] for r in theirs.values()])
+        print(f"SB3 trained at {speed:.0f} env steps/s on average, {per_core:.0f} per CPU second")
 
 
 def main(argv: list[str] | None = None) -> None:
