@@ -21,6 +21,7 @@ interval. Torch and BLAS run on one thread, as prefmorl's sweep workers do.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -34,7 +35,7 @@ import numpy as np
 
 from prefmorl_cli.analysis.compare import summary_metric
 from prefmorl_cli.analysis.statistics import difference_ci, mean_ci
-from prefmorl_cli.config import TrainConfig
+from prefmorl_cli.config import VALIDATION_SEED, TrainConfig
 from prefmorl_cli.experiment.runner import load_agent
 from prefmorl_cli.experiment.store import open_run, run_id_for
 from prefmorl_cli.experiment.sweeps import load_sweep
@@ -176,8 +177,9 @@ def steps_per_second(record: dict[str, Any]) -> float:
     return record["steps"] / record["seconds"]
 
 
-def prefmorl_row(config: TrainConfig, runs_dir: Path) -> dict[str, Any] | None:
-    """The designer run's final scores, or None while it has not finished."""
+def prefmorl_row(config: TrainConfig, runs_dir: Path, validation: bool = False) -> dict[str, Any] | None:
+    """The designer run's final scores, or None while it has not finished; with `validation` on the
+    validation episodes (env seeds 2,000,000 + i) instead, which no reported number is made on."""
     path = runs_dir / run_id_for(config)
     if not (path / "manifest.json").exists():
         return None
@@ -185,6 +187,8 @@ def prefmorl_row(config: TrainConfig, runs_dir: Path) -> dict[str, Any] | None:
     if run.status != "finished":
         return None
     agent, _ = load_agent(run)
+    if validation:
+        return scores(agent.greedy, dataclasses.replace(config, eval_seed=VALIDATION_SEED))
     row = scores(agent.greedy, config)
     stored = summary_metric(run.manifest["summary"], config, "return")
     if not np.isclose(row["return"], stored, rtol=0, atol=1e-6 * max(1.0, abs(stored))):
@@ -194,16 +198,21 @@ def prefmorl_row(config: TrainConfig, runs_dir: Path) -> dict[str, Any] | None:
 
 def table_command(args: argparse.Namespace) -> None:
     configs = designer_configs(args.steps, args.sweep)
-    ours = {c.seed: row for c in configs if (row := prefmorl_row(c, args.runs_dir)) is not None}
+    ours = {
+        c.seed: row for c in configs if (row := prefmorl_row(c, args.runs_dir, args.validation)) is not None
+    }
     theirs = {}
-    for path in sorted(args.sb3.glob(f"sb3-dqn-s*-{args.steps}.json")) if args.sb3 else []:
+    for path in (
+        sorted(args.sb3.glob(f"sb3-dqn-s*-{args.steps}.json")) if args.sb3 and not args.validation else []
+    ):
         record = json.loads(path.read_text())
         theirs[record["seed"]] = record
     seeds = sorted(set(theirs) | set(ours))
+    kind, first = ("validation", VALIDATION_SEED) if args.validation else ("evaluation", configs[0].eval_seed)
     print(
-        f"{args.steps:,} env steps; {configs[0].eval_episodes} evaluation episodes (env seeds "
-        f"{configs[0].eval_seed:,} + i). LunarLander return: Gymnasium's LunarLander-v3 return (and "
-        "in brackets the mo-lunar-lander-v3 vector summed by (1, 1, 0.3, 0.03)); landing rate.\n"
+        f"{args.steps:,} env steps; {configs[0].eval_episodes} {kind} episodes (env seeds {first:,} + i). "
+        "LunarLander return: Gymnasium's LunarLander-v3 return (and in brackets the mo-lunar-lander-v3 "
+        "vector summed by (1, 1, 0.3, 0.03)); landing rate.\n"
     )
     print("| seed | SB3 DQN: return | landing rate | prefmorl expert: return | landing rate |")
     print("|---|---|---|---|---|")
@@ -245,6 +254,9 @@ def main(argv: list[str] | None = None) -> None:
     table = commands.add_parser("table", help="the comparison table of the stored runs")
     table.add_argument("--sb3", type=Path, help="the folder `train` wrote (none: prefmorl's side only)")
     table.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    table.add_argument(
+        "--validation", action="store_true", help="score prefmorl's agents on the validation episodes instead"
+    )
     for command in (train, table):
         command.add_argument("--steps", type=int, default=100_000)
         command.add_argument("--sweep", type=Path, default=SWEEP)

@@ -69,6 +69,21 @@ def test_sb3_and_the_designer_row_are_scored_on_the_same_episodes_in_one_table(t
     out = capsys.readouterr().out
     assert "| 0 |" in out and "| 1 | - | - |" in out  # seed 1: prefmorl's only
     assert "gym_return, prefmorl - SB3" in out and "over 2 seeds" in out
+    script.main(
+        [
+            "table",
+            "--validation",
+            "--runs-dir",
+            str(tmp_path / "runs"),
+            "--steps",
+            "1000",
+            "--sweep",
+            str(sweep),
+        ]
+    )
+    out = capsys.readouterr().out
+    assert "validation episodes (env seeds 2,000,000 + i)" in out
+    assert "| 0 | - | - |" in out and "prefmorl - SB3" not in out  # prefmorl's side only
 
 
 def test_the_zoo_config_is_the_one_the_sweep_file_cites():
