@@ -35,6 +35,7 @@ import numpy as np
 
 from prefmorl_cli.analysis.compare import summary_metric
 from prefmorl_cli.analysis.statistics import difference_ci, mean_ci
+from prefmorl_cli.bench import ZOO_LUNAR_LANDER_DQN
 from prefmorl_cli.config import VALIDATION_SEED, TrainConfig
 from prefmorl_cli.experiment.runner import load_agent
 from prefmorl_cli.experiment.store import open_run, run_id_for
@@ -46,19 +47,7 @@ ROOT = Path(__file__).resolve().parent.parent
 SWEEP = ROOT / "sweeps" / "mo-lunar-lander.toml"
 #: RL Baselines3 Zoo, hyperparams/dqn.yml, `LunarLander-v3` (lines 58-71 at commit
 #: 22e3ff2450fd92033f7f032915e1f64894a09584); n_timesteps 1e5 is the budget (`--steps`).
-ZOO_DQN: dict[str, Any] = {
-    "learning_rate": 6.3e-4,
-    "batch_size": 128,
-    "buffer_size": 50_000,
-    "learning_starts": 0,
-    "gamma": 0.99,
-    "target_update_interval": 250,
-    "train_freq": 4,
-    "gradient_steps": -1,
-    "exploration_fraction": 0.12,
-    "exploration_final_eps": 0.1,
-    "policy_kwargs": {"net_arch": [256, 256]},
-}
+ZOO_DQN = ZOO_LUNAR_LANDER_DQN
 GYM_ID = "LunarLander-v3"
 
 

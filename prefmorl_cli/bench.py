@@ -216,6 +216,141 @@ def bench_sb3(
     ]
 
 
+# -- Lunar Lander at the RL Baselines3 Zoo's settings -----------------------------------------------
+
+#: The RL Baselines3 Zoo's DQN for LunarLander as SB3 takes it: github.com/DLR-RM/rl-baselines3-zoo,
+#: hyperparams/dqn.yml, entry `LunarLander-v3` (lines 58-71 at commit 22e3ff2450fd9203...), without
+#: its n_timesteps (1e5, the budget) and policy (MlpPolicy). sweeps/mo-lunar-lander.toml maps it onto
+#: prefmorl's settings and says where each maps differently (`zoo_lunar_lander_config`).
+ZOO_LUNAR_LANDER_DQN: dict[str, Any] = {
+    "learning_rate": 6.3e-4,
+    "batch_size": 128,
+    "buffer_size": 50_000,
+    "learning_starts": 0,
+    "gamma": 0.99,
+    "target_update_interval": 250,
+    "train_freq": 4,
+    "gradient_steps": -1,
+    "exploration_fraction": 0.12,
+    "exploration_final_eps": 0.1,
+    "policy_kwargs": {"net_arch": [256, 256]},
+}
+#: The Zoo's mapping onto prefmorl's DQN: the settings of sweeps/mo-lunar-lander.toml's [base].
+ZOO_LUNAR_LANDER_SETTINGS: dict[str, Any] = {
+    "num_envs": 1,
+    "dqn.gamma": 0.99,
+    "dqn.hidden": (256, 256),
+    "dqn.learning_rate": 6.3e-4,
+    "dqn.batch_size": 128,
+    "dqn.buffer_size": 50_000,
+    "dqn.learning_starts": 128,
+    "dqn.train_freq": 1,
+    "dqn.target_update_interval": 250,
+    "dqn.tau": 1.0,
+    "dqn.double_dqn": False,
+    "dqn.max_grad_norm": 10.0,
+    "dqn.epsilon_start": 1.0,
+    "dqn.exploration_fraction": 0.12,
+    "dqn.epsilon_end": 0.1,
+    "dqn.bootstrap_on_truncation": True,
+}
+LUNAR_LANDER_ID = "mo-lunar-lander-v3"
+
+
+def zoo_lunar_lander_config(steps: int, seed: int = 0, method: str = "expert") -> TrainConfig:
+    """prefmorl's run at the Zoo's settings (`expert`: Gymnasium's weighting (1, 1, 0.3, 0.03)), with
+    one 1-episode evaluation at the end so that its wall time is training."""
+    from prefmorl_cli.config import TaskConfig, with_settings
+    from prefmorl_cli.tasks import resolve
+
+    base = TrainConfig(
+        method=method,  # type: ignore[arg-type]
+        seed=seed,
+        total_steps=steps,
+        eval_every=steps,
+        eval_episodes=1,
+        expert_weights=(1.0, 1.0, 0.3, 0.03),
+        task=TaskConfig(name="gym", env_id=LUNAR_LANDER_ID),
+    )
+    return resolve(with_settings(base, ZOO_LUNAR_LANDER_SETTINGS))
+
+
+@dataclass(frozen=True)
+class SpeedResult:
+    """One training job's speed: `seeds` runs of `steps` env steps each, in one process."""
+
+    name: str
+    seeds: int
+    steps: int
+    seconds: float
+    """Wall time of the job."""
+    cpu_seconds: float
+    """CPU time of the job's process (user + system): the core time it took whatever else ran."""
+
+    @property
+    def steps_per_second(self) -> float:
+        return self.seeds * self.steps / self.seconds
+
+    @property
+    def steps_per_cpu_second(self) -> float:
+        """Env steps per second of one core: the job's env steps over its CPU time."""
+        return self.seeds * self.steps / self.cpu_seconds
+
+
+def _time_lunar_lander(job: dict[str, Any]) -> dict[str, float]:
+    """Run one `bench_lunar_lander` job in this (fresh, one-thread) process; its wall and CPU time."""
+    runner.training_process()
+    steps, seeds = int(job["steps"]), [int(s) for s in job["seeds"]]
+    if job["trainer"] == "sb3":
+        from stable_baselines3 import DQN as SB3DQN  # an optional extra: imported only when asked for
+
+        models = [
+            SB3DQN("MlpPolicy", gym.make("LunarLander-v3"), seed=seed, device="cpu", **ZOO_LUNAR_LANDER_DQN)
+            for seed in seeds
+        ]
+        start, cpu = time.perf_counter(), time.process_time()
+        for model in models:
+            model.learn(total_timesteps=steps)
+    else:
+        configs = [zoo_lunar_lander_config(steps, seed, job["trainer"]) for seed in seeds]
+        start, cpu = time.perf_counter(), time.process_time()
+        loop.train_together(configs)
+    return {"seconds": time.perf_counter() - start, "cpu_seconds": time.process_time() - cpu}
+
+
+def bench_lunar_lander(steps: int = 20_000, members: int = 5, seed: int = 0) -> list[SpeedResult]:
+    """Env steps/s per core of SB3's DQN with the Zoo's LunarLander config and of prefmorl at the same
+    settings (one seed, and `members` seeds trained together as a sweep trains them), each job in a
+    fresh one-thread process as a sweep worker runs."""
+    import json
+    import subprocess
+    import sys
+
+    cases = [
+        ("stable-baselines3 DQN (Zoo config), LunarLander-v3", "sb3", [seed]),
+        ("prefmorl expert, 1 seed", "expert", [seed]),
+        (f"prefmorl expert, {members} seeds together", "expert", [seed + i for i in range(members)]),
+        (f"prefmorl pmorl, {members} seeds together", "pmorl", [seed + i for i in range(members)]),
+    ]
+    results = []
+    for name, trainer, seeds in cases:
+        payload = json.dumps({"trainer": trainer, "seeds": seeds, "steps": steps})
+        done = subprocess.run(
+            [sys.executable, "-m", "prefmorl_cli.bench", "lunar-lander"],
+            input=payload.encode(),
+            capture_output=True,
+            check=False,
+        )
+        if done.returncode != 0:
+            last = done.stderr.decode().strip().splitlines()[-1:]
+            if any("stable_baselines3" in line for line in last):
+                raise ImportError("stable_baselines3")
+            raise RuntimeError(f"bench lunar lander {name!r} failed: {last}")
+        timing = json.loads(done.stdout.decode().strip().splitlines()[-1])
+        results.append(SpeedResult(name, len(seeds), steps, timing["seconds"], timing["cpu_seconds"]))
+    return results
+
+
 # -- wrapping the training code's calls -------------------------------------------------------------
 
 Wrap = Callable[[Callable[..., Any]], Callable[..., Any]]
@@ -694,3 +829,5 @@ if __name__ == "__main__":
     if sys.argv[1:] == ["train"]:
         job = json.loads(sys.stdin.read())
         print(json.dumps(time_training(job["configs"], job["runs_dir"])))
+    elif sys.argv[1:] == ["lunar-lander"]:
+        print(json.dumps(_time_lunar_lander(json.loads(sys.stdin.read()))))

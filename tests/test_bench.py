@@ -4,6 +4,7 @@ and the matrix-product floor under `bench train`."""
 from __future__ import annotations
 
 import dataclasses
+from pathlib import Path
 
 import gymnasium as gym
 import pandas as pd
@@ -13,18 +14,23 @@ import torch
 from prefmorl_cli.agents.numpy_ensemble import QEnsemble
 from prefmorl_cli.bench import (
     COUNTED_CALLS,
+    ZOO_LUNAR_LANDER_DQN,
     JobWork,
     LibraryBenchResult,
     Product,
+    SpeedResult,
     backward_products,
+    bench_lunar_lander,
     bench_sb3,
     counting_work,
     job_products,
     sb3_dqn_kwargs,
     time_products,
+    zoo_lunar_lander_config,
 )
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
 from prefmorl_cli.envs import SCALAR_ENV_ID
+from prefmorl_cli.experiment.sweeps import load_sweep
 from prefmorl_cli.preference import weight_learner as weights
 from prefmorl_cli.training import loop as train
 from prefmorl_cli.training.loop import train_together
@@ -232,3 +238,40 @@ def test_timed_rewards_keep_the_w_they_run_so_members_are_still_rewarded_togethe
     with wrapped(_PhaseTimer().calls()):
         reward = train.numpy_reward(session)
     assert reward.weight_network is session.learner.network
+
+
+def test_the_lunar_lander_bench_trains_at_the_settings_of_the_sweep_file() -> None:
+    sweep = Path(__file__).resolve().parent.parent / "sweeps" / "mo-lunar-lander.toml"
+    designer = next(
+        c for c in load_sweep(sweep).configs if c.method == "expert" and c.expert_weights == (1, 1, 0.3, 0.03)
+    )
+    ours = zoo_lunar_lander_config(designer.total_steps, designer.seed)
+    # The bench evaluates once, on one episode, so that its wall time is training.
+    assert (
+        dataclasses.replace(ours, eval_every=designer.eval_every, eval_episodes=designer.eval_episodes)
+        == designer
+    )
+
+
+def test_sb3_takes_the_zoo_config_as_the_zoo_gives_it(sb3) -> None:
+    model = sb3.DQN("MlpPolicy", gym.make("LunarLander-v3"), seed=0, device="cpu", **ZOO_LUNAR_LANDER_DQN)
+    assert (model.learning_rate, model.batch_size, model.buffer_size, model.gamma) == (
+        6.3e-4,
+        128,
+        50_000,
+        0.99,
+    )
+    assert (model.learning_starts, model.train_freq.frequency, model.gradient_steps) == (0, 4, -1)
+    assert model.target_update_interval == 250 and model.max_grad_norm == 10 and model.tau == 1.0
+    assert model.exploration_schedule(1.0) == 1.0 and model.exploration_schedule(0.88) == pytest.approx(0.1)
+    linears = [m for m in model.q_net.q_net if hasattr(m, "out_features")]
+    assert [m.out_features for m in linears] == [256, 256, 4]
+
+
+@pytest.mark.long
+def test_bench_lunar_lander_times_sb3_and_prefmorl_jobs_per_core(sb3) -> None:
+    results = bench_lunar_lander(steps=1_000, members=2)
+    assert [(r.seeds, r.steps) for r in results] == [(1, 1_000), (1, 1_000), (2, 1_000), (2, 1_000)]
+    for result in results:
+        assert isinstance(result, SpeedResult) and result.seconds > 0 and result.cpu_seconds > 0
+        assert result.steps_per_cpu_second == pytest.approx(result.seeds * 1_000 / result.cpu_seconds)

@@ -42,6 +42,7 @@ RUNS_DIR_HELP = "Folder that holds one sub-folder per run."
 Figure = Literal["fig3a", "fig3b", "weights", "ablations", "helpers", "all"]
 TableFormat = Literal["table", "long", "csv", "markdown"]
 BenchFormat = Literal["table", "markdown"]
+BenchTask = Literal["efficient-delivery", "mo-lunar-lander-v3"]
 Engine = Literal[ENGINES]  # type: ignore[valid-type]
 # "" is the old spelling of "none", still accepted.
 Render = Literal["none", "ansi", ""]
@@ -692,16 +693,43 @@ def bench_env_command(
 
 @bench_app.command("sb3")
 def bench_sb3_command(
-    steps: int = typer.Option(50_000, min=1_000, help="Env steps each trainer gets."),
+    steps: int = typer.Option(50_000, min=1_000, help="Env steps each trainer gets (each seed)."),
     seed: int = typer.Option(0, help="Seed of both trainers."),
     episodes: int = typer.Option(100, min=1, help="Greedy evaluation episodes (the same seeds for both)."),
+    task: BenchTask = typer.Option(
+        "efficient-delivery",
+        help="efficient-delivery: both DQNs on the delivery reward, scored; mo-lunar-lander-v3: env "
+        "steps/s per core at the RL Baselines3 Zoo's LunarLander settings, not scored.",
+    ),
+    members: int = typer.Option(5, min=1, max=64, help="Seeds trained together (mo-lunar-lander-v3)."),
     fmt: BenchFormat = BENCH_FORMAT,
 ) -> None:
     """Stable-Baselines3's DQN against prefmorl's dqn method on the same budget and evaluation episodes."""
-    from prefmorl_cli.bench import bench_sb3
+    from prefmorl_cli.bench import bench_lunar_lander, bench_sb3
 
     with clear_errors():
         check_arguments(steps=steps, seed=seed, episodes=episodes)
+        if task == "mo-lunar-lander-v3":
+            try:
+                speeds = bench_lunar_lander(steps=steps, members=members, seed=seed)
+            except ImportError:
+                raise ValueError("bench sb3 needs Stable-Baselines3: pip install 'prefmorl[sb3]'") from None
+            rows = [
+                [
+                    r.name,
+                    str(r.seeds),
+                    f"{r.seconds:.1f}",
+                    f"{r.steps_per_second:,.0f}",
+                    f"{r.cpu_seconds:.1f}",
+                    f"{r.steps_per_cpu_second:,.0f}",
+                ]
+                for r in speeds
+            ]
+            columns = ["trainer", "seeds", "seconds", "env steps/s", "CPU s", "env steps/s per core"]
+            print_bench(
+                f"Lunar Lander at the Zoo's DQN settings, {steps:,} env steps per seed", columns, rows, fmt
+            )
+            return
         try:
             results = bench_sb3(steps=steps, seed=seed, eval_episodes=episodes)
         except ImportError:
