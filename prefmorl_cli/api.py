@@ -5,7 +5,8 @@
     model = PrefMORL("mo-lunar-lander-v3", helpers=(1,), gamma=0.99, seed=0)
     model.learn(total_timesteps=50_000)
     print(model.evaluate(episodes=20))
-    model.save("runs")                       # a run folder that `prefmorl runs/compare/plot` read
+    path = model.save("runs")                # a run folder that `prefmorl runs/compare/plot` read
+    model = PrefMORL.load(path)              # ... and back: predict and evaluate as before
 
 The task is a registered task's name (`efficient-delivery`, `minigrid-doorkey`), a Gymnasium id
 with a vector reward, a `Task`, or a factory `make_env()` of one's own env (Discrete actions, a
@@ -113,6 +114,38 @@ class PrefMORL:
         self.config = self._config(paths.get("total_steps", cfg.TrainConfig.total_steps))
         self.result: TrainResult | None = None
 
+    @classmethod
+    def load(cls, path: str | Path) -> PrefMORL:
+        """The model of a finished run folder (one `save` or `prefmorl train` wrote): `predict`,
+        `evaluate`, `score` and `frames` work as after `learn`, with the stored Q-network and W.
+
+        The manifest is checked against its run id first, so a tampered run is refused. A run of an
+        env of one's own needs its task registered in this process (a `PrefMORL` of the same factory
+        and `name`, or `register_task`). `learn` on the model trains its settings again from scratch.
+        """
+        from prefmorl_cli.experiment.runner import load_agent, read_evals
+        from prefmorl_cli.experiment.store import open_run, to_wide
+
+        run = open_run(Path(path))
+        if run.status != "finished":
+            raise ValueError(f"{run.path}: the run is {run.status}, not finished; resume it to the end first")
+        config = run.config
+        model = cls.__new__(cls)
+        model.task = task_of(config)  # an unregistered task is a one-line TaskError naming it
+        model._settings = _dotted(cfg.to_dict(config))
+        model.config = config
+        agent, learner = load_agent(run)
+        weights = to_wide(run.read_table("weights"), ["env_step", "update"]).drop(columns="update")
+        model.result = TrainResult(
+            config,
+            agent,
+            learner,
+            episodes=run.read_table("episodes").to_dict("records"),
+            weight_updates=weights.to_dict("records"),
+            evals=read_evals(run).to_dict("records"),
+        )
+        return model
+
     def _config(self, total_steps: int) -> cfg.TrainConfig:
         settings = {**self._settings, "total_steps": int(total_steps)}
         config = resolve(cfg.with_settings(cfg.TrainConfig(), settings))
@@ -167,6 +200,23 @@ class PrefMORL:
         store_result(run, result)
         run.mark_finished(result.final_eval)
         return run.path
+
+
+def _dotted(data: Mapping[str, Any]) -> dict[str, Any]:
+    """A config's `to_dict` as the dotted settings `__init__` collects (`dqn.gamma`), sections opened."""
+    sections = {f.name for f in dataclasses.fields(cfg.TrainConfig) if isinstance(data.get(f.name), dict)}
+    sections &= {
+        name
+        for name, hint in typing.get_type_hints(cfg.TrainConfig).items()
+        if dataclasses.is_dataclass(hint)
+    }
+    out: dict[str, Any] = {}
+    for key, value in data.items():
+        if key in sections:
+            out.update({f"{key}.{field}": item for field, item in value.items()})
+        else:
+            out[key] = value
+    return out
 
 
 def _registered() -> tuple[str, ...]:

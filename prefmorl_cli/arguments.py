@@ -77,8 +77,13 @@ def check_folder(name: str, path: Path, must_exist: bool = False) -> None:
 
 def check_output_file(name: str, path: Path, suffixes: Sequence[str], default_suffix: str = "") -> Path:
     """The file an output argument writes to, checked before any work: ValueError naming `name`
-    for a folder, a missing or non-folder parent, or a suffix not in `suffixes` (an empty suffix
-    becomes `default_suffix` when given, and the path returned says so)."""
+    for a folder, a suffix not in `suffixes` (an empty suffix becomes `default_suffix` when given,
+    and the path returned says so), or a parent folder that cannot be made.
+
+    The rule for every file a command writes: missing parent folders are made when the file is
+    written (`ensure_parent`), as `--runs-dir` makes the runs folder; a parent that exists as a
+    file, or a folder that cannot be created there, is refused here, and nothing is created then.
+    """
     path = Path(path)
     if path.is_dir():
         example = path / f"out{default_suffix or suffixes[0]}"
@@ -87,5 +92,19 @@ def check_output_file(name: str, path: Path, suffixes: Sequence[str], default_su
         path = path.with_name(path.name + default_suffix)
     if path.suffix.lower() not in suffixes:
         raise ValueError(f"{name} must end in {', '.join(suffixes)}, got {path.name}")
-    check_folder(f"{name}: the folder", path.parent if str(path.parent) else Path("."), must_exist=True)
+    parent = path.parent if str(path.parent) else Path(".")
+    check_folder(f"{name}: the folder", parent)
+    existing = parent
+    while not os.path.lexists(existing) and existing != existing.parent:
+        existing = existing.parent
+    check_folder(f"{name}: the folder", existing, must_exist=True)
+    if not os.access(existing, os.W_OK | os.X_OK):
+        what = "cannot be written to" if existing == parent else f"cannot be created in {existing}"
+        raise ValueError(f"{name}: the folder {parent} {what}")
     return path
+
+
+def ensure_parent(path: Path) -> Path:
+    """Make the missing parent folders of an output file that `check_output_file` accepted."""
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    return Path(path)

@@ -2,13 +2,16 @@
 
 from __future__ import annotations
 
+import json
 import os
 import re
 import subprocess
 import sys
 from pathlib import Path
 
+import numpy as np
 import pytest
+import torch
 
 from prefmorl_cli.api import PrefMORL, setting_path
 
@@ -55,3 +58,62 @@ def test_evaluate_before_learn_says_to_learn_first():
     model = PrefMORL("efficient-delivery", objectives=2)
     with pytest.raises(RuntimeError, match="learn"):
         model.evaluate()
+
+
+@pytest.mark.parametrize(
+    ("task", "settings"),
+    [
+        ("efficient-delivery", {"objectives": 3}),
+        ("minigrid-doorkey", {"method": "expert"}),
+        ("mo-lunar-lander-v3", {"num_envs": 2}),
+    ],
+)
+def test_a_saved_and_loaded_model_acts_and_evaluates_exactly_as_the_one_that_saved_it(
+    tmp_path, task, settings
+):
+    if task.startswith("mo-"):
+        pytest.importorskip("mo_gymnasium")
+    if task == "minigrid-doorkey":
+        pytest.importorskip("minigrid")
+    tiny = {
+        "learning_starts": 64, "batch_size": 32, "buffer_size": 1_000, "dqn.hidden": (8,),
+        "learner.hidden": (8,), "episodes_per_round": 2, "updates_per_round": 1, "eval_every": 400,
+        "eval_episodes": 2,
+    }  # fmt: skip
+    model = PrefMORL(task, seed=3, **{**tiny, **settings}).learn(400)
+    path = model.save(tmp_path / "runs")
+    loaded = PrefMORL.load(path)
+    assert loaded.config == model.config
+    obs = np.random.default_rng(0).uniform(-1, 1, (64, obs_dim(model))).astype(np.float32)
+    assert np.array_equal(loaded.predict(obs), model.predict(obs))
+    assert np.array_equal(loaded.result.agent.q_values_numpy(obs), model.result.agent.q_values_numpy(obs))
+    assert loaded.evaluate(episodes=3, seed=7) == model.evaluate(episodes=3, seed=7)
+    assert loaded.score == model.score
+    if model.result.learner is not None:  # W comes back too
+        for key, value in model.result.learner.network.state_dict().items():
+            assert torch.equal(loaded.result.learner.network.state_dict()[key], value), key
+    for name, frame in model.frames().items():
+        assert len(loaded.frames()[name]) == len(frame), name
+
+
+def obs_dim(model: PrefMORL) -> int:
+    return model.result.agent.online.linears()[0].in_features
+
+
+def test_loading_a_missing_or_unfinished_run_is_refused(tmp_path):
+    from prefmorl_cli.experiment.store import StoreError
+
+    with pytest.raises(StoreError, match="does not exist"):
+        PrefMORL.load(tmp_path / "nope")
+    tiny = {
+        "learning_starts": 64,
+        "batch_size": 32,
+        "dqn.hidden": (8,),
+        "eval_every": 400,
+        "eval_episodes": 2,
+    }
+    path = PrefMORL("efficient-delivery", method="dqn", **tiny).learn(400).save(tmp_path / "runs")
+    manifest = json.loads((path / "manifest.json").read_text())
+    (path / "manifest.json").write_text(json.dumps({**manifest, "status": "killed"}))
+    with pytest.raises(ValueError, match="the run is killed, not finished"):
+        PrefMORL.load(path)

@@ -275,6 +275,21 @@ def test_help_lists_the_choices_of_every_enumerated_option():
         assert result.exit_code == 0 and shown in result.output, command
 
 
+def test_help_shows_the_presets_as_choices_and_flags_as_flags():
+    from prefmorl_cli.config import PRESETS
+
+    train = runner.invoke(app, ["train", "--help"], env={"COLUMNS": "200"})
+    assert train.exit_code == 0
+    lines = train.output.splitlines()
+    preset = next(line for line in lines if " --preset " in line)
+    assert "<" + "|".join(PRESETS) + ">" in preset and "<str>" not in preset
+    for flag in ("--overwrite", "--help", "--double-dqn"):
+        line = next(line for line in lines if f" {flag} " in line)
+        assert "<bool>" not in line, line
+    assert "<bool>" not in train.output
+    assert "<int>" in next(line for line in lines if " --seed " in line)  # options with a value keep theirs
+
+
 def test_choice_options_hand_the_config_the_plain_values_it_had_before(tmp_path, monkeypatch):
     from prefmorl_cli.config import TrainConfig, with_settings
     from prefmorl_cli.experiment import runner as run_module

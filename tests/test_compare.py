@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import shutil
 
 import numpy as np
 import pytest
@@ -329,6 +330,41 @@ def test_compare_prints_t_welch_and_improvement_intervals_and_says_so(tmp_path):
     )
     assert f"1.00 [{3 / (3 + z2):.2f}, 1.00]" in row  # every tuned run beats every dqn run
     assert "mean: Student-t; diff_vs_dqn: Welch" in result.output and "iqm: no interval" in result.output
+
+
+def test_compare_of_pmorl_runs_alone_prints_the_table_without_differences_and_says_why(tmp_path):
+    _tuned_store(tmp_path, (5, 6, 7))
+    for dqn in tmp_path.glob("dqn-*"):
+        shutil.rmtree(dqn)
+    result = runner.invoke(
+        app, ["compare", "--runs-dir", str(tmp_path), "--no-planner", "--format", "markdown"]
+    )
+    assert result.exit_code == 0, result.output
+    header = next(line for line in result.output.splitlines() if line.startswith("| method"))
+    assert header == "| method | objectives | gamma | variant | seeds | mean | iqm |"
+    assert "no method=dqn run among these runs, so no differences are shown" in " ".join(
+        result.output.split()
+    )
+    # A baseline the user names that matches nothing stays an error.
+    named = runner.invoke(app, ["compare", "--runs-dir", str(tmp_path), "--baseline", "method=dqn"])
+    assert named.exit_code != 0 and "--baseline method=dqn matches none of the runs" in named.output
+
+
+def test_a_designers_weighting_is_labelled_by_what_it_is_and_another_by_its_weights():
+    pytest.importorskip("minigrid")
+    from types import SimpleNamespace
+
+    from prefmorl_cli.analysis.compare import curve_labels
+    from prefmorl_cli.config import TaskConfig
+    from prefmorl_cli.tasks import resolve
+
+    doorkey = TaskConfig(name="minigrid-doorkey")
+    designer = resolve(TrainConfig(method="expert", task=doorkey))
+    other = dataclasses.replace(designer, expert_weights=(1.0, 0.5))
+    labels = curve_labels([SimpleNamespace(config=designer), SimpleNamespace(config=other)])
+    assert labels[0].startswith("expert (MiniGrid's reward)") and labels[1].startswith("expert (1, 0.5)")
+    delivery = curve_labels([SimpleNamespace(config=TrainConfig(method="expert"))])
+    assert delivery == ["expert (1, 0.5, 0.5)"]  # the paper's expert is named by its weights, as published
 
 
 def test_summary_metric_sums_every_objectives_return_for_return_and_reads_other_columns_as_they_are():

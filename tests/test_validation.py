@@ -120,10 +120,11 @@ def test_eval_refuses_a_negative_seed(runs):
     refused(["eval", str(only_run(runs)), "--seed", "-1"], "--seed must be >= 0, got -1", runs)
 
 
-def test_eval_refuses_a_gif_in_a_folder_that_does_not_exist_and_creates_none(runs, tmp_path):
-    gif = tmp_path / "nonexistent" / "dir" / "x.gif"
-    refused(["eval", str(only_run(runs)), "--gif", str(gif)], f"the folder {gif.parent} does not exist", runs)
-    assert not (tmp_path / "nonexistent").exists()
+def test_eval_refuses_a_gif_under_a_file_and_creates_nothing(runs, tmp_path):
+    (tmp_path / "a-file").write_text("x")
+    gif = tmp_path / "a-file" / "dir" / "x.gif"
+    refused(["eval", str(only_run(runs)), "--gif", str(gif)], "a part of it is a file", runs)
+    assert (tmp_path / "a-file").read_text() == "x"
 
 
 def test_eval_refuses_more_episodes_than_one_evaluation_plays(runs):
@@ -237,9 +238,30 @@ def test_plot_reports_the_file_it_wrote_when_out_has_no_suffix(runs, tmp_path):
     assert not out.exists()
 
 
-def test_plot_refuses_an_out_in_a_missing_folder(runs, tmp_path):
-    out = tmp_path / "missing" / "fig.png"
-    refused(["plot", "fig3a", "--runs-dir", str(runs), "--out", str(out)], "does not exist", runs)
+def test_plot_makes_the_missing_folders_of_its_out(runs, tmp_path):
+    out = tmp_path / "missing" / "deeper" / "fig.png"
+    result = runner.invoke(app, ["plot", "fig3a", "--runs-dir", str(runs), "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    assert out.is_file() and [p.name for p in out.parent.iterdir()] == ["fig.png"]
+
+
+def test_plot_refuses_an_out_whose_folder_is_a_file_and_creates_nothing(runs, tmp_path):
+    (tmp_path / "taken").write_text("x")
+    out = tmp_path / "taken" / "fig.png"
+    refused(["plot", "fig3a", "--runs-dir", str(runs), "--out", str(out)], "is not a folder", runs)
+    assert (tmp_path / "taken").read_text() == "x"
+
+
+def test_plot_refuses_an_out_whose_folder_cannot_be_created(runs, tmp_path, monkeypatch):
+    locked = tmp_path / "locked"
+    locked.mkdir()
+    real_access = os.access
+    monkeypatch.setattr(os, "access", lambda p, mode: False if Path(p) == locked else real_access(p, mode))
+    out = locked / "new" / "fig.png"
+    refused(
+        ["plot", "fig3a", "--runs-dir", str(runs), "--out", str(out)], f"cannot be created in {locked}", runs
+    )
+    assert list(locked.iterdir()) == []
 
 
 def test_compare_refuses_a_baseline_that_matches_no_run(runs):

@@ -240,7 +240,7 @@ def compare_runs(
     planner: bool = True,
     skip_bad: bool = False,
     best_fixed: bool = True,
-    baseline: tuple[str, str] = ("method", "dqn"),
+    baseline: tuple[str, str] | None = None,
     metric: str | None = None,
     say: Say | None = None,
 ) -> pd.DataFrame:
@@ -250,7 +250,9 @@ def compare_runs(
     or `return`, the sum of every objective's return; best-fixed still chooses by the score).
 
     Groups by `group_by`; each group's difference is to the runs whose `baseline` (key, value)
-    holds. With `planner`, the mean as % of the scripted
+    holds. A `baseline` given that matches no run is an error; without one it is `DEFAULT_BASELINE`
+    (the primary-only dqn), and where the runs hold none the table has no difference columns (`say`
+    is told why). With `planner`, the mean as % of the scripted
     planner's. With `best_fixed`, the expert runs evaluated on the validation episodes are one row,
     `best-fixed`: the weighting they choose (`choose_best_fixed`), scored on the evaluation
     episodes; without it they are rows of their own, scored on the validation episodes. Runs of
@@ -318,11 +320,16 @@ def compare_runs(
         raise ValueError(
             f"cannot group by {', '.join(unknown)}; use run keys such as method, objectives, gamma"
         )
-    key, value = baseline  # compare_table refuses a baseline key that is not a grouping key
-    if key in facts.columns and not (facts[key].astype(str) == str(value)).any():
+    key, value = baseline or DEFAULT_BASELINE  # compare_table refuses a key that is not a grouping key
+    unmatched = key in facts.columns and not (facts[key].astype(str) == str(value)).any()
+    if unmatched and baseline is not None:
         present = ", ".join(sorted(set(facts[key].astype(str))))
         raise ValueError(f"--baseline {key}={value} matches none of the runs; their {key}: {present}")
     table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key, value="score")
+    if unmatched:  # the default baseline, absent: no difference to show rather than a column of "-"
+        say(f"no {key}={value} run among these runs, so no differences are shown; "
+            "--baseline KEY=VALUE compares with other runs, e.g. --baseline method=expert")  # fmt: skip
+        table = table.drop(columns=[c for c in table.columns if c.startswith(DIFFERENCE_COLUMNS)])
     chosen = facts.groupby(list(group_by))["selected_on"].agg(
         lambda names: ", ".join(sorted(set(names) - {""}))
     )
@@ -335,6 +342,12 @@ def compare_runs(
     table.attrs["score_label"] = " / ".join(sorted(labels))
     table.attrs["chosen_on"] = chosen_on  # the best-fixed choice's `Selection`, for `legend`
     return table
+
+
+#: The runs every group is compared with when `compare_runs` is given no baseline: the primary-only dqn.
+DEFAULT_BASELINE = ("method", "dqn")
+#: The columns of the difference to the baseline (mean difference and probability of improvement).
+DIFFERENCE_COLUMNS = ("diff_vs_", "diff_low", "diff_high", "p_gt_", "p_low", "p_high")
 
 
 def _grid_variant(run: Run) -> str:
@@ -508,13 +521,17 @@ def readable(frame: pd.DataFrame) -> pd.DataFrame:
 def legend(frame: pd.DataFrame) -> list[str]:
     """What the intervals of the compare table are, and a footnote on every preset that the rows
     marked `SELECTED_MARK` were chosen on."""
-    diff = next(c for c in frame.columns if c.startswith("diff_vs_"))
-    baseline = diff.removeprefix("diff_vs_")
-    lines = [
-        f"95% intervals over seeds: mean: Student-t; {diff}: Welch; P(>{baseline}): the chance that a run "
-        f"beats a {baseline} run (Mann-Whitney U / n m), Wilson interval on its largest possible variance, "
-        "none below 3 seeds a side; iqm: no interval (at 3-10 seeds none has honest coverage).",
-    ]
+    diff = next((c for c in frame.columns if c.startswith("diff_vs_")), None)
+    iqm_note = "iqm: no interval (at 3-10 seeds none has honest coverage)."
+    if diff is None:
+        lines = [f"95% intervals over seeds: mean: Student-t; {iqm_note}"]
+    else:
+        baseline = diff.removeprefix("diff_vs_")
+        lines = [
+            f"95% intervals over seeds: mean: Student-t; {diff}: Welch; P(>{baseline}): the chance that a "
+            f"run beats a {baseline} run (Mann-Whitney U / n m), Wilson interval on its largest possible "
+            f"variance, none below 3 seeds a side; {iqm_note}",
+        ]
     cells = frame["selected_on"].fillna("") if "selected_on" in frame else []
     names = sorted({name for cell in cells for name in cell.split(", ") if name})
     where = {**PRESET_SELECTION, **frame.attrs.get("chosen_on", {})}
@@ -539,13 +556,12 @@ def _seeds(seeds: Sequence[int]) -> str:
 
 
 def _estimates(frame: pd.DataFrame) -> list[tuple[str, str, str]]:
-    diff = next(c for c in frame.columns if c.startswith("diff_vs_"))
-    improvement = next(c for c in frame.columns if c.startswith("p_gt_"))
-    return [
-        ("mean", "mean_low", "mean_high"),
-        (diff, "diff_low", "diff_high"),
-        (improvement, "p_low", "p_high"),
-    ]
+    diff = next((c for c in frame.columns if c.startswith("diff_vs_")), None)
+    improvement = next((c for c in frame.columns if c.startswith("p_gt_")), None)
+    estimates = [("mean", "mean_low", "mean_high")]
+    if diff is not None:  # a table without a baseline has no differences
+        estimates += [(diff, "diff_low", "diff_high"), (improvement, "p_low", "p_high")]
+    return estimates
 
 
 def _interval(value: float, low: float, high: float) -> str:
@@ -582,6 +598,12 @@ def label(
     return "expert (" + ", ".join(f"{w:g}" for w in expert_weights) + ")"
 
 
+def _is_designers(config: TrainConfig, task: Any) -> bool:
+    """Whether an expert run's weighting is its task's own (the designer's reward)."""
+    weights = tuple(float(w) for w in config.expert_weights)
+    return weights == task.expert_weights and tuple(config.objective_indices) == task.expert_objectives()
+
+
 def curve_labels(runs: Sequence[Run]) -> list[str]:
     """Each run's line label: its method, objectives (or the expert's weights) and, when the runs
     drawn together differ in other settings, the settings in which it differs (beyond method,
@@ -594,8 +616,11 @@ def curve_labels(runs: Sequence[Run]) -> list[str]:
     labels = []
     for run, change in zip(runs, changes, strict=True):
         config = run.config
-        primary = task_of(config).objective_names[config.objective_indices[0]]
+        task = task_of(config)
+        primary = task.objective_names[config.objective_indices[0]]
         name = label(config.method, len(config.objective_indices), config.expert_weights, primary)
+        if config.method == "expert" and task.expert_label and _is_designers(config, task):
+            name = f"expert ({task.expert_label})"  # the designer's weighting, named by what it is
         own = [f"{path}={_shown(change[path])}" for path in varying if path in change]
         labels.append(", ".join([name, *own]))
     return labels

@@ -14,6 +14,7 @@ from rich.console import Console
 from rich.progress import BarColumn, Progress, TextColumn, TimeElapsedColumn, TimeRemainingColumn
 from rich.table import Table
 from rich.text import Text
+from typer.core import TyperOption
 
 from prefmorl_cli import __version__
 from prefmorl_cli.arguments import check_arguments, check_folder, check_output_file
@@ -21,6 +22,16 @@ from prefmorl_cli.cli.errors import OneLineErrors
 from prefmorl_cli.cli.options import with_config_options
 from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
 from prefmorl_cli.experiment.sweeps import ENGINES
+
+
+def _flag_type(option: TyperOption, ctx: Any) -> str | None:
+    """A flag takes no value, so its help shows no type; any other option shows Typer's."""
+    return None if option.is_flag and not option.count else _typer_type(option, ctx)
+
+
+# Typer 0.29 prints a flag's type as if it took a value (`--overwrite <bool>`, `--help <bool>`).
+_typer_type = TyperOption.display_type_rich
+TyperOption.display_type_rich = _flag_type  # type: ignore[method-assign]
 
 app = typer.Typer(
     cls=OneLineErrors,
@@ -513,7 +524,10 @@ def compare_command(
         False, "--skip-bad", help="Leave out named runs that are unfinished or corrupt."
     ),
     baseline: str = typer.Option(
-        "method=dqn", help="KEY=VALUE: the runs every group is compared with, e.g. variant=paper."
+        "",
+        help="KEY=VALUE: the runs every group is compared with, e.g. variant=paper (default: method=dqn, "
+        "or no differences if there is no dqn run).",
+        show_default=False,
     ),
     best_fixed: bool = typer.Option(
         True,
@@ -538,7 +552,7 @@ def compare_command(
     with clear_errors():
         keys = [k.strip() for k in group_by.split(",") if k.strip()]
         key, sep, value = baseline.partition("=")
-        if not sep or not key.strip() or not value.strip():
+        if baseline and (not sep or not key.strip() or not value.strip()):
             raise ValueError(f"--baseline takes KEY=VALUE, e.g. method=dqn, got {baseline!r}")
         frame = compare_runs(
             runs_dir,
@@ -547,7 +561,7 @@ def compare_command(
             planner=planner,
             skip_bad=skip_bad,
             best_fixed=best_fixed,
-            baseline=(key.strip(), value.strip()),
+            baseline=(key.strip(), value.strip()) if baseline else None,
             metric=metric.strip() or None,
             say=_note,
         )

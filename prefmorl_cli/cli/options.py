@@ -216,8 +216,11 @@ def _preset_option() -> inspect.Parameter:
     option = typer.Option(
         "paper",
         "--preset",
-        help=f"Settings to start from: {', '.join(cfg.PRESETS)}; flags given as well override them.",
+        help="Settings to start from; flags given as well override them.",
         rich_help_panel=PANELS[None],
+        # Shown as the enumerated options are; checked by `preset_settings`, whose one-line error
+        # names the presets, so that a preset registered at run time is accepted as well.
+        metavar=f"<{'|'.join(cfg.PRESETS)}>",
     )
     return inspect.Parameter("preset", inspect.Parameter.KEYWORD_ONLY, default=option, annotation=str)
 

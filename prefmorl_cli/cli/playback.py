@@ -11,6 +11,7 @@ import numpy as np
 from PIL import Image
 from rich.console import Console
 
+from prefmorl_cli.arguments import ensure_parent
 from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
 from prefmorl_cli.reference.planner import Planner
@@ -64,8 +65,8 @@ def write_gif(frames: list[np.ndarray], path: Path, fps: int = 6) -> None:
         raise ValueError(f"--gif needs a .gif file name, got {path.name}")
     scale = 2
     images = [Image.fromarray(np.kron(f, np.ones((scale, scale, 1), dtype=np.uint8))) for f in frames]
-    if not path.parent.is_dir():  # an output argument names a file in a folder that exists
-        raise ValueError(f"--gif: the folder {path.parent} does not exist")
+    # check_output_file accepted the path before the episode was played: make its missing folders.
+    ensure_parent(path)
     tmp = path.with_name(f".{path.name}.tmp-{os.getpid()}")
     images[0].save(
         tmp, format="GIF", save_all=True, append_images=images[1:], duration=int(1000 / fps), loop=0

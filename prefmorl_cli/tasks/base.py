@@ -66,6 +66,8 @@ class Task:
     """The objectives beside the primary that the expert weighting is over, when they are not the
     learner's helpers (MiniGrid DoorKey: MiniGrid's own reward, an objective no learner is given);
     None: the helpers."""
+    expert_label: str | None = None
+    """What the task's own expert weighting is, for labels ("MiniGrid's reward"); None: its weights."""
     eval_seed: int = EVALUATION_SEED
     """First env seed of the evaluation episodes that results are reported on."""
     validation_seed: int = VALIDATION_SEED

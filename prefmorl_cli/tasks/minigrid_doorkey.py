@@ -76,6 +76,7 @@ TASK = register_task(
         episode_counts={"door_openings": "door_opens"},
         expert_helpers=(MINIGRID_INDEX,),
         expert_weights=(0.0, 1.0),
+        expert_label="MiniGrid's reward",
         packages=("minigrid",),
         extra="minigrid",
         description="MiniGrid DoorKey: reach the goal; helpers: pick up the key, open the door",
