@@ -3,7 +3,7 @@ PYTHON ?= python3
 VENV := .venv
 BIN := $(VENV)/bin
 STAMP := $(VENV)/.installed
-EXTRAS := dev,ray,sb3,mo,minigrid
+EXTRAS := dev,ray,sb3,mo,minigrid,tensorboard
 
 .PHONY: install test test-all demo reproduce baselines bench lint
 

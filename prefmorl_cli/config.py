@@ -420,6 +420,10 @@ class TrainConfig:
     vector_env: VectorMode = field(default="sync", metadata=domain())
     """How a task without a NumPy-batched env is stepped: sync (one process) or async (a process per
     env, for slow envs); the results do not depend on it."""
+    tensorboard: bool = field(default=False, metadata=domain())
+    """Also write the run's metrics as TensorBoard events under its folder while it trains
+    (`pip install 'prefmorl[tensorboard]'`); the Parquet tables stay the record, the results do not
+    depend on it."""
     task: TaskConfig = field(default_factory=TaskConfig)
     env: EnvConfig = field(default_factory=EnvConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
@@ -448,7 +452,7 @@ class TrainConfig:
 
 #: Fields that decide how a run is stored, never what it computes: left out of the run's identity,
 #: so that changing them neither renames a run nor makes a finished one look different.
-NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every", "vector_env")
+NON_IDENTITY_FIELDS: tuple[str, ...] = ("checkpoint_every", "vector_env", "tensorboard")
 
 #: Switches added after runs were first stored, with the value that does what the code did before
 #: them: left out of the identity at that value, so that adding a switch renames no stored run.

@@ -423,6 +423,10 @@ def sweep_command(
         check_arguments(workers=workers)
         try:
             sweep = load_sweep(spec)
+            if any(config.tensorboard for config in sweep.configs):
+                from prefmorl_cli.experiment.tensorboard import require_tensorboard
+
+                require_tensorboard()
             if dry_run:
                 from prefmorl_cli.cli.tables import show
 
@@ -435,6 +439,37 @@ def sweep_command(
     console.print(sweep_summary(state))
     if state.count("failed") or state.count("killed"):
         raise typer.Exit(1)
+
+
+@app.command("tensorboard")
+def tensorboard_command(
+    runs: list[str] = typer.Argument(None, help="Run ids or folders (default: every run of --runs-dir)."),
+    runs_dir: Path = typer.Option(Path("runs"), "--runs-dir", help=RUNS_DIR_HELP),
+    sweeps: list[Path] = typer.Option(
+        None, "--sweep", help="Take the runs of this sweep file (repeatable), as if named one by one."
+    ),
+) -> None:
+    """Print the `tensorboard` command that shows the named runs' events (runs trained with
+    --tensorboard, or `tensorboard = true` in a sweep file), each under its run id."""
+    from prefmorl_cli.experiment.store import resolve_runs
+    from prefmorl_cli.experiment.tensorboard import FOLDER, logdir_spec
+
+    with clear_errors():
+        check_folder("--runs-dir", runs_dir, must_exist=True)
+        names = _named_runs(runs, sweeps)
+        if not names:
+            typer.echo(f"tensorboard --logdir {runs_dir}")
+            return
+        # A run named on the command line must exist; a sweep's runs may not have started yet.
+        swept = [n for n in names[len(runs or []) :] if (runs_dir / n / "manifest.json").is_file()]
+        named = resolve_runs(runs_dir, [*(runs or []), *swept])
+        written = {r.run_id: r.path for r in named if (r.path / FOLDER).is_dir()}
+        if not written:
+            raise ValueError("none of the named runs has TensorBoard events: train them with --tensorboard")
+        if len(written) < len(names):
+            _note(f"{len(names) - len(written)} of the {len(names)} runs have no TensorBoard events "
+                  "(not trained yet, or trained without --tensorboard)")  # fmt: skip
+    typer.echo(f"tensorboard --logdir_spec {logdir_spec(written)}")
 
 
 def sweep_plan(configs: list, runs_dir: Path) -> Any:

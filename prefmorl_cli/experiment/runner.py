@@ -42,6 +42,7 @@ from prefmorl_cli.preference.weight_learner import WeightLearner
 from prefmorl_cli.tasks import check_task, env_kwargs, task_of
 from prefmorl_cli.training.loop import (
     Hooks,
+    LogFn,
     ProgressFn,
     Session,
     TrainResult,
@@ -106,6 +107,7 @@ def train_and_store(
     """
     validate(config)  # bad settings never create a folder
     check_task(config)  # nor a task that cannot be made or an objective it does not have
+    _check_extras(config)
     say = say or (lambda message: None)
     run_id = run_id or run_id_for(config)
     runs_dir = Path(runs_dir)
@@ -119,12 +121,14 @@ def train_and_store(
         resume = _resume_point(run, say)
         run.mark_started()
         try:
-            result = train(
-                config,
-                progress=_beating(run, progress),
-                checkpoint=_committer(run),
-                resume=resume[1] if resume else None,
-            )
+            with _metrics_log(run, resume[0] if resume else 0) as log:
+                result = train(
+                    config,
+                    progress=_beating(run, progress),
+                    checkpoint=_committer(run),
+                    resume=resume[1] if resume else None,
+                    log=log,
+                )
             _finish(run, result)
         except Exception as error:  # Ctrl-C and SIGTERM are not Exceptions: killed, above
             raise RunFailed(_mark_failed(run, error)) from error
@@ -151,6 +155,7 @@ def train_and_store_many(
         for i, config in enumerate(configs):
             validate(config)
             check_task(config)
+            _check_extras(config)
             run_id = run_id_for(config)
             try:
                 locks.enter_context(RunLock(runs_dir, run_id))
@@ -183,11 +188,20 @@ def _train_members(members: list[tuple[int, Run, tuple[int, dict[str, Any]] | No
     for run in runs:
         run.mark_started()
     try:
-        if len(runs) == 1:
-            results = [train(runs[0].config, _beating(runs[0], None), _committer(runs[0]), resumes[0])]
-        else:
-            hooks = [Hooks(_beating(run, None), _committer(run)) for run in runs]
-            results = train_together([run.config for run in runs], hooks, resumes)
+        with ExitStack() as stack:
+            logs = [
+                stack.enter_context(_metrics_log(run, resume[0] if resume else 0))
+                for _, run, resume in members
+            ]
+            if len(runs) == 1:
+                hooks = Hooks(_beating(runs[0], None), _committer(runs[0]), logs[0])
+                results = [train(runs[0].config, hooks.progress, hooks.checkpoint, resumes[0], hooks.log)]
+            else:
+                hooks = [
+                    Hooks(_beating(run, None), _committer(run), log)
+                    for run, log in zip(runs, logs, strict=True)
+                ]
+                results = train_together([run.config for run in runs], hooks, resumes)
         for run, result in zip(runs, results, strict=True):
             _finish(run, result)
     except Exception as error:  # Ctrl-C and SIGTERM: `train_and_store_many` marks the runs killed
@@ -202,6 +216,29 @@ def _train_members(members: list[tuple[int, Run, tuple[int, dict[str, Any]] | No
         i: Outcome("trained", run, result, resume[0] if resume else 0)
         for (i, run, resume), result in zip(members, results, strict=True)
     }
+
+
+def _check_extras(config: TrainConfig) -> None:
+    """A setting that needs an optional package is refused, in one line, before any folder is made."""
+    if config.tensorboard:
+        from prefmorl_cli.experiment.tensorboard import require_tensorboard
+
+        require_tensorboard()
+
+
+@contextmanager
+def _metrics_log(run: Run, start_step: int) -> Iterator[LogFn | None]:
+    """The run's TensorBoard log while it trains, if its config asks for one (else None)."""
+    if not run.config.tensorboard:
+        yield None
+        return
+    from prefmorl_cli.experiment.tensorboard import FOLDER, TensorBoardLog
+
+    log = TensorBoardLog(run.path / FOLDER, start_step)
+    try:
+        yield log
+    finally:
+        log.close()
 
 
 def _committer(run: Run) -> Callable[[int, Session], None]:

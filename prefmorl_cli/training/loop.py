@@ -6,6 +6,7 @@ import copy
 import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
+from functools import partial
 from typing import TYPE_CHECKING, Any, NamedTuple
 
 import numpy as np
@@ -87,6 +88,11 @@ ProgressFn = Callable[[int, dict[str, Any]], None]
 CheckpointFn = Callable[[int, "Session"], None]
 """Called with the env steps done and the session every `checkpoint_every` steps, at a point from
 which `train(config, resume=session.state_dict())` continues exactly as this run goes on."""
+LogFn = Callable[["Session", float, Callable[[], dict[str, float]] | None], None]
+"""Called after every batch of env steps with the session, the epsilon it explored with, and (once a
+Q update has run) a function giving that last update's `loss` and `q_mean`: a metrics log reads the
+records the session has made since its last call (`experiment.tensorboard`). Reading never changes
+what the run computes."""
 
 
 def train(
@@ -94,6 +100,7 @@ def train(
     progress: ProgressFn | None = None,
     checkpoint: CheckpointFn | None = None,
     resume: dict[str, Any] | None = None,
+    log: LogFn | None = None,
 ) -> TrainResult:
     """Train one agent as `config.method` says and return it with its metrics.
 
@@ -103,11 +110,12 @@ def train(
     member) or "torch" (the straightforward reference loop below).
     """
     if config.dqn.backend == "numpy":
-        hooks = Hooks(progress, checkpoint)
+        hooks = Hooks(progress, checkpoint, log)
         return train_together([config], [hooks], [resume])[0]
     s = Session(config)
     if resume is not None:
         s.load_state_dict(resume)
+    stats: dict[str, float] | None = None
     while s.env_steps < config.total_steps:
         epsilon = linear_epsilon(s.env_steps, config.total_steps, config.dqn)
         s.collect(s.agent.act(s.obs, epsilon, s.explore_rng), epsilon)
@@ -115,7 +123,7 @@ def train(
             s.due_updates += config.num_envs / config.dqn.train_freq
             while s.due_updates >= 1.0:
                 sample = s.sample(config.dqn.batch_size, s.reward_fn)
-                s.agent.update(
+                stats = s.agent.update(
                     sample.batch, sample.rewards, discounts=sample.discounts, weights=sample.weights
                 )
                 if sample.slots is not None:
@@ -127,6 +135,8 @@ def train(
             checkpoint(s.env_steps, s)
         if progress is not None:
             progress(s.env_steps, s.latest_eval)
+        if log is not None:
+            log(s, epsilon, None if stats is None else (lambda stats=stats: stats))
     return s.result
 
 
@@ -136,6 +146,7 @@ class Hooks:
 
     progress: ProgressFn | None = None
     checkpoint: CheckpointFn | None = None
+    log: LogFn | None = None
 
 
 def train_together(
@@ -164,6 +175,7 @@ def train_together(
     q = QEnsemble.from_agents([s.agent for s in sessions])
     rewards = [numpy_reward(s) for s in sessions]
     config, lead = configs[0], sessions[0]
+    updated = False  # whether the ensemble has a last update whose loss a metrics log may read
     while lead.env_steps < config.total_steps:
         epsilon = linear_epsilon(lead.env_steps, config.total_steps, config.dqn)
         actions = q.act(np.stack([s.obs for s in sessions]), epsilon, [s.explore_rng for s in sessions])
@@ -174,6 +186,7 @@ def train_together(
             while due >= 1.0:
                 batch, slots = sample_together(sessions, rewards, config.dqn.batch_size)
                 q.update(batch)
+                updated = True
                 if slots is not None:
                     for session, member_slots, td in zip(sessions, slots, q.last_td(), strict=True):
                         session.replay.update_priorities(member_slots, td)
@@ -191,9 +204,16 @@ def train_together(
                 hook.checkpoint(session.env_steps, session)
             if hook.progress is not None:
                 hook.progress(session.env_steps, session.latest_eval)
+            if hook.log is not None:
+                hook.log(session, epsilon, partial(_member_stats, q, k) if updated else None)
     for k, session in enumerate(sessions):
         session.agent.load_state_dict(q.member_state_dict(k))
     return [s.result for s in sessions]
+
+
+def _member_stats(q: Any, k: int) -> dict[str, float]:
+    """Member k's loss and mean Q(s, a) of the ensemble's last update, as `DQN.update` returns them."""
+    return {"loss": float(q.last_losses()[k]), "q_mean": float(q.last_q_means()[k])}
 
 
 def check_lockstep(configs: Sequence[TrainConfig]) -> None:
