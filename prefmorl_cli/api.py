@@ -79,6 +79,8 @@ class PrefMORL:
     alone) or "expert" (fixed `expert_weights`). `primary` is the index of the task's primary
     objective and `helpers` the indices of the objectives given to pmorl beside it (None: the
     task's default helpers). `objective_names` names a factory's reward entries (default r0, r1, ...).
+    With `tensorboard_log`, `learn` also writes TensorBoard events to `tensorboard_log/<run id>/`
+    as it trains (as Stable-Baselines3's `tensorboard_log` does; `pip install 'prefmorl[tensorboard]'`).
     """
 
     def __init__(
@@ -93,8 +95,10 @@ class PrefMORL:
         name: str | None = None,
         objective_names: tuple[str, ...] | None = None,
         env_kwargs: Mapping[str, Any] | None = None,
+        tensorboard_log: str | Path | None = None,
         **settings: Any,
     ) -> None:
+        self.tensorboard_log = None if tensorboard_log is None else Path(tensorboard_log)
         self.task = _as_task(task, name, objective_names)
         section: dict[str, Any] = {"name": self.task.name}
         if isinstance(task, str) and task not in _registered():
@@ -131,6 +135,7 @@ class PrefMORL:
             raise ValueError(f"{run.path}: the run is {run.status}, not finished; resume it to the end first")
         config = run.config
         model = cls.__new__(cls)
+        model.tensorboard_log = None
         model.task = task_of(config)  # an unregistered task is a one-line TaskError naming it
         model._settings = _dotted(cfg.to_dict(config))
         model.config = config
@@ -156,7 +161,17 @@ class PrefMORL:
     def learn(self, total_timesteps: int, progress: Callable[[int, dict], None] | None = None) -> PrefMORL:
         """Train for `total_timesteps` env steps (summed over the batched envs); returns the model."""
         self.config = self._config(total_timesteps)
-        self.result = train(self.config, progress=progress)
+        if self.tensorboard_log is None:
+            self.result = train(self.config, progress=progress)
+            return self
+        from prefmorl_cli.experiment.store import run_id_for
+        from prefmorl_cli.experiment.tensorboard import TensorBoardLog
+
+        log = TensorBoardLog(self.tensorboard_log / run_id_for(self.config))
+        try:
+            self.result = train(self.config, progress=progress, log=log)
+        finally:
+            log.close()
         return self
 
     def _trained(self) -> TrainResult:

@@ -32,6 +32,7 @@ def test_the_docs_example_trains_on_its_own_env_reaches_the_goal_and_stores_a_ru
     )
     assert done.returncode == 0, done.stderr[-2000:]
     assert "goal reached: 1.0" in done.stdout  # the corridor is deterministic: all or nothing
+    assert "acts the same: True" in done.stdout  # PrefMORL.load of the saved run
     (run,) = (tmp_path / "runs").iterdir()
     assert run.name.startswith("corridor-pmorl-obj2-") and (run / "manifest.json").is_file()
     assert {p.name for p in run.glob("*.parquet")} == {"episodes.parquet", "weights.parquet", "evals.parquet"}

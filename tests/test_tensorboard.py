@@ -134,3 +134,15 @@ def _path(flag: str) -> str:
 
 def _toml(value: str) -> str:
     return f"[{value}]" if "," in value or value == "8" else value
+
+
+def test_the_python_api_writes_events_under_tensorboard_log_as_it_learns(tmp_path):
+    from prefmorl_cli.api import PrefMORL
+    from prefmorl_cli.experiment.store import run_id_for
+
+    model = PrefMORL(
+        "efficient-delivery", tensorboard_log=tmp_path / "tb", learning_starts=64, batch_size=32,
+        eval_every=400, eval_episodes=2, **{"dqn.hidden": (8,)},
+    ).learn(800)  # fmt: skip
+    tags = scalars(tmp_path / "tb" / run_id_for(model.config))
+    assert list(tags["eval/deliveries"].index) == [400, 800] and len(tags["dqn/loss"]) > 0

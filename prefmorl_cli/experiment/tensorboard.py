@@ -65,6 +65,7 @@ class TensorBoardLog:
         self.start_step = start_step
         self._written = {name: 0 for name, _ in RECORDS}
         self._next_quantities = start_step
+        self._updated = False
 
     def __call__(
         self, session: Session, epsilon: float, stats: Callable[[], dict[str, float]] | None
@@ -80,11 +81,13 @@ class TensorBoardLog:
                         self.writer.add_scalar(f"{prefix}/{key}", float(value), step)
             self._written[name] = len(records)
         step = session.env_steps
-        if step >= self._next_quantities:
+        first_update = stats is not None and not self._updated  # the loss's first point, not 1,000 later
+        if step >= self._next_quantities or first_update:
             self._next_quantities = (step // QUANTITIES_EVERY + 1) * QUANTITIES_EVERY
             self.writer.add_scalar("dqn/epsilon", float(epsilon), step)
             for key, value in (stats() if stats is not None else {}).items():
                 self.writer.add_scalar(f"dqn/{key}", float(value), step)
+            self._updated = stats is not None
 
     def close(self) -> None:
         self.writer.close()
