@@ -30,9 +30,11 @@ import numpy as np
 from prefmorl_cli import config as cfg
 from prefmorl_cli.tasks import (
     Task,
+    check_config,
     check_task,
     flat_float_observations,
     get_task,
+    refuse_foreign,
     register_task,
     resolve,
     task_of,
@@ -103,16 +105,15 @@ class PrefMORL:
         section: dict[str, Any] = {"name": self.task.name}
         if isinstance(task, str) and task not in _registered():
             section = {"name": cfg.GYM_TASK, "env_id": task}
-        paths: dict[str, Any] = {"method": method, "seed": seed, "dqn.gamma": gamma}
-        if self.task.name != cfg.DELIVERY_TASK:
-            paths.update(
-                {
-                    **{f"task.{k}": v for k, v in section.items()},
-                    "task.env_kwargs": dict(env_kwargs or {}),
-                    "task.primary": self.task.primary if primary is None else primary,
-                    "task.helpers": None if helpers is None else tuple(helpers),
-                }
-            )
+        paths: dict[str, Any] = {
+            "method": method,
+            "seed": seed,
+            "dqn.gamma": gamma,
+            **{f"task.{k}": v for k, v in section.items()},
+            "task.env_kwargs": dict(env_kwargs or {}),
+            "task.primary": primary,  # None: the task's, as for every task
+            "task.helpers": None if helpers is None else tuple(helpers),
+        }
         paths.update({setting_path(k): v for k, v in settings.items()})
         self._settings = paths
         self.config = self._config(paths.get("total_steps", cfg.TrainConfig.total_steps))
@@ -153,8 +154,10 @@ class PrefMORL:
 
     def _config(self, total_steps: int) -> cfg.TrainConfig:
         settings = {**self._settings, "total_steps": int(total_steps)}
-        config = resolve(cfg.with_settings(cfg.TrainConfig(), settings))
-        cfg.validate(config)
+        config = cfg.with_settings(cfg.TrainConfig(), settings)
+        refuse_foreign(config, settings)  # objectives and env.* are Efficient Delivery's alone
+        config = resolve(config)
+        check_config(config)
         check_task(config)
         return config
 

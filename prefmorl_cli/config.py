@@ -182,6 +182,12 @@ def value_problem(hint: Any, d: Domain, value: Any) -> str | None:
     """Why a field's `value` is outside its type and domain (the text after its name), or None."""
     if d.choices is not None and value in d.choices and not isinstance(value, bool):
         return None  # e.g. None among the choices of a `float | None`
+    if typing.get_origin(hint) in (typing.Union, types.UnionType) and type(None) in typing.get_args(hint):
+        if value is None:
+            return None  # "not given"
+        inner = [a for a in typing.get_args(hint) if a is not type(None)]
+        if len(inner) == 1 and typing.get_origin(inner[0]) is tuple:
+            hint = inner[0]  # an optional sequence: its items are checked as a sequence's
     if typing.get_origin(hint) is not tuple:
         needs = _requirement(hint, d, value)
         if needs is not None and d.choices is not None:
@@ -230,6 +236,22 @@ def _check(config: Any, prefix: str) -> None:
             raise ConfigError(prefix + rule.paths[0], text, refs)
 
 
+def check_section(cls: type, values: Any, path: str, owner: str = "") -> None:
+    """ConfigError unless `values` (some of the fields of dataclass `cls`, by name) are each in their
+    field's domain and the section they make (the others at their defaults) keeps `cls.RULES`;
+    errors name the setting `path.<field>`. A name `cls` has no field of is refused."""
+    where = f" on {owner}" if owner else ""
+    if not isinstance(values, Mapping):
+        raise ConfigError(path, f"must be a table of settings{where}, got {show(values)}")
+    names = [f.name for f in dataclasses.fields(cls)]
+    unknown = [key for key in values if key not in names]
+    if unknown:
+        raise ConfigError(path, f"has no setting {str(unknown[0])!r}{where}; it takes {', '.join(names)}")
+    hints = typing.get_type_hints(cls)
+    section = cls(**{key: _coerce(hints[key], value) for key, value in values.items()})
+    _check(section, f"{path}.")
+
+
 def _get(config: Any, path: str) -> Any:
     for part in path.split("."):
         config = getattr(config, part)
@@ -270,8 +292,9 @@ class TaskConfig:
     """Gymnasium id of an env with a vector reward (e.g. mo-lunar-lander-v3); sets the task to "gym"."""
     env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=domain())
     """Keyword arguments of the env (JSON); Efficient Delivery's constants are the --env-* flags."""
-    primary: int = field(default=0, metadata=domain(ge=0, le=1023))
-    """Index of the primary objective in the env's reward vector (Efficient Delivery: 0, deliveries)."""
+    primary: int | None = field(default=None, metadata=domain(ge=0, le=1023))
+    """Index of the primary objective in the env's reward vector; none: the task's (Efficient
+    Delivery's is 0, deliveries)."""
     helpers: tuple[int, ...] | None = field(default=None, metadata=domain(ge=0, le=1023, length=(0, 1024)))
     """Helper objectives given to pmorl and expert, as indices (1,2; "" for none); none: the task's
     default helpers. Efficient Delivery's are set by --objectives instead."""
@@ -405,9 +428,9 @@ class TrainConfig:
     """Env steps, summed over the batched envs."""
     num_envs: int = field(default=8, metadata=domain(ge=1, le=4096))
     """Envs stepped together."""
-    expert_weights: tuple[float, ...] = field(default=(1.0, 0.5, 0.5), metadata=domain(length=(1, 1025)))
-    """Weights of the expert method, one per objective (delivery, charging, acceleration; elsewhere the
-    primary, then each helper)."""
+    expert_weights: tuple[float, ...] | None = field(default=None, metadata=domain(length=(1, 1025)))
+    """Weights of the expert method, one per objective: the primary, then each helper (Efficient
+    Delivery: delivery, charging, acceleration); none: the task's own weighting."""
     eval_every: int = field(default=25_000, metadata=domain(ge=1))
     """Env steps between greedy evaluations (and one at the end)."""
     eval_episodes: int = field(default=100, metadata=domain(ge=1, le=MAX_EPISODES))
@@ -429,13 +452,6 @@ class TrainConfig:
     dqn: DQNConfig = field(default_factory=DQNConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
 
-    RULES: ClassVar[tuple[Rule, ...]] = (
-        Rule(("dqn.n_step", "env.episode_length"), lambda n, length: n <= length,
-             "must be <= {n1} ({v1}), got {v0}"),
-        Rule(("learner.segment_length", "env.episode_length"), lambda n, length: n <= length,
-             "must be <= {n1} ({v1}), got {v0}"),
-    )  # fmt: skip
-
     @property
     def objective_indices(self) -> tuple[int, ...]:
         """Indices into the env's reward vector of the objectives the learner sees (primary first)."""
@@ -446,7 +462,7 @@ class TrainConfig:
         if self.method == "dqn":
             return OBJECTIVE_SETS[1]
         if self.method == "expert":
-            return OBJECTIVE_SETS[len(self.expert_weights)]
+            return OBJECTIVE_SETS[len(self.expert_weights or OBJECTIVE_SETS[3])]
         return OBJECTIVE_SETS[self.objectives]
 
 
@@ -471,9 +487,14 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
-#: (A section's later fields are compared at their old values too: they are left out of both.)
 LATER_SECTIONS: dict[str, dict[str, Any]] = {
-    "task": {k: v for k, v in dataclasses.asdict(TaskConfig()).items() if ("task", k) not in LATER_FIELDS}
+    "task": {"name": DELIVERY_TASK, "env_id": "", "env_kwargs": {}, "primary": 0, "helpers": None}
+}
+#: Settings that became "not given" (None: the task's own value) after runs were first stored, with the
+#: value every run id hashed for them before: a config that leaves one open keeps that id.
+FORMER_DEFAULTS: dict[tuple[str, ...], Any] = {
+    ("expert_weights",): (1.0, 0.5, 0.5),
+    ("task", "primary"): 0,
 }
 
 
@@ -534,6 +555,13 @@ def with_settings(config: TrainConfig, settings: dict[str, Any]) -> TrainConfig:
 def identity(config: TrainConfig) -> dict[str, Any]:
     """The config as a dict without the fields that cannot change a run's results."""
     data = to_dict(config)
+    for path, before in FORMER_DEFAULTS.items():
+        *parents, last = path
+        section = data
+        for part in parents:
+            section = section[part]
+        if section[last] is None:
+            section[last] = before
     for name in NON_IDENTITY_FIELDS:
         data.pop(name)
     for (section, name), before in LATER_FIELDS.items():
@@ -575,16 +603,22 @@ def _validate_task(config: TrainConfig) -> None:
             "task.name", f'must be "gym" (or left out) for the env {task.env_id!r}, got {task.name!r}'
         )
     if task.name == DELIVERY_TASK:
+        if task.primary not in (None, 0):
+            raise ConfigError(
+                "task.primary", f"must be 0 on Efficient Delivery (deliveries), got {task.primary}"
+            )
         for path, value, default in (
-            ("task.primary", task.primary, 0),
             ("task.helpers", task.helpers, None),
             ("task.env_kwargs", task.env_kwargs, {}),
         ):
             if value != default:
                 raise ConfigError(
-                    path, "is not Efficient Delivery's: it takes objectives and the env section"
+                    path,
+                    "is not Efficient Delivery's: it takes objectives and the env section "
+                    "(prefmorl_cli.tasks.resolve turns helpers and env kwargs into them)",
                 )
-        if config.method == "expert" and len(config.expert_weights) not in OBJECTIVE_SETS:
+        weights = config.expert_weights
+        if config.method == "expert" and weights is not None and len(weights) not in OBJECTIVE_SETS:
             raise ConfigError("expert_weights", "must hold 1 to 3 values (delivery, charging, acceleration)")
         return
     label = task.env_id or task.name
@@ -592,13 +626,16 @@ def _validate_task(config: TrainConfig) -> None:
         raise ConfigError("env", f"settings (--env-*) are Efficient Delivery's; {label} takes env_kwargs")
     if config.objectives != TrainConfig.objectives:
         raise ConfigError("objectives", f"is Efficient Delivery's setting; {label} takes helpers (--helpers)")
-    if task.helpers is None:
-        raise ConfigError("task.helpers", "must be filled in from the task (prefmorl_cli.tasks.resolve)")
+    for path, value in (("task.primary", task.primary), ("task.helpers", task.helpers)):
+        if value is None:
+            raise ConfigError(path, "must be filled in from the task (prefmorl_cli.tasks.resolve)")
     if len(set(task.helpers)) != len(task.helpers) or task.primary in task.helpers:
         raise ConfigError(
             "task.helpers",
             f"must be distinct objectives other than the primary {task.primary}, got {show(task.helpers)}",
         )
+    if config.expert_weights is None:
+        raise ConfigError("expert_weights", "must be filled in from the task (prefmorl_cli.tasks.resolve)")
     if config.method == "expert" and len(config.expert_weights) != len(config.objective_indices):
         raise ConfigError(
             "expert_weights",

@@ -13,6 +13,7 @@ import numpy as np
 import pytest
 import torch
 
+from prefmorl_cli import config as cfg
 from prefmorl_cli.api import PrefMORL, setting_path
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -118,3 +119,27 @@ def test_loading_a_missing_or_unfinished_run_is_refused(tmp_path):
     (path / "manifest.json").write_text(json.dumps({**manifest, "status": "killed"}))
     with pytest.raises(ValueError, match="the run is killed, not finished"):
         PrefMORL.load(path)
+
+
+def test_efficient_delivery_takes_primary_helpers_and_env_kwargs_as_every_task_does():
+    model = PrefMORL("efficient-delivery", helpers=(1,), env_kwargs={"episode_length": 50, "size": 8})
+    # Its own spelling of them: 2 objectives and its env section; the id is that of `--objectives 2`.
+    config = model.config
+    assert config.objectives == 2 and config.env.episode_length == 50 and config.env.size == 8
+    assert model.config.task == cfg.TaskConfig(primary=0)
+    with pytest.raises(ValueError, match="task.primary must be 0 on Efficient Delivery"):
+        PrefMORL("efficient-delivery", primary=1)
+    with pytest.raises(ValueError, match="task.helpers must be one of Efficient Delivery's selections"):
+        PrefMORL("efficient-delivery", helpers=(2,))
+    with pytest.raises(ValueError, match="has no setting 'sise' on efficient-delivery"):
+        PrefMORL("efficient-delivery", env_kwargs={"sise": 8})
+
+
+def test_efficient_delivery_settings_are_refused_on_another_task_even_at_their_defaults():
+    pytest.importorskip("minigrid")
+    with pytest.raises(ValueError, match="objectives is Efficient Delivery's setting"):
+        PrefMORL("minigrid-doorkey", objectives=3)
+    with pytest.raises(ValueError, match="env.size is Efficient Delivery's setting"):
+        PrefMORL("minigrid-doorkey", **{"env.size": 10})
+    with pytest.raises(ValueError, match="task.env_kwargs.size must be one of 5, 6, 8, 16, got 1000000"):
+        PrefMORL("minigrid-doorkey", env_kwargs={"size": 1_000_000})

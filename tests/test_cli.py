@@ -294,6 +294,7 @@ def test_choice_options_hand_the_config_the_plain_values_it_had_before(tmp_path,
     from prefmorl_cli.config import TrainConfig, with_settings
     from prefmorl_cli.experiment import runner as run_module
     from prefmorl_cli.experiment.store import run_id_for
+    from prefmorl_cli.tasks import resolve
 
     seen = []
 
@@ -312,8 +313,10 @@ def test_choice_options_hand_the_config_the_plain_values_it_had_before(tmp_path,
          "learner.weight_inputs": "state", "learner.retention": "fifo", "learner.comparison": "primary"},
     )  # fmt: skip
     (config,) = seen
-    assert config == expected and type(config.method) is str and type(config.objectives) is int
+    assert config == resolve(expected) and type(config.method) is str and type(config.objectives) is int
     assert run_id_for(config) == run_id_for(expected)
+    # The expert's weights, not given, are the task's over the 2 objectives it was given.
+    assert config.expert_weights == (1.0, 0.5) and config.objective_indices == (0, 1)
 
 
 def test_same_seed_gives_the_same_stored_metrics(tmp_path):

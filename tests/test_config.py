@@ -21,6 +21,7 @@ from prefmorl_cli.config import (
     validate,
     with_settings,
 )
+from prefmorl_cli.tasks import check_config
 
 SECTIONS = (TrainConfig, TaskConfig, EnvConfig, DQNConfig, LearnerConfig)
 
@@ -91,7 +92,7 @@ def test_a_value_outside_its_domain_is_one_error_naming_its_dotted_path(config, 
 )
 def test_a_broken_relation_blames_its_first_setting_and_names_the_other(config, path, message):
     with pytest.raises(ConfigError) as error:
-        validate(config)
+        check_config(config)  # the config's relations, then the task's (n-step within an episode)
     assert error.value.path == path and str(error.value) == message
     flagged = error.value.render(lambda p: "--" + p.split(".")[-1].replace("_", "-"))
     assert flagged.startswith("--") and "dqn." not in flagged and "env." not in flagged

@@ -251,3 +251,59 @@ def test_sweep_with_hostile_options_and_files_refuses_in_one_line_or_plans(place
         if option is not None:
             args += [option, data.draw(HOSTILE)]
     run_contract(args, place["runs"])
+
+
+#: The task surfaces: which task, its objectives and its env kwargs, hostile and fair.
+TASKS = st.sampled_from(["efficient-delivery", "minigrid-doorkey", "gym", "nope", "", "mo-lunar-lander-v3"])
+ENV_IDS = st.sampled_from(["mo-mountaincar-v0", "mo-lunar-lander-v3", "CartPole-v1", "nope-v0", "", "a:b"])
+INDICES = st.sampled_from(["0", "1", "2", "3", "-1", "1024", "1,2", "1,1", "0,1", "", "none", "x", "1,nan"])
+ENV_KWARGS = st.sampled_from(
+    [
+        "{}", '{"size": 5}', '{"size": 6}', '{"size": 1000000}', '{"size": -1}', '{"size": "5"}',
+        '{"size": 5.0}', '{"size": true}', '{"max_steps": 0}', '{"max_steps": 30}', '{"max_steps": null}',
+        '{"max_episode_steps": 50}', '{"episode_length": 20}', '{"station": [9, 9]}', '{"station": [99, 0]}',
+        '{"x": 1}', "[1]", "null", "1", "{", '{"size": 1e400}',
+    ]
+)  # fmt: skip
+TASK_FLAGS = {
+    "--task": TASKS,
+    "--env": ENV_IDS,
+    "--primary": INDICES,
+    "--helpers": INDICES,
+    "--env-kwargs": ENV_KWARGS,
+    "--objectives": st.sampled_from(["1", "2", "3", "4", "0", "x"]),
+    "--env-size": st.sampled_from(["10", "5", "0", "1000000"]),
+    "--n-step": st.sampled_from(["1", "2", "100", "101", "150", "250", "251", "1001"]),
+    "--expert-weights": st.sampled_from(["1,0.5,0.5", "1,1", "0,1", "1", "1,nan", ""]),
+    "--method": st.sampled_from(["pmorl", "dqn", "expert"]),
+}
+
+
+@FUZZ
+@given(data=st.data())
+def test_train_with_hostile_task_settings_succeeds_or_refuses_in_one_line(fresh_runs, data):
+    chosen = data.draw(st.lists(st.sampled_from(sorted(TASK_FLAGS)), min_size=1, max_size=4, unique=True))
+    given_flags = [part for flag in chosen for part in (flag, data.draw(TASK_FLAGS[flag], label=flag))]
+    run_contract(["train", *TINY, "--runs-dir", str(fresh_runs), *given_flags], fresh_runs, may_train=True)
+
+
+@FUZZ
+@given(data=st.data())
+def test_sweep_with_hostile_task_settings_refuses_in_one_line_or_plans(place, tmp_path, data):
+    spec = tmp_path / "sweep.toml"
+    settings = {
+        "task": st.sampled_from(['"minigrid-doorkey"', '"efficient-delivery"', '"nope"', "1", '""']),
+        "env.id": st.sampled_from(['"mo-mountaincar-v0"', '"CartPole-v1"', '"nope-v0"', "[]"]),
+        "env.kwargs": st.sampled_from(
+            ["{ size = 5 }", "{ size = 1000000 }", "{ max_steps = 0 }", "{ x = 1 }", "1"]
+        ),
+        "primary": st.sampled_from(["0", "1", "-1", "99", '"a"', "[0, 1]"]),
+        "helpers": st.sampled_from(["[1]", "[1, 2]", "[[1], [2]]", "[7]", "[]", "1", '"1"']),
+        "objectives": st.sampled_from(["3", "2", "[3, 2]", "5"]),
+        "env.size": st.sampled_from(["10", "6", "2"]),
+        "dqn.n_step": st.sampled_from(["150", "251", "1001"]),
+    }  # fmt: skip
+    chosen = data.draw(st.lists(st.sampled_from(sorted(settings)), min_size=1, max_size=3, unique=True))
+    lines = [f"{key} = {data.draw(settings[key], label=key)}" for key in chosen]
+    spec.write_text("[base]\ntotal_steps = 400\n" + "\n".join(lines) + "\n")
+    run_contract(["sweep", str(spec), "--dry-run", "--runs-dir", str(place["runs"])], place["runs"])

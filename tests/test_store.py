@@ -643,3 +643,46 @@ def test_a_finished_run_with_a_torn_table_is_listed_corrupt(tmp_path):
     path.write_bytes(path.read_bytes()[:-20])
     row = list_runs(tmp_path)[0]
     assert row.health == "corrupt" and "episodes.parquet is corrupt" in row.error
+
+
+#: Manifests' configs as older code stored them, each with the id that code gave it.
+OLD_MANIFESTS = json.loads((Path(__file__).parent / "data" / "old_manifests.json").read_text())
+
+
+def write_manifest(folder: Path, run_id: str, config: dict, **extra: object) -> None:
+    folder.mkdir(parents=True)
+    manifest = {
+        "run_id": run_id, "config": config, "seed": config["seed"], "versions": {}, "git_commit": None,
+        "created": "2026-01-01T00:00:00+00:00", "started": None, "ended": None, "status": "killed",
+        "error": None, "summary": None, **extra,
+    }  # fmt: skip
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+
+
+@pytest.mark.parametrize("layout", list(OLD_MANIFESTS))
+def test_a_manifest_of_each_older_layout_reads_under_its_run_id_and_is_corrupt_once_edited(layout, tmp_path):
+    old = OLD_MANIFESTS[layout]
+    if "lunar" in layout:
+        pytest.importorskip("Box2D")
+    write_manifest(tmp_path / old["run_id"], old["run_id"], old["config"])
+    config = open_run(tmp_path / old["run_id"]).config
+    # The same settings given today make the same run: a sweep finds it and skips or resumes it.
+    assert run_id_for(config) == old["run_id"]
+    edited = {**old["config"], "seed": 9}
+    write_manifest(tmp_path / "edited" / old["run_id"], old["run_id"], edited)
+    with pytest.raises(StoreError, match="holds a config whose run id is"):
+        open_run(tmp_path / "edited" / old["run_id"])
+
+
+def test_a_named_run_stores_its_config_hash_and_is_corrupt_once_its_config_is_edited(tmp_path):
+    run = create_run(tmp_path, CONFIG, run_id="my-run")
+    manifest = run.manifest
+    assert manifest["config_hash"] == store.config_hash(CONFIG) and run.config == CONFIG
+    manifest["config"]["seed"] = 9
+    (run.path / "manifest.json").write_text(json.dumps(manifest))
+    with pytest.raises(StoreError, match="does not hash to the run's config_hash"):
+        open_run(run.path)
+    # A run named before the hash was stored has nothing to be checked against, and reads.
+    manifest.pop("config_hash")
+    (run.path / "manifest.json").write_text(json.dumps(manifest))
+    assert open_run(run.path).config.seed == 9

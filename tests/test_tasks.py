@@ -324,6 +324,7 @@ TASK_ARGS = {
     "efficient-delivery": ["--task", "efficient-delivery"],
     "minigrid-doorkey": ["--task", "minigrid-doorkey"],
     "mo-lunar-lander-v3": ["--env", "mo-lunar-lander-v3"],
+    "mo-mountaincar-v0": ["--env", "mo-mountaincar-v0"],
 }
 
 
@@ -335,14 +336,15 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
 
     if task == "minigrid-doorkey":
         pytest.importorskip("minigrid")
-    if task == "mo-lunar-lander-v3":
+    if task.startswith("mo-"):
         pytest.importorskip("mo_gymnasium")
+    if task == "mo-lunar-lander-v3":
         pytest.importorskip("Box2D")
     runner, runs = CliRunner(), str(tmp_path / "runs")
     trained = runner.invoke(app, ["train", *TASK_ARGS[task], *SHORT_RUN, "--runs-dir", runs])
     assert trained.exit_code == 0, trained.output
     (folder,) = [p for p in (tmp_path / "runs").iterdir() if (p / "manifest.json").is_file()]
-    score = get_task(task).score_column if task != "mo-lunar-lander-v3" else "return_landing"
+    score = get_task(task).score_column if not task.startswith("mo-") else gym_task(task).score_column
     evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
     assert evaluated.exit_code == 0, evaluated.output
     listed = runner.invoke(app, ["runs", "--runs-dir", runs])
@@ -353,7 +355,7 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     compared = runner.invoke(app, [*compare, "--format", "csv"])
     assert compared.exit_code == 0, compared.output
     assert compared.output.splitlines()[1].count(",") > 3  # one row of the run's group
-    label = get_task(task).score_label if task != "mo-lunar-lander-v3" else "primary return"
+    label = get_task(task).score_label if not task.startswith("mo-") else "primary return"
     table = runner.invoke(app, compare, terminal_width=200)
     assert label in table.output
     plotted = runner.invoke(app, ["plot", "fig3a", "--runs-dir", runs, "--out", str(tmp_path / "f.png")])
@@ -369,6 +371,52 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     if task != "efficient-delivery":
         assert folder.name.startswith(f"{task}-pmorl-")
         assert set(manifest["versions"]) > {"prefmorl", "numpy", "torch", "gymnasium", "pandas", "python"}
+    assert_tampering_is_corrupt(runner, folder, tmp_path)
+
+
+def assert_tampering_is_corrupt(runner, folder: Path, tmp_path: Path) -> None:
+    """A run's manifest edited to another seed under its id is corrupt to `runs`, `eval`, `compare`
+    and `plot`, each in one line naming the run's folder."""
+    import json
+
+    runs = str(folder.parent)
+    manifest = json.loads((folder / "manifest.json").read_text())
+    manifest["config"]["seed"] = 9
+    (folder / "manifest.json").write_text(json.dumps(manifest))
+    listed = runner.invoke(app_of(), ["runs", "--runs-dir", runs, "--format", "csv"])
+    assert listed.exit_code == 0 and ",corrupt,corrupt," in listed.output, listed.output
+    assert "does not hash to the run's config_hash" in listed.output
+    for args in (
+        ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"],
+        ["compare", folder.name, "--runs-dir", runs, "--baseline", "method=pmorl"],
+        ["plot", "fig3a", folder.name, "--runs-dir", runs, "--out", str(tmp_path / "t.png")],
+    ):
+        result = runner.invoke(app_of(), args)
+        lines = [line for line in result.output.splitlines() if line.strip()]
+        assert result.exit_code == 1 and len(lines) == 1, (args, result.output)
+        assert str(folder) in lines[0] and "config_hash" in lines[0], (args, result.output)
+
+
+def app_of():
+    from prefmorl_cli.cli.app import app
+
+    return app
+
+
+@pytest.mark.parametrize("task", ["minigrid-doorkey", "mo-lunar-lander-v3"])
+def test_n_step_targets_are_bounded_by_the_tasks_own_episode_length(task, tmp_path):
+    from typer.testing import CliRunner
+
+    pytest.importorskip("minigrid" if task == "minigrid-doorkey" else "Box2D")
+    # 150 steps: longer than Efficient Delivery's 100-step episodes, within DoorKey's 250 and Lunar
+    # Lander's 1,000.
+    args = ["train", *TASK_ARGS[task], *SHORT_RUN, "--n-step", "150", "--runs-dir", str(tmp_path)]
+    trained = CliRunner().invoke(app_of(), args)
+    assert trained.exit_code == 0, trained.output
+    (folder,) = [p for p in tmp_path.iterdir() if (p / "manifest.json").is_file()]
+    import json
+
+    assert json.loads((folder / "manifest.json").read_text())["config"]["dqn"]["n_step"] == 150
 
 
 @pytest.mark.parametrize(
@@ -380,9 +428,27 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
         (["--env", "four-room-v0", "--primary", "5"], "primary objective 5 is out of range"),
         (["--env", "four-room-v0", "--helpers", "1,7"], "helper objective 7 is out of range"),
         (["--env", "four-room-v0", "--objectives", "2"], "--objectives is Efficient Delivery's"),
-        (["--primary", "1"], "is not Efficient Delivery's"),
+        (["--primary", "1"], "--primary must be 0 on Efficient Delivery"),
+        # Efficient Delivery's own settings are refused on another task even at their defaults.
+        (["--env", "mo-lunar-lander-v3", "--objectives", "3"], "--objectives is Efficient Delivery's"),
+        (["--task", "minigrid-doorkey", "--env-size", "10"], "--env-size is Efficient Delivery's"),
+        (["--task", "minigrid-doorkey", "--env-episode-length", "100"], "Efficient Delivery's setting"),
+        # A task's env kwargs are checked against the domains it declares, before any env is made.
+        (["--task", "minigrid-doorkey", "--env-kwargs", '{"size": 1000000}'],
+         "--env-kwargs size must be one of 5, 6, 8, 16, got 1000000"),
+        (["--task", "minigrid-doorkey", "--env-kwargs", '{"max_steps": 0}'],
+         "--env-kwargs max_steps must be"),
+        (["--task", "minigrid-doorkey", "--env-kwargs", '{"sise": 5}'], "has no setting 'sise'"),
+        (["--env-kwargs", '{"sise": 5}'], "has no setting 'sise' on efficient-delivery"),
+        (["--helpers", "2"], "must be one of Efficient Delivery's selections"),
+        # n-step and window lengths are bounded by the task's own episode length.
+        (["--task", "minigrid-doorkey", "--n-step", "251"],
+         "--n-step must be <= the episode length of minigrid-doorkey (250), got 251"),
+        (["--n-step", "101"], "--n-step must be <= --env-episode-length (100), got 101"),
+        (["--env", "mo-mountaincar-v0", "--w-segment-length", "201"],
+         "episode length of mo-mountaincar-v0 (200)"),
     ],
-)
+)  # fmt: skip
 def test_bad_task_settings_are_one_line_errors_and_create_no_run(args, message, tmp_path):
     from typer.testing import CliRunner
 
@@ -444,3 +510,29 @@ def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
         pytest.skip(f"no digest recorded for {kind} CPUs; add this machine's from commit f740342")
     # The frames and the Q-network's state (W's were not part of the digest recorded then).
     assert result.digest(learner=False) == BEFORE_TASKS_DIGEST[kind]
+
+
+def test_expert_weights_given_at_the_benchmarks_default_are_trained_as_given_on_doorkey(tmp_path):
+    from typer.testing import CliRunner
+
+    from prefmorl_cli.config import TaskConfig, TrainConfig
+    from prefmorl_cli.experiment.store import open_run
+    from prefmorl_cli.tasks import resolve
+    from prefmorl_cli.training.loop import Session
+
+    pytest.importorskip("minigrid")
+    args = ["--method", "expert", "--helpers", "1,2", "--expert-weights", "1,0.5,0.5"]
+    trained = CliRunner().invoke(
+        app_of(), ["train", *TASK_ARGS["minigrid-doorkey"], *SHORT_RUN, *args, "--runs-dir", str(tmp_path)]
+    )
+    assert trained.exit_code == 0, trained.output
+    (folder,) = [p for p in tmp_path.iterdir() if (p / "manifest.json").is_file()]
+    config = open_run(folder).config
+    assert config.expert_weights == (1.0, 0.5, 0.5) and config.objective_indices == (0, 1, 2)
+    rewards = Session(config).reward_fn(None, None, np.eye(3, dtype=np.float32))
+    assert rewards.tolist() == [1.0, 0.5, 0.5]  # the reward the expert is trained on
+    # Not given, the weights are the task's (over its expert objectives) or, over other helpers, ones.
+    expert = TrainConfig(method="expert", task=TaskConfig(name="minigrid-doorkey"))
+    assert resolve(expert).expert_weights == (0.0, 1.0) and resolve(expert).objective_indices == (0, 3)
+    over_helpers = TrainConfig(method="expert", task=TaskConfig(name="minigrid-doorkey", helpers=(1,)))
+    assert resolve(over_helpers).expert_weights == (1.0, 1.0)

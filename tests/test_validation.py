@@ -297,7 +297,7 @@ def test_a_damaged_run_is_corrupt_everywhere_and_overwrite_starts_it_over(runs, 
     run = only_run(runs)
     if damage == "tampered manifest":
         tamper_manifest(run)
-        reason = "holds a config whose run id is"
+        reason = "does not hash to the run's config_hash"
     else:
         (run / "checkpoint.pt").write_bytes(b"" if damage == "zero-byte checkpoint" else b"garbage" * 99)
         reason = "checkpoint.pt is corrupt"

@@ -27,7 +27,7 @@ from prefmorl_cli.config import (
     with_settings,
 )
 from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
-from prefmorl_cli.tasks import env_kwargs, is_delivery, load_entry_point, task_label, task_of
+from prefmorl_cli.tasks import env_kwargs, is_delivery, load_entry_point, resolve, task_label, task_of
 
 FIGURES = ("fig3a", "fig3b", "weights", "ablations", "helpers")
 #: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
@@ -615,7 +615,7 @@ def curve_labels(runs: Sequence[Run]) -> list[str]:
     varying = [p for p in sorted(paths) if len({_shown(c.get(p, "default")) for c in changes}) > 1]
     labels = []
     for run, change in zip(runs, changes, strict=True):
-        config = run.config
+        config = resolve(run.config)  # a stored run's is already; what a config leaves open is the task's
         task = task_of(config)
         primary = task.objective_names[config.objective_indices[0]]
         name = label(config.method, len(config.objective_indices), config.expert_weights, primary)

@@ -19,7 +19,7 @@ import typer
 
 from prefmorl_cli import config as cfg
 from prefmorl_cli.cli.errors import SettingError
-from prefmorl_cli.tasks import TaskError, resolve
+from prefmorl_cli.tasks import TaskError, check_config, refuse_foreign, resolve
 
 #: (dataclass, flag prefix, TrainConfig attribute holding it or None for TrainConfig itself)
 SECTIONS: tuple[tuple[type, str, str | None], ...] = (
@@ -141,7 +141,8 @@ def _parse(flag: Flag, raw: Any) -> Any:
         if _is_optional(hint) and inner and typing.get_origin(inner[0]) is tuple:
             if raw.strip().lower() == "none":
                 return None
-            return tuple(int(part) for part in raw.split(",") if part.strip())
+            kind = typing.get_args(inner[0])[0]
+            return tuple(kind(part) for part in raw.split(",") if part.strip())
         if typing.get_origin(hint) is tuple:
             kind = typing.get_args(hint)[0]
             return tuple(kind(part) for part in raw.split(",") if part.strip())
@@ -155,17 +156,20 @@ def _parse(flag: Flag, raw: Any) -> Any:
     return raw
 
 
+def _flag_path(flag: Flag) -> str:
+    return flag.field if flag.section is None else f"{flag.section}.{flag.field}"
+
+
 @cache
 def _flag_names() -> dict[str, str]:
-    return {
-        (flag.field if flag.section is None else f"{flag.section}.{flag.field}"): "--"
-        + flag.param.replace("_", "-")
-        for flag in flags()
-    }
+    return {_flag_path(flag): "--" + flag.param.replace("_", "-") for flag in flags()}
 
 
 def flag_name(path: str) -> str:
-    """The CLI flag of the setting at a dotted config path (`dqn.gamma` -> `--gamma`)."""
+    """The CLI flag of the setting at a dotted config path (`dqn.gamma` -> `--gamma`); a task's env
+    kwarg is named inside `--env-kwargs` (`task.env_kwargs.size` -> `--env-kwargs size`)."""
+    if path.startswith("task.env_kwargs."):
+        return f"--env-kwargs {path.removeprefix('task.env_kwargs.')}"
     return _flag_names().get(path, path)
 
 
@@ -195,13 +199,14 @@ def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], 
             }
             config = build_config(all_flags, kwargs, preset, given)
             try:
-                config = resolve(config)  # what the task leaves open (its helpers), from the task
-            except TaskError as error:
-                raise SettingError(str(error)) from None
-            try:
-                cfg.validate(config)  # before the command touches the runs folder or a lock
+                # --objectives and --env-* given on another task are refused, whatever their value.
+                refuse_foreign(config, [_flag_path(flag) for flag in all_flags if flag.param in given])
+                config = resolve(config)  # what the config leaves open (None) is the task's
+                check_config(config)  # before the command touches the runs folder or a lock
             except cfg.ConfigError as error:
                 raise SettingError(error.render(flag_name)) from None
+            except TaskError as error:
+                raise SettingError(str(error)) from None
             return func(config=config, **own)
 
         command.__signature__ = inspect.Signature(params)  # type: ignore[attr-defined]

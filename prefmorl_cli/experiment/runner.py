@@ -21,7 +21,7 @@ from typing import Any
 import pandas as pd
 
 from prefmorl_cli.agents.dqn import DQN
-from prefmorl_cli.config import TrainConfig, identity, validate
+from prefmorl_cli.config import TrainConfig, identity
 from prefmorl_cli.experiment.store import (
     HEARTBEAT_EVERY_S,
     MANIFEST,
@@ -39,7 +39,7 @@ from prefmorl_cli.experiment.store import (
     to_wide,
 )
 from prefmorl_cli.preference.weight_learner import WeightLearner
-from prefmorl_cli.tasks import check_task, env_kwargs, task_of
+from prefmorl_cli.tasks import check_config, check_task, env_kwargs, resolve, task_of
 from prefmorl_cli.training.loop import (
     Hooks,
     LogFn,
@@ -105,7 +105,8 @@ def train_and_store(
     over. A failure marks the run failed (traceback in error.log) and raises RunFailed; Ctrl-C or
     SIGTERM marks it killed and re-raises KeyboardInterrupt.
     """
-    validate(config)  # bad settings never create a folder
+    config = resolve(config)  # what the config leaves open is the task's: stored as it runs
+    check_config(config)  # bad settings never create a folder
     check_task(config)  # nor a task that cannot be made or an objective it does not have
     _check_extras(config)
     say = say or (lambda message: None)
@@ -153,7 +154,8 @@ def train_and_store_many(
     with ExitStack() as locks, sigterm_as_interrupt(), _killed_if_interrupted(runs_dir, locked):
         waiting: dict[tuple[str, int], list[tuple[int, Run, tuple[int, dict[str, Any]] | None]]] = {}
         for i, config in enumerate(configs):
-            validate(config)
+            config = resolve(config)
+            check_config(config)
             check_task(config)
             _check_extras(config)
             run_id = run_id_for(config)

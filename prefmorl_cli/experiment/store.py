@@ -62,8 +62,8 @@ import pyarrow.parquet as pq
 import torch
 
 import prefmorl_cli
-from prefmorl_cli.config import TrainConfig, from_dict, identity, to_dict, validate
-from prefmorl_cli.tasks import is_delivery, task_label, task_of, task_versions
+from prefmorl_cli.config import TrainConfig, from_dict, identity, to_dict
+from prefmorl_cli.tasks import check_config, is_delivery, resolve, task_label, task_of, task_versions
 
 __all__ = [
     "ID_COLUMNS",
@@ -175,8 +175,8 @@ def episodes_schema(config: TrainConfig) -> pa.Schema:
 ID_COLUMNS: dict[str, tuple[str, ...]] = {"weights": ("env_step", "update"), "evals": ("env_step",)}
 
 _SAFE_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,199}")
-#: The form of the ids `run_id_for` derives (a run named otherwise, `--name`, is not checked by it).
-_DERIVED_ID = re.compile(r"[a-z]+-obj\d+-g[0-9.e+-]+-s\d+-[0-9a-f]{8}")
+#: The form of the ids `run_id_for` derives, on any task: `[<task>-]<method>-obj<n>-g<gamma>-s<seed>-<hash>`.
+_DERIVED_ID = re.compile(r"(?:[A-Za-z0-9_.-]+-)?(?:pmorl|dqn|expert)-obj\d+-g[0-9.e+-]+-s\d+-[0-9a-f]{8}")
 _GIT_TIMEOUT_S = 2.0
 
 
@@ -191,12 +191,23 @@ def run_id_for(config: TrainConfig) -> str:
     so the same config always gets the same id and two configs that could differ in their results
     get different ones.
     """
-    canonical = json.dumps(identity(config), sort_keys=True, separators=(",", ":"))
-    hash8 = sha256(canonical.encode()).hexdigest()[:8]
+    return derived_id(resolve(config))  # what a config leaves open is the task's: the id is of what runs
+
+
+def derived_id(config: TrainConfig) -> str:
+    """`run_id_for` of a config whose task settings are filled in (a manifest's), without the task."""
+    hash8 = config_hash(config)[:8]
     n = len(config.objective_indices)
     # Runs on another task than the benchmark start with the task, so that a listing tells them apart.
     task = "" if is_delivery(config) else re.sub(r"[^A-Za-z0-9_.-]", "_", task_label(config)) + "-"
     return f"{task}{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
+
+
+def config_hash(config: TrainConfig) -> str:
+    """The sha256 (hex) of the canonical JSON of the config's identity (every field that can change a
+    result); a run id ends with its first 8 digits, and a manifest stores it whole."""
+    canonical = json.dumps(identity(config), sort_keys=True, separators=(",", ":"))
+    return sha256(canonical.encode()).hexdigest()
 
 
 def check_run_id(run_id: str) -> None:
@@ -409,14 +420,19 @@ class Run:
     @property
     def config(self) -> TrainConfig:
         """The run's config, rebuilt from the manifest only (never from flags)."""
+        manifest = self.manifest
         try:
-            config = from_dict(TrainConfig, self.manifest["config"])
-            validate(config)
+            config = from_dict(TrainConfig, manifest["config"])
+            check_config(config, env=False)
         except (TypeError, ValueError) as exc:
             raise self._error(f"{MANIFEST} has an invalid config ({_one_line(exc)})") from None
+        # A config edited since the run was made would pass for the run: it must hash to what the run
+        # stored (every run made since the hash is stored, `--name`d ones too) and to a derived id.
+        stored = manifest.get("config_hash")
+        if stored is not None and stored != config_hash(config):
+            raise self._error(f"{MANIFEST} holds a config that does not hash to the run's config_hash")
         if _DERIVED_ID.fullmatch(self.run_id):
-            # The id was derived from the config: a config edited since would pass for the run.
-            expected = run_id_for(config)
+            expected = derived_id(config)
             if expected != self.run_id:
                 raise self._error(f"{MANIFEST} holds a config whose run id is {expected}, not this run's")
         return config
@@ -667,6 +683,7 @@ def new_manifest(run_id: str, config: TrainConfig) -> dict[str, Any]:
     return {
         "run_id": run_id,
         "config": to_dict(config),
+        "config_hash": config_hash(config),
         "seed": config.seed,
         "versions": {**library_versions(), **task_versions(config)},
         "git_commit": git_commit(),
@@ -697,7 +714,7 @@ def create_run(
     run_id = run_id_for(config) if run_id is None else run_id
     check_run_id(run_id)
     try:
-        validate(config)
+        check_config(config, env=False)
     except ValueError as exc:
         raise StoreError(f"invalid config: {exc}") from None
     final = runs_dir / run_id

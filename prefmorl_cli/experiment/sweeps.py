@@ -54,10 +54,9 @@ from prefmorl_cli.config import (
     from_dict,
     preset_settings,
     to_dict,
-    validate,
     with_settings,
 )
-from prefmorl_cli.tasks import check_task, resolve
+from prefmorl_cli.tasks import check_config, check_task, refuse_foreign, resolve
 
 ENGINES: tuple[str, ...] = ("local", "ray")
 LOGS = ".sweep-logs"
@@ -220,8 +219,10 @@ def _config(settings: Mapping[str, Any]) -> TrainConfig:
         if not isinstance(preset, str):
             raise ValueError(f"preset must be a string, got {preset!r}")
         start = with_settings(start, preset_settings(preset))  # the block's own settings override it
-    config = resolve(with_settings(start, settings))
-    validate(config)  # types, domains and relations, as for every config
+    config = with_settings(start, settings)
+    refuse_foreign(config, settings)  # --objectives and --env-* are Efficient Delivery's alone
+    config = resolve(config)
+    check_config(config)  # types, domains and relations, the task's too, as for every config
     if config.task.name != TrainConfig().task.name:
         check_task(config)  # an env that cannot be made fails the sweep file, not its runs
     return config

@@ -58,9 +58,11 @@ from prefmorl_cli.tasks.base import (
 )
 from prefmorl_cli.tasks.gym_env import flat_float_observations, gym_task, make_gym_env
 from prefmorl_cli.tasks.runs import (
+    check_config,
     check_task,
     env_kwargs,
     is_delivery,
+    refuse_foreign,
     resolve,
     task_label,
     task_of,
@@ -80,7 +82,9 @@ __all__ = [
     "TaskError",
     "VECTOR_MODES",
     "check_env_shape",
+    "check_config",
     "check_task",
+    "refuse_foreign",
     "env_kwargs",
     "is_delivery",
     "resolve",

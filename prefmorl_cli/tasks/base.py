@@ -13,7 +13,7 @@ import numpy as np
 import pandas as pd
 from gymnasium import spaces
 
-from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED
+from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED, check_section
 
 
 class TaskError(ValueError):
@@ -95,8 +95,20 @@ class Task:
     """Optional weights of the reward vector that give the env's own scalar reward (Gymnasium's
     LunarLander reward: 1, 1, 0.3, 0.03), by which `compare --metric return` sums the returns;
     None: every objective weighs 1."""
+    kwargs: type | None = None
+    """Optional frozen dataclass of the env kwargs, each field with its `config.domain` (as config
+    fields have): a run's env kwargs are checked against it before anything is made; a key it does
+    not have is refused. None: the kwargs go to `make_env` unchecked."""
+    episode_limit: Callable[..., int | None] | None = None
+    """Optional `episode_limit(**env_kwargs)`: the most steps an episode can last with these kwargs
+    (n-step targets and W's windows are bounded by it); None, or None returned: no bound."""
+    resolve: Callable[[Any], Any] | None = None
+    """Optional `resolve(config)`: the run config with what it leaves open filled in the task's own
+    way (Efficient Delivery spells helpers and env kwargs as its objectives and env section); None:
+    `prefmorl_cli.tasks.resolve`'s defaults."""
     packages: tuple[str, ...] = ()
-    """Importable modules the env needs beyond prefmorl's own dependencies (checked before a run)."""
+    """Importable modules the env needs beyond prefmorl's own dependencies (checked before a run; their
+    versions are recorded in the run's manifest)."""
     extra: str | None = None
     """The pip extra that installs `packages` (`pip install 'prefmorl[EXTRA]'`)."""
     description: str = ""
@@ -123,6 +135,18 @@ class Task:
         """The objectives the expert weighting is over when a run names no helpers: primary first."""
         others = self.expert_helpers if self.expert_helpers is not None else self.default_helpers()
         return (self.primary, *others)
+
+    def check_kwargs(self, env_kwargs: Mapping[str, Any]) -> None:
+        """ConfigError (path `task.env_kwargs.<key>`) for a kwarg outside the task's declared domain."""
+        if self.kwargs is not None:
+            check_section(self.kwargs, env_kwargs, "task.env_kwargs", self.name)
+
+    def max_episode_steps(self, env_kwargs: Mapping[str, Any] | None = None) -> int | None:
+        """The most steps an episode lasts with these kwargs, or None when the task declares no bound."""
+        if self.episode_limit is None:
+            return None
+        limit = self.episode_limit(**dict(env_kwargs or {}))
+        return None if limit is None else int(limit)
 
     def check_packages(self) -> None:
         """TaskError naming the extra to install when a module the env needs is missing."""

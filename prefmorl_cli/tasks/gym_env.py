@@ -42,6 +42,10 @@ KNOWN_SUCCESS: dict[str, Any] = {"mo-lunar-lander-v3": _landed}
 #: Weights that turn an env's reward vector into its single-objective counterpart's reward: MO-Gymnasium's
 #: lunar lander reports the engines' unscaled power, which Gymnasium's LunarLander charges 0.3 and 0.03.
 KNOWN_SCALAR_WEIGHTS: dict[str, tuple[float, ...]] = {"mo-lunar-lander-v3": (1.0, 1.0, 0.3, 0.03)}
+#: Engines an env runs on beyond the package that registers it (their versions go in the manifest).
+KNOWN_ENGINES: dict[str, tuple[str, ...]] = {"mo-lunar-lander-v3": ("Box2D",)}
+#: Modules whose versions every manifest records anyway.
+_OWN_MODULES = frozenset(("gymnasium", "prefmorl_cli", "builtins", "__main__"))
 #: Ids that MO-Gymnasium registers without the "mo-" prefix (so a missing install can be named).
 _MO_IDS = {
     "four-room-v0",
@@ -136,8 +140,14 @@ def _gym_task(env_id: str, kwargs_json: str) -> Task:
     try:
         check_env_shape(env, f"env {env_id}")
         dim = int(env.get_wrapper_attr("reward_space").shape[0])
+        limit = env.spec.max_episode_steps if env.spec is not None else None
+        # The package the env's class comes from, and the engines it declares it runs on.
+        home = type(env.unwrapped).__module__.split(".")[0]
     finally:
         env.close()
+    packages = tuple(
+        dict.fromkeys([*([home] if home not in _OWN_MODULES else []), *KNOWN_ENGINES.get(env_id, ())])
+    )
     names = KNOWN_OBJECTIVES.get(env_id)
     known = names is not None and len(names) == dim  # the success and weights read these objectives
     if not known:
@@ -148,5 +158,7 @@ def _gym_task(env_id: str, kwargs_json: str) -> Task:
         objective_names=names,
         success=KNOWN_SUCCESS.get(env_id) if known else None,
         scalar_weights=KNOWN_SCALAR_WEIGHTS.get(env_id) if known else None,
+        episode_limit=lambda **kwargs: limit,
+        packages=packages,
         description=f"Gymnasium env {env_id} (vector reward of {dim})",
     )

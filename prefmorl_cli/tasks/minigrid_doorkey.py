@@ -12,10 +12,12 @@ the door objective pays.
 
 from __future__ import annotations
 
+from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
+from prefmorl_cli.config import domain
 from prefmorl_cli.envs.minigrid_doorkey import (
     DOOR,
     GOAL,
@@ -31,6 +33,28 @@ from prefmorl_cli.tasks.base import Task, register_task
 NAME = "minigrid-doorkey"
 #: Index of MiniGrid's own reward in the task's reward vector.
 MINIGRID_INDEX = NUM_OBJECTIVES
+
+
+#: The sides MiniGrid registers DoorKey at (MiniGrid-DoorKey-5x5-v0 ... -16x16-v0).
+SIZES: tuple[int, ...] = (5, 6, 8, 16)
+
+
+@dataclass(frozen=True)
+class DoorKeyKwargs:
+    """The env kwargs of `minigrid-doorkey`, with their domains."""
+
+    size: int = field(default=5, metadata=domain(choices=SIZES))
+    """Side of the grid, walls included: one of MiniGrid's DoorKey sizes."""
+    max_steps: int | None = field(default=None, metadata=domain(ge=1, le=1_000_000))
+    """Steps after which an episode is truncated; none: MiniGrid's 10 * size**2."""
+    door_reward: str = field(default="every", metadata=domain(choices=("every", "first")))
+    """every: the door objective pays every opening (every run stored before the option); first: only
+    the episode's first."""
+
+
+def episode_limit(size: int = 5, max_steps: int | None = None, door_reward: str = "every") -> int:
+    """The most steps a DoorKey episode lasts: `max_steps`, by default MiniGrid's 10 * size**2."""
+    return 10 * size**2 if max_steps is None else max_steps
 
 
 def make_env(size: int = 5, max_steps: int | None = None, door_reward: str = "every") -> DoorKeyVector:
@@ -67,6 +91,8 @@ TASK = register_task(
         name=NAME,
         make_env=make_env,
         make_vector_env=make_vector_env,
+        kwargs=DoorKeyKwargs,
+        episode_limit=episode_limit,
         objective_names=(*OBJECTIVE_NAMES, MINIGRID_REWARD),
         primary=GOAL,
         helpers=(KEY, DOOR),

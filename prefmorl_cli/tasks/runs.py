@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Iterable
 from dataclasses import asdict
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
-from prefmorl_cli.config import DELIVERY_TASK, GYM_TASK, TrainConfig
+from prefmorl_cli.config import DELIVERY_TASK, GYM_TASK, ConfigError, TrainConfig, validate
 from prefmorl_cli.tasks.base import EnvShape, Task, TaskError, get_task
-from prefmorl_cli.tasks.gym_env import _provider, gym_task
+from prefmorl_cli.tasks.gym_env import gym_task
 
 #: Distributions whose versions the manifest records for a task's env module (beyond prefmorl's own).
 _DISTRIBUTIONS = {"mo_gymnasium": "mo-gymnasium", "minigrid": "minigrid", "Box2D": "box2d"}
@@ -35,14 +36,16 @@ def is_delivery(config: TrainConfig) -> bool:
 
 
 def resolve(config: TrainConfig) -> TrainConfig:
-    """`config` with the task's defaults where it leaves them open: the helpers (None: the task's
-    default helpers, or for the expert the objectives its weighting is over) and, for a task other
-    than Efficient Delivery, the expert weights while they are the benchmark's default (the task's
-    own expert weights, else all ones)."""
-    if is_delivery(config):
-        return config
+    """`config` with the task's defaults where it leaves them open ("not given", None): the primary,
+    the helpers (the task's default helpers, or for the expert the objectives its weighting is over)
+    and the expert weights (the task's own when the run keeps its primary and its helpers are the
+    weighting's, else all ones). A task may do it its own way (`Task.resolve`)."""
     task = task_of(config)
+    if task.resolve is not None:
+        return task.resolve(config)
     section = config.task
+    if section.primary is None:
+        section = dataclasses.replace(section, primary=task.primary)
     own = section.primary == task.primary
     if section.helpers is None:
         if not own:
@@ -53,13 +56,63 @@ def resolve(config: TrainConfig) -> TrainConfig:
             helpers = task.default_helpers()
         section = dataclasses.replace(section, helpers=helpers)
     config = dataclasses.replace(config, task=section)
-    if config.expert_weights == TrainConfig.expert_weights:
+    if config.expert_weights is None:
         count = 1 + len(section.helpers or ())
-        weights = task.expert_weights if own else None
+        # The task's weighting is over its expert objectives: an expert given other helpers weighs
+        # them all 1. (The other methods only store the weights; they keep the ids they always had.)
+        over_others = config.method == "expert" and section.helpers != task.expert_objectives()[1:]
+        weights = task.expert_weights if own and not over_others else None
         if weights is None or len(weights) != count:
             weights = (1.0,) * count
         config = dataclasses.replace(config, expert_weights=tuple(float(w) for w in weights))
     return config
+
+
+#: Settings that only Efficient Delivery has (the CLI's `--objectives` and `--env-*`), by dotted path.
+DELIVERY_ONLY: tuple[str, ...] = ("objectives", "env")
+
+
+def refuse_foreign(config: TrainConfig, given: Iterable[str]) -> None:
+    """ConfigError when a setting only Efficient Delivery has is among the `given` dotted paths of a
+    run on another task, whatever its value (a default given is given)."""
+    if is_delivery(config):
+        return
+    for path in given:
+        if path.split(".")[0] in DELIVERY_ONLY:
+            label = task_label(config)
+            takes = "helpers (--helpers)" if path == "objectives" else "env kwargs (--env-kwargs)"
+            raise ConfigError(path, f"is Efficient Delivery's setting; {label} takes {takes}")
+
+
+def check_config(config: TrainConfig, *, env: bool = True) -> None:
+    """ConfigError for the first setting outside its domain: the config's own (`config.validate`),
+    then the task's: its env kwargs' declared domains and, with `env` (it may make the env), the
+    n-step and window lengths against the task's episode bound (none: no bound)."""
+    validate(config)
+    try:
+        task = task_of(config)
+    except TaskError:
+        if env:
+            raise
+        return  # a stored run of a task this process cannot make: `finished_problem` says so
+    if is_delivery(config):
+        task.check_kwargs(dataclasses.asdict(config.env))  # the env section's rules are its kwargs'
+    else:
+        task.check_kwargs(config.task.env_kwargs)
+    if not env:
+        return
+    limit = task.max_episode_steps(env_kwargs(config))
+    if limit is None:
+        return
+    bound = "env.episode_length" if is_delivery(config) else ""
+    lengths = {"dqn.n_step": config.dqn.n_step, "learner.segment_length": config.learner.segment_length}
+    for path, value in lengths.items():
+        if value <= limit:
+            continue
+        if bound:
+            raise ConfigError(path, f"must be <= {{n1}} ({limit}), got {value}", {"n1": bound})
+        label = task_label(config)
+        raise ConfigError(path, f"must be <= the episode length of {label} ({limit}), got {value}")
 
 
 def _others(task: Task, primary: int) -> tuple[int, ...]:
@@ -74,7 +127,7 @@ def check_task(config: TrainConfig) -> EnvShape:
     dim = shape.reward_dim
     indices = [("primary", config.task.primary), *(("helper", h) for h in config.task.helpers or ())]
     for name, index in indices:
-        if not 0 <= index < dim:
+        if index is not None and not 0 <= index < dim:
             raise TaskError(f"{name} objective {index} is out of range: {task.name} has {dim} objectives")
     return shape
 
@@ -85,18 +138,9 @@ def task_label(config: TrainConfig) -> str:
 
 
 def task_versions(config: TrainConfig) -> dict[str, str | None]:
-    """Versions of the packages that provide the run's env (none beyond prefmorl's for the benchmark)."""
-    if is_delivery(config):
-        return {}
-    modules = list(task_of(config).packages)
-    if config.task.name == GYM_TASK:
-        provider = _provider(config.task.env_id)
-        if provider:
-            modules.append(provider[0])
-        if "lunar" in config.task.env_id.lower():
-            modules.append("Box2D")
+    """Versions of the packages the run's task declares it needs (`Task.packages`)."""
     versions: dict[str, str | None] = {}
-    for module in dict.fromkeys(modules):
+    for module in dict.fromkeys(task_of(config).packages):
         distribution = _DISTRIBUTIONS.get(module, module)
         try:
             versions[distribution] = version(distribution)

@@ -15,7 +15,7 @@ import torch
 
 from prefmorl_cli.agents.dqn import DQN, linear_epsilon
 from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
-from prefmorl_cli.config import TrainConfig, identity, validate
+from prefmorl_cli.config import TrainConfig, identity
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import (
@@ -24,7 +24,7 @@ from prefmorl_cli.preference.weight_learner import (
     numpy_heads,
     numpy_weights,
 )
-from prefmorl_cli.tasks import Task, env_kwargs, is_delivery, task_of
+from prefmorl_cli.tasks import Task, check_config, env_kwargs, resolve, task_of
 from prefmorl_cli.tasks.delivery import episode_metrics as delivery_metrics
 from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy, make_task_env
 
@@ -383,7 +383,8 @@ class Session:
     """
 
     def __init__(self, config: TrainConfig) -> None:
-        validate(config)
+        config = resolve(config)  # what the config leaves open (None) is the task's
+        check_config(config)
         self.config = config
         env_rng, self.explore_rng, self.replay_rng, self.learner_rng = (
             np.random.default_rng(s) for s in np.random.SeedSequence(config.seed).spawn(4)
@@ -628,15 +629,10 @@ class FinishedEpisode:
 
 
 def _episode_capacity(config: TrainConfig, task: Task) -> int:
-    """Steps of the longest episode: Efficient Delivery's length, else the env's time limit if any."""
-    if is_delivery(config):
-        return config.env.episode_length
-    env = task.env(env_kwargs(config))
-    try:
-        limit = env.spec.max_episode_steps if env.spec is not None else None
-    finally:
-        env.close()
-    return int(limit) if limit else EPISODE_CAPACITY
+    """Steps the episode arrays hold at first: the task's bound on episode length, at most
+    `EPISODE_CAPACITY` (they grow when an episode runs longer; a long bound costs no memory up front)."""
+    limit = task.max_episode_steps(env_kwargs(config))
+    return min(limit, EPISODE_CAPACITY) if limit else EPISODE_CAPACITY
 
 
 class EpisodeRecorder:
