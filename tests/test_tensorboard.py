@@ -146,3 +146,30 @@ def test_the_python_api_writes_events_under_tensorboard_log_as_it_learns(tmp_pat
     ).learn(800)  # fmt: skip
     tags = scalars(tmp_path / "tb" / run_id_for(model.config))
     assert list(tags["eval/deliveries"].index) == [400, 800] and len(tags["dqn/loss"]) > 0
+
+
+def test_a_resumed_run_shows_each_point_once_the_stored_runs_curves(tmp_path):
+    from prefmorl_cli.cli.options import build_config, flags
+    from prefmorl_cli.config import with_settings
+    from prefmorl_cli.experiment.runner import train_and_store
+
+    config = with_settings(
+        build_config(flags(), {}, given=set()),
+        {"total_steps": 2400, "num_envs": 4, "eval_every": 800, "eval_episodes": 2, "checkpoint_every": 800,
+         "dqn.learning_starts": 64, "dqn.batch_size": 32, "dqn.hidden": (8,), "learner.hidden": (8,),
+         "learner.episodes_per_round": 4, "learner.updates_per_round": 1, "tensorboard": True},
+    )  # fmt: skip
+
+    def stop_after_the_second_checkpoint(step: int, metrics: dict) -> None:
+        if step >= 1_800:
+            raise KeyboardInterrupt
+
+    with pytest.raises(KeyboardInterrupt):
+        train_and_store(config, tmp_path, progress=stop_after_the_second_checkpoint)
+    outcome = train_and_store(config, tmp_path)
+    assert outcome.action == "trained" and outcome.resumed_from == 1_600
+    tags = scalars(outcome.run.path / "tensorboard")
+    assert list(tags["eval/deliveries"].index) == [800, 1600, 2400]
+    episodes = outcome.run.read_table("episodes")
+    assert list(tags["episode/length"].index) == episodes["env_step"].tolist()
+    assert tags["dqn/epsilon"].index.is_unique
