@@ -234,6 +234,56 @@ def table_command(args: argparse.Namespace) -> None:
         print(f"SB3 trained at {speed:.0f} env steps/s on average, {per_core:.0f} per CPU second")
 
 
+def row_label(config: TrainConfig) -> str:
+    """A sweep row's name: the method, with the helpers pmorl sees or the weights expert uses."""
+    if config.method == "pmorl":
+        helpers = "every helper" if len(config.objective_indices) == 4 else "shaping only"
+        return f"pmorl, {helpers}"
+    if config.method == "expert":
+        weights = ", ".join(f"{w:g}" for w in config.expert_weights)
+        return f"expert ({weights})" + (
+            ", validation episodes" if config.eval_seed != TrainConfig.eval_seed else ""
+        )
+    return "dqn (landing only)"
+
+
+def rows_command(args: argparse.Namespace) -> None:
+    """Every row of the sweep at `--steps` with finished runs: per seed and mean, against the designer's."""
+    rows: dict[str, dict[int, dict[str, Any]]] = {}
+    for config in load_sweep(args.sweep).configs:
+        if config.total_steps != args.steps:
+            continue
+        row = prefmorl_row(config, args.runs_dir, validation=config.eval_seed != TrainConfig.eval_seed)
+        if row is not None:
+            rows.setdefault(row_label(config), {})[config.seed] = row
+    designer = rows.get("expert (1, 1, 0.3, 0.03)", {})
+    print(
+        f"{args.steps:,} env steps; final greedy agents; LunarLander return: Gymnasium's (LunarLander-v3).\n"
+    )
+    print("| row | seeds | LunarLander return | landing rate | primary return | return minus designer's |")
+    print("|---|---|---|---|---|---|")
+    for label, seeds in rows.items():
+        cells = []
+        for key in ("gym_return", "landing_rate", "primary_return"):
+            x = np.array([r[key] for r in seeds.values()])
+            low, high = mean_ci(x)
+            cells.append(f"{x.mean():.2f} [{low:.2f}, {high:.2f}]")
+        x = np.array([r["gym_return"] for r in seeds.values()])
+        y = np.array([r["gym_return"] for r in designer.values()])
+        diff, low, high = difference_ci(x, y)
+        solved = int((x >= 200).sum())
+        print(
+            f"| {label} | {len(x)} ({solved} solved) | {' | '.join(cells)} "
+            f"| {diff:.2f} [{low:.2f}, {high:.2f}] |"
+        )
+    print()
+    for label, seeds in rows.items():
+        per_seed = ", ".join(
+            f"{s}: {r['gym_return']:.1f} ({r['landing_rate']:.2f})" for s, r in sorted(seeds.items())
+        )
+        print(f"{label}, per seed, return (landing rate): {per_seed}")
+
+
 def main(argv: list[str] | None = None) -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     commands = parser.add_subparsers(dest="command", required=True)
@@ -246,11 +296,15 @@ def main(argv: list[str] | None = None) -> None:
     table.add_argument(
         "--validation", action="store_true", help="score prefmorl's agents on the validation episodes instead"
     )
-    for command in (train, table):
+    rows = commands.add_parser(
+        "rows", help="every row of the sweep with finished runs, against the designer's"
+    )
+    rows.add_argument("--runs-dir", type=Path, default=Path("runs"))
+    for command in (train, table, rows):
         command.add_argument("--steps", type=int, default=100_000)
         command.add_argument("--sweep", type=Path, default=SWEEP)
     args = parser.parse_args(argv)
-    (train_command if args.command == "train" else table_command)(args)
+    {"train": train_command, "table": table_command, "rows": rows_command}[args.command](args)
 
 
 if __name__ == "__main__":

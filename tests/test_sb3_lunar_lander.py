@@ -69,6 +69,9 @@ def test_sb3_and_the_designer_row_are_scored_on_the_same_episodes_in_one_table(t
     out = capsys.readouterr().out
     assert "| 0 |" in out and "| 1 | - | - |" in out  # seed 1: prefmorl's only
     assert "gym_return, prefmorl - SB3" in out and "over 2 seeds" in out
+    script.main(["rows", "--runs-dir", str(tmp_path / "runs"), "--steps", "1000", "--sweep", str(sweep)])
+    out = capsys.readouterr().out
+    assert "| expert (1, 1, 0.3, 0.03) | 2 (" in out and "per seed" in out
     script.main(
         [
             "table",
