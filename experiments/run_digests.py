@@ -19,7 +19,7 @@ import json
 import sys
 from dataclasses import replace
 
-from prefmorl_cli.config import TrainConfig
+from prefmorl_cli.config import TaskConfig, TrainConfig
 from prefmorl_cli.experiment.runner import training_process
 from prefmorl_cli.training.loop import train, train_together
 
@@ -47,7 +47,9 @@ def cases(steps: int) -> dict[str, list[TrainConfig]]:
         "3-step targets": [replace(short, dqn=replace(base.dqn, n_step=3))],
         "windows L=10": [replace(short, learner=replace(base.learner, segment_length=10))],
         "W(s), 2 objectives": [
-            replace(short, objectives=2, learner=replace(base.learner, weight_inputs="state"))
+            replace(
+                short, task=TaskConfig(helpers=(1,)), learner=replace(base.learner, weight_inputs="state")
+            )
         ],
         "NumPy W fit": [replace(short, learner=replace(base.learner, backend="numpy"))],
         "torch DQN": [replace(base, total_steps=8_000, dqn=replace(base.dqn, backend="torch"))],

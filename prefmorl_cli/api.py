@@ -34,10 +34,11 @@ from prefmorl_cli.tasks import (
     check_task,
     flat_float_observations,
     get_task,
-    refuse_foreign,
     register_task,
+    registered_tasks,
     resolve,
     task_of,
+    unalias,
 )
 from prefmorl_cli.tasks.base import env_shape
 from prefmorl_cli.training.evaluation import evaluation_policy, task_episodes
@@ -51,7 +52,6 @@ _SECTIONS: tuple[tuple[str | None, type], ...] = (
     ("task", cfg.TaskConfig),
     ("dqn", cfg.DQNConfig),
     ("learner", cfg.LearnerConfig),
-    ("env", cfg.EnvConfig),
 )
 
 
@@ -62,6 +62,8 @@ def setting_path(name: str) -> str:
     """
     if "." in name:
         return name
+    if any(task.alias_hints and name in task.alias_hints for task in registered_tasks()):
+        return name  # a task's own spelling (Efficient Delivery's `objectives`), refused on others
     found = []
     for section, cls in _SECTIONS:
         hints = typing.get_type_hints(cls)
@@ -154,8 +156,9 @@ class PrefMORL:
 
     def _config(self, total_steps: int) -> cfg.TrainConfig:
         settings = {**self._settings, "total_steps": int(total_steps)}
-        config = cfg.with_settings(cfg.TrainConfig(), settings)
-        refuse_foreign(config, settings)  # objectives and env.* are Efficient Delivery's alone
+        paths = unalias(settings)  # objectives and env.* are Efficient Delivery's alone
+        kwargs = paths.pop("task.env_kwargs", None) or {}
+        config = cfg.with_settings(cfg.TrainConfig(), {**paths, "task.env_kwargs": kwargs})
         config = resolve(config)
         check_config(config)
         check_task(config)

@@ -17,8 +17,9 @@ import torch
 from prefmorl_cli.agents.dqn import DQN
 from prefmorl_cli.agents.numpy_ensemble import QEnsemble
 from prefmorl_cli.agents.replay_buffer import ReplayBuffer
-from prefmorl_cli.config import DQNConfig, EnvConfig, TrainConfig, to_dict
+from prefmorl_cli.config import DQNConfig, TrainConfig, to_dict
 from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID, DeliveryVectorEnv, EfficientDelivery
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.experiment import runner
 from prefmorl_cli.preference import weight_learner
 from prefmorl_cli.preference.trajectory_buffer import TrajectoryBuffer
@@ -554,6 +555,9 @@ def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
     the mean number of rows (their row counts vary from step to step). Elementwise work (activations,
     Adam, the loss) is not a product and is left out: the sum is a floor under the job's time.
     """
+    from prefmorl_cli.tasks import resolve
+
+    config = resolve(config)  # the objectives the job's W weighs, as its task fills them in
     from prefmorl_cli.envs.delivery import OBS_DIM
     from prefmorl_cli.training.loop import N_ACTIONS
 

@@ -27,6 +27,7 @@ and raises `ConfigError` for the first problem. The error keeps the dotted path 
 from __future__ import annotations
 
 import dataclasses
+import json
 import math
 import types
 import typing
@@ -39,14 +40,11 @@ METHODS: tuple[str, ...] = typing.get_args(Method)
 Backend = Literal["numpy", "torch"]
 BACKENDS: tuple[str, ...] = typing.get_args(Backend)
 VectorMode = Literal["sync", "async"]
-#: The task of every run stored before tasks existed, and the default.
-DELIVERY_TASK = "efficient-delivery"
+#: The default task (and the task of every run stored before tasks existed).
+DEFAULT_TASK = "efficient-delivery"
 #: `TaskConfig.name` of a Gymnasium env given by its id (`prefmorl train --env ID`).
 GYM_TASK = "gym"
 
-#: The objectives the learner is given for `objectives=1|2|3` (indices into the env's reward vector).
-OBJECTIVE_SETS: dict[int, tuple[int, ...]] = {1: (0,), 2: (0, 1), 3: (0, 1, 2)}
-OBJECTIVE_NAMES: tuple[str, ...] = ("delivery", "charging", "acceleration")
 #: First env seed of the evaluation episodes every reported result is measured on.
 EVALUATION_SEED = 1_000_000
 #: First env seed of the validation episodes that choices between settings are made on (best-fixed),
@@ -259,45 +257,22 @@ def _get(config: Any, path: str) -> Any:
 
 
 @dataclass(frozen=True)
-class EnvConfig:
-    """The Efficient Delivery world; the defaults are the benchmark."""
-
-    size: int = field(default=10, metadata=domain(ge=3, le=1000))
-    """Side of the square grid."""
-    station: tuple[int, int] = field(default=(0, 0), metadata=domain(ge=0))
-    """(row, col) of the charging station."""
-    episode_length: int = field(default=100, metadata=domain(ge=1, le=1_000_000))
-    """Steps after which an episode is truncated."""
-    battery_capacity: int = field(default=30, metadata=domain(ge=1, le=1_000_000))
-    """Battery units when full; every step costs one."""
-    boost_steps: int = field(default=8, metadata=domain(ge=0, le=1_000_000))
-    """Boosted steps granted by an accelerator pickup."""
-    boost_speed: int = field(default=2, metadata=domain(ge=1))
-    """Cells moved per boosted step."""
-
-    RULES: ClassVar[tuple[Rule, ...]] = (
-        Rule(("station", "size"), lambda station, size: max(station) < size,
-             "must be a cell of the grid: row and col below {n1} ({v1}), got {v0}"),
-        Rule(("boost_speed", "size"), lambda speed, size: speed <= size, "must be <= {n1} ({v1}), got {v0}"),
-    )  # fmt: skip
-
-
-@dataclass(frozen=True)
 class TaskConfig:
     """The task a run learns on (`prefmorl_cli.tasks`); the defaults are Efficient Delivery."""
 
-    name: str = field(default=DELIVERY_TASK, metadata=domain())
+    name: str = field(default=DEFAULT_TASK, metadata=domain())
     """Registered task to learn on (see docs/tasks.md); "gym" for the Gymnasium env named by --env."""
     env_id: str = field(default="", metadata=domain())
     """Gymnasium id of an env with a vector reward (e.g. mo-lunar-lander-v3); sets the task to "gym"."""
     env_kwargs: dict[str, Any] = field(default_factory=dict, metadata=domain())
-    """Keyword arguments of the env (JSON); Efficient Delivery's constants are the --env-* flags."""
+    """Keyword arguments of the env (JSON), each checked against the task's declared domain; one not
+    given is the task's default (Efficient Delivery's are also spelled --env-SETTING)."""
     primary: int | None = field(default=None, metadata=domain(ge=0, le=1023))
     """Index of the primary objective in the env's reward vector; none: the task's (Efficient
     Delivery's is 0, deliveries)."""
     helpers: tuple[int, ...] | None = field(default=None, metadata=domain(ge=0, le=1023, length=(0, 1024)))
     """Helper objectives given to pmorl and expert, as indices (1,2; "" for none); none: the task's
-    default helpers. Efficient Delivery's are set by --objectives instead."""
+    default helpers (Efficient Delivery's selections are also spelled --objectives 1|2|3)."""
     eval_epsilon: float = field(default=0.0, metadata=domain(ge=0, le=1))
     """The evaluation protocol, one per task for every method: the share of evaluation steps that take
     a uniformly random action (0: the greedy policy; 0.05: the DQN papers' epsilon-greedy evaluation)."""
@@ -420,8 +395,6 @@ class TrainConfig:
 
     method: Method = field(default="pmorl", metadata=domain())
     """pmorl: learned weights; dqn: delivery only; expert: fixed hand-set weights."""
-    objectives: int = field(default=3, metadata=domain(choices=tuple(OBJECTIVE_SETS)))
-    """Objectives given to pmorl: 3 = all, 2 = delivery + charging, 1 = delivery only."""
     seed: int = field(default=0, metadata=domain(ge=0, le=INT64_MAX))
     """Seeds every generator of the run."""
     total_steps: int = field(default=300_000, metadata=domain(ge=1, le=MAX_STEPS))
@@ -448,22 +421,15 @@ class TrainConfig:
     (`pip install 'prefmorl[tensorboard]'`); the Parquet tables stay the record, the results do not
     depend on it."""
     task: TaskConfig = field(default_factory=TaskConfig)
-    env: EnvConfig = field(default_factory=EnvConfig)
     dqn: DQNConfig = field(default_factory=DQNConfig)
     learner: LearnerConfig = field(default_factory=LearnerConfig)
 
     @property
     def objective_indices(self) -> tuple[int, ...]:
         """Indices into the env's reward vector of the objectives the learner sees (primary first)."""
-        if self.task.name != DELIVERY_TASK:
-            if self.method == "dqn":
-                return (self.task.primary,)
-            return (self.task.primary, *(self.task.helpers or ()))
         if self.method == "dqn":
-            return OBJECTIVE_SETS[1]
-        if self.method == "expert":
-            return OBJECTIVE_SETS[len(self.expert_weights or OBJECTIVE_SETS[3])]
-        return OBJECTIVE_SETS[self.objectives]
+            return (self.task.primary,)  # type: ignore[return-value]
+        return (self.task.primary, *(self.task.helpers or ()))  # type: ignore[return-value]
 
 
 #: Fields that decide how a run is stored, never what it computes: left out of the run's identity,
@@ -488,8 +454,16 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
 LATER_SECTIONS: dict[str, dict[str, Any]] = {
-    "task": {"name": DELIVERY_TASK, "env_id": "", "env_kwargs": {}, "primary": 0, "helpers": None}
+    "task": {"name": DEFAULT_TASK, "env_id": "", "env_kwargs": {}, "primary": 0, "helpers": None}
 }
+#: Settings every run id hashed before the task model (the first benchmark's, on every run whatever
+#: its task), with the values a run of a task that gives them no meaning hashed: kept in the identity
+#: so that no id changes (a task may give its own, `Task.former_identity`).
+FORMER_SECTIONS: dict[str, Any] = {
+    "objectives": 3,
+    "env": {"size": 10, "station": [0, 0], "episode_length": 100, "battery_capacity": 30,
+            "boost_steps": 8, "boost_speed": 2},
+}  # fmt: skip
 #: Settings that became "not given" (None: the task's own value) after runs were first stored, with the
 #: value every run id hashed for them before: a config that leaves one open keeps that id.
 FORMER_DEFAULTS: dict[tuple[str, ...], Any] = {
@@ -552,29 +526,41 @@ def with_settings(config: TrainConfig, settings: dict[str, Any]) -> TrainConfig:
     return from_dict(TrainConfig, data)
 
 
-def identity(config: TrainConfig) -> dict[str, Any]:
-    """The config as a dict without the fields that cannot change a run's results."""
+def identity(
+    config: TrainConfig, former: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+) -> dict[str, Any]:
+    """The config as a dict without the fields that cannot change a run's results, in the layout
+    every run id has hashed: with `FORMER_SECTIONS`, or what `former(data)` makes of the config's
+    dict (the task's own, `prefmorl_cli.tasks.identity`)."""
     data = to_dict(config)
+    data = former(data) if former is not None else {**data, **FORMER_SECTIONS}
+    return identity_of(data)
+
+
+def identity_of(data: dict[str, Any]) -> dict[str, Any]:
+    """`identity` of a config's dict in the layout run ids hash (a manifest's of an older layout too:
+    a field it lacks is one added since, which it left out at its old value)."""
+    data = json.loads(json.dumps(data))  # a copy, tuples as lists (as the hash sees them)
     for path, before in FORMER_DEFAULTS.items():
         *parents, last = path
         section = data
         for part in parents:
-            section = section[part]
-        if section[last] is None:
-            section[last] = before
+            section = section.get(part, {})
+        if last in section and section[last] is None:
+            section[last] = list(before) if isinstance(before, tuple) else before
     for name in NON_IDENTITY_FIELDS:
-        data.pop(name)
+        data.pop(name, None)
     for (section, name), before in LATER_FIELDS.items():
-        if data[section][name] == before:
-            data[section].pop(name)
+        if section in data and data[section].get(name, before) == before:
+            data[section].pop(name, None)
     for section, before in LATER_SECTIONS.items():
-        if data[section] == before:
-            data.pop(section)
-    if not config.dqn.prioritized_replay:
+        if data.get(section, before) == before:
+            data.pop(section, None)
+    if not data["dqn"].get("prioritized_replay", False):
         # Uniform replay never reads them, so they cannot change its results.
         for name in ("priority_alpha", "priority_beta"):
             data["dqn"].pop(name, None)
-    if config.method != "pmorl":
+    if data["method"] != "pmorl":
         # Only pmorl has a W: how it would be fitted cannot change a baseline's results, so a preset
         # that sets a W switch gives its baselines the ids they have without it.
         for section, name in LATER_FIELDS:
@@ -602,46 +588,23 @@ def _validate_task(config: TrainConfig) -> None:
         raise ConfigError(
             "task.name", f'must be "gym" (or left out) for the env {task.env_id!r}, got {task.name!r}'
         )
-    if task.name == DELIVERY_TASK:
-        if task.primary not in (None, 0):
-            raise ConfigError(
-                "task.primary", f"must be 0 on Efficient Delivery (deliveries), got {task.primary}"
-            )
-        for path, value, default in (
-            ("task.helpers", task.helpers, None),
-            ("task.env_kwargs", task.env_kwargs, {}),
-        ):
-            if value != default:
-                raise ConfigError(
-                    path,
-                    "is not Efficient Delivery's: it takes objectives and the env section "
-                    "(prefmorl_cli.tasks.resolve turns helpers and env kwargs into them)",
-                )
-        weights = config.expert_weights
-        if config.method == "expert" and weights is not None and len(weights) not in OBJECTIVE_SETS:
-            raise ConfigError("expert_weights", "must hold 1 to 3 values (delivery, charging, acceleration)")
-        return
-    label = task.env_id or task.name
-    if config.env != EnvConfig():
-        raise ConfigError("env", f"settings (--env-*) are Efficient Delivery's; {label} takes env_kwargs")
-    if config.objectives != TrainConfig.objectives:
-        raise ConfigError("objectives", f"is Efficient Delivery's setting; {label} takes helpers (--helpers)")
-    for path, value in (("task.primary", task.primary), ("task.helpers", task.helpers)):
-        if value is None:
-            raise ConfigError(path, "must be filled in from the task (prefmorl_cli.tasks.resolve)")
-    if len(set(task.helpers)) != len(task.helpers) or task.primary in task.helpers:
+    # None is "not given" (the task's, `prefmorl_cli.tasks.resolve`): only given values relate.
+    if task.helpers is not None and (
+        len(set(task.helpers)) != len(task.helpers) or task.primary in task.helpers
+    ):
+        primary = "" if task.primary is None else f" {task.primary}"
         raise ConfigError(
             "task.helpers",
-            f"must be distinct objectives other than the primary {task.primary}, got {show(task.helpers)}",
+            f"must be distinct objectives other than the primary{primary}, got {show(task.helpers)}",
         )
-    if config.expert_weights is None:
-        raise ConfigError("expert_weights", "must be filled in from the task (prefmorl_cli.tasks.resolve)")
-    if config.method == "expert" and len(config.expert_weights) != len(config.objective_indices):
-        raise ConfigError(
-            "expert_weights",
-            f"must hold {len(config.objective_indices)} values, one for the primary and each helper, "
-            f"got {show(config.expert_weights)}",
-        )
+    weights = config.expert_weights
+    if config.method == "expert" and weights is not None and task.helpers is not None:
+        if len(weights) != 1 + len(task.helpers):
+            raise ConfigError(
+                "expert_weights",
+                f"must hold {1 + len(task.helpers)} values, one for the primary and each helper, "
+                f"got {show(weights)}",
+            )
 
 
 def to_dict(config: Any) -> dict[str, Any]:

@@ -123,10 +123,11 @@ def test_loading_a_missing_or_unfinished_run_is_refused(tmp_path):
 
 def test_efficient_delivery_takes_primary_helpers_and_env_kwargs_as_every_task_does():
     model = PrefMORL("efficient-delivery", helpers=(1,), env_kwargs={"episode_length": 50, "size": 8})
-    # Its own spelling of them: 2 objectives and its env section; the id is that of `--objectives 2`.
-    config = model.config
-    assert config.objectives == 2 and config.env.episode_length == 50 and config.env.size == 8
-    assert model.config.task == cfg.TaskConfig(primary=0)
+    kwargs = {"episode_length": 50, "size": 8}
+    assert model.config.task == cfg.TaskConfig(primary=0, helpers=(1,), env_kwargs=kwargs)
+    # Its own spelling of them is the same run: `--objectives 2 --env-episode-length 50 --env-size 8`.
+    spelled = PrefMORL("efficient-delivery", objectives=2, **{"env.episode_length": 50, "env.size": 8})
+    assert spelled.config == model.config
     with pytest.raises(ValueError, match="task.primary must be 0 on Efficient Delivery"):
         PrefMORL("efficient-delivery", primary=1)
     with pytest.raises(ValueError, match="task.helpers must be one of Efficient Delivery's selections"):

@@ -309,11 +309,11 @@ def test_choice_options_hand_the_config_the_plain_values_it_had_before(tmp_path,
     assert result.exit_code == 1 and "recorded" in result.output
     expected = with_settings(
         TrainConfig(),
-        {"method": "expert", "objectives": 2, "dqn.backend": "torch", "learner.backend": "numpy",
+        {"method": "expert", "task.helpers": (1,), "dqn.backend": "torch", "learner.backend": "numpy",
          "learner.weight_inputs": "state", "learner.retention": "fifo", "learner.comparison": "primary"},
     )  # fmt: skip
     (config,) = seen
-    assert config == resolve(expected) and type(config.method) is str and type(config.objectives) is int
+    assert config == resolve(expected) and type(config.method) is str and config.task.helpers == (1,)
     assert run_id_for(config) == run_id_for(expected)
     # The expert's weights, not given, are the task's over the 2 objectives it was given.
     assert config.expert_weights == (1.0, 0.5) and config.objective_indices == (0, 1)

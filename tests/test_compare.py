@@ -22,6 +22,7 @@ from prefmorl_cli.cli.app import app
 from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED, DQNConfig, TrainConfig
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.experiment.store import create_run
+from prefmorl_cli.tasks.delivery import env_config
 from prefmorl_cli.training.evaluation import evaluate
 from prefmorl_cli.training.loop import N_ACTIONS
 
@@ -68,16 +69,21 @@ def test_best_fixed_scores_the_chosen_agents_on_the_evaluation_episodes_not_the_
     pool = [_candidate(tmp_path, (1.0, 0.25, 0.1), seed, 4.0) for seed in (0, 1)]
     seeds = []
 
+    played = evaluation.evaluate_episodes
+
     def recording(policy, env, episodes, seed):
         seeds.append((episodes, seed))
-        return evaluate(policy, env, episodes, seed)
+        return played(policy, env, episodes, seed)
 
-    monkeypatch.setattr(evaluation, "evaluate", recording)
+    monkeypatch.setattr(evaluation, "evaluate_episodes", recording)
     (choice,) = choose_best_fixed(pool)
     assert seeds == [(20, EVALUATION_SEED)] * 2
     for run, reported in zip(choice.runs, choice.scores, strict=True):
         agent, _ = load_agent(run)
-        assert reported == evaluate(agent.greedy, run.config.env, 20, EVALUATION_SEED).deliveries
+        assert (
+            reported
+            == evaluate(agent.greedy, env_config(run.config.task.env_kwargs), 20, EVALUATION_SEED).deliveries
+        )
 
 
 def test_best_fixed_chooses_once_per_setting(tmp_path):

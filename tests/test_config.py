@@ -13,7 +13,6 @@ from prefmorl_cli.config import (
     PRESETS,
     ConfigError,
     DQNConfig,
-    EnvConfig,
     LearnerConfig,
     TaskConfig,
     TrainConfig,
@@ -21,9 +20,11 @@ from prefmorl_cli.config import (
     validate,
     with_settings,
 )
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.tasks import check_config
+from prefmorl_cli.tasks.minigrid_doorkey import DoorKeyKwargs
 
-SECTIONS = (TrainConfig, TaskConfig, EnvConfig, DQNConfig, LearnerConfig)
+SECTIONS = (TrainConfig, TaskConfig, EnvConfig, DQNConfig, LearnerConfig, DoorKeyKwargs)
 
 
 def test_every_config_field_declares_its_domain_next_to_its_default():
@@ -56,7 +57,6 @@ def test_the_defaults_and_every_preset_are_inside_their_domains():
             TrainConfig(learner=LearnerConfig(holdout_fraction=1.5)),
             "learner.holdout_fraction must be in [0, 1)",
         ),
-        (TrainConfig(env=EnvConfig(station=(1,))), "env.station must hold 2 values, got 1"),
     ],
 )
 def test_a_value_outside_its_domain_is_one_error_naming_its_dotted_path(config, message):
@@ -79,14 +79,20 @@ def test_a_value_outside_its_domain_is_one_error_naming_its_dotted_path(config, 
             "learner.top_k must be <= learner.buffer_capacity (300), got 400",
         ),
         (
-            TrainConfig(env=EnvConfig(station=(20, 20))),
-            "env.station",
-            "env.station must be a cell of the grid: row and col below env.size (10), got 20,20",
+            TrainConfig(task=TaskConfig(env_kwargs={"station": [20, 20]})),
+            "task.env_kwargs.station",
+            "task.env_kwargs.station must be a cell of the grid: row and col below task.env_kwargs.size "
+            "(10), got 20,20",
+        ),
+        (
+            TrainConfig(task=TaskConfig(env_kwargs={"station": [1]})),
+            "task.env_kwargs.station",
+            "task.env_kwargs.station must hold 2 values, got 1",
         ),
         (
             TrainConfig(dqn=DQNConfig(n_step=101)),
             "dqn.n_step",
-            "dqn.n_step must be <= env.episode_length (100), got 101",
+            "dqn.n_step must be <= the episode length of efficient-delivery (100), got 101",
         ),
     ],
 )

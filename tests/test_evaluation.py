@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 
-from prefmorl_cli.config import EnvConfig, TaskConfig, TrainConfig
+from prefmorl_cli.config import TaskConfig, TrainConfig
 from prefmorl_cli.envs import EfficientDelivery
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.training.evaluation import (
     early_crash_rate,
     evaluate,

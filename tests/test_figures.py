@@ -16,8 +16,8 @@ from prefmorl_cli.analysis.figures import (
     weight_maps,
     weights_figure,
 )
-from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
+from prefmorl_cli.envs.delivery import EnvConfig
 
 STEPS = (25_000, 50_000, 75_000, 100_000)
 LABELS = ("pmorl (3 objectives)", "pmorl (2 objectives)", "dqn (delivery only)", "expert (1, 0.5, 0.5)")

@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from prefmorl_cli.cli.app import app
-from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.reference.horizon import play, reduced, solve
 
 SMALL = EnvConfig(size=4, battery_capacity=8, episode_length=24)

@@ -9,8 +9,8 @@ import gymnasium as gym
 import numpy as np
 import pytest
 
-from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import ENV_ID, SCALAR_ENV_ID
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.training.evaluation import Policy, evaluate_episodes
 
 SB3_REASON = "stable-baselines3 is the optional extra prefmorl[sb3]"

@@ -9,8 +9,8 @@ from dataclasses import asdict
 import numpy as np
 import pytest
 
-from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.reference.planner import Planner, evaluate_planner
 from prefmorl_cli.training.evaluation import evaluate_episodes
 

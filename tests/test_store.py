@@ -14,7 +14,7 @@ import pyarrow.parquet as pq
 import pytest
 import torch
 
-from prefmorl_cli.config import DQNConfig, EnvConfig, LearnerConfig, TrainConfig, from_dict
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig, from_dict, with_settings
 from prefmorl_cli.experiment import store
 from prefmorl_cli.experiment.store import (
     ID_COLUMNS,
@@ -29,17 +29,19 @@ from prefmorl_cli.experiment.store import (
     to_long,
     to_wide,
 )
+from prefmorl_cli.tasks import resolve
 
-CONFIG = TrainConfig(
-    method="pmorl",
-    objectives=2,
-    seed=7,
-    total_steps=1_234,
-    expert_weights=(1.0, 0.25),
-    env=EnvConfig(station=(2, 3)),
-    dqn=DQNConfig(gamma=0.95, hidden=(16, 8)),
-    learner=LearnerConfig(hidden=(4,), incomparable_label=0.5),
-)
+CONFIG = resolve(
+    TrainConfig(
+        method="pmorl",
+        seed=7,
+        total_steps=1_234,
+        expert_weights=(1.0, 0.25),
+        task=TaskConfig(helpers=(1,), env_kwargs={"station": [2, 3]}),
+        dqn=DQNConfig(gamma=0.95, hidden=(16, 8)),
+        learner=LearnerConfig(hidden=(4,), incomparable_label=0.5),
+    )
+)  # as a run stores it: what the config leaves open filled in by its task
 
 
 def episodes_frame() -> pd.DataFrame:
@@ -419,7 +421,7 @@ def test_an_existing_run_is_refused_without_overwrite_and_replaced_with_it(tmp_p
 
     new = create_run(runs_dir, TrainConfig(), run_id="same", overwrite=True)
     assert new.path == old.path
-    assert new.config == TrainConfig()
+    assert new.config == resolve(TrainConfig())
     assert visible_and_hidden(new.path) == (["manifest.json"], [])
     assert visible_and_hidden(runs_dir) == (["same"], [])
 
@@ -649,6 +651,14 @@ def test_a_finished_run_with_a_torn_table_is_listed_corrupt(tmp_path):
 OLD_MANIFESTS = json.loads((Path(__file__).parent / "data" / "old_manifests.json").read_text())
 
 
+#: Old layouts whose spelling of a run today's layout does not tell apart from another's.
+#: Each with the settings of today's run of that training.
+SPELLINGS = {
+    "efficient-delivery expert, 2 weights at 3 objectives": {"method": "expert", "expert_weights": (1, 0.25)},
+    "efficient-delivery dqn, --objectives 2, 8x8": {"method": "dqn", "task.env_kwargs": {"size": 8}},
+}
+
+
 def write_manifest(folder: Path, run_id: str, config: dict, **extra: object) -> None:
     folder.mkdir(parents=True)
     manifest = {
@@ -666,8 +676,14 @@ def test_a_manifest_of_each_older_layout_reads_under_its_run_id_and_is_corrupt_o
         pytest.importorskip("Box2D")
     write_manifest(tmp_path / old["run_id"], old["run_id"], old["config"])
     config = open_run(tmp_path / old["run_id"]).config
-    # The same settings given today make the same run: a sweep finds it and skips or resumes it.
-    assert run_id_for(config) == old["run_id"]
+    if layout in SPELLINGS:
+        # The old layout gave two ids to one training (a dqn's unused --objectives, an expert's
+        # objectives beside its weights); today's gives it one, of the same kind.
+        assert run_id_for(config).rsplit("-", 1)[0] == old["run_id"].rsplit("-", 1)[0]
+        assert run_id_for(config) == run_id_for(with_settings(TrainConfig(), SPELLINGS[layout]))
+    else:
+        # The same settings given today make the same run: a sweep finds it and skips or resumes it.
+        assert run_id_for(config) == old["run_id"]
     edited = {**old["config"], "seed": 9}
     write_manifest(tmp_path / "edited" / old["run_id"], old["run_id"], edited)
     with pytest.raises(StoreError, match="holds a config whose run id is"):

@@ -61,17 +61,17 @@ def test_each_block_is_the_product_of_its_lists_and_the_sweep_their_union():
             ],
         }
     )
-    got = [(c.method, c.objectives, c.dqn.gamma, c.seed, c.total_steps) for c in configs]
+    got = [(c.method, len(c.objective_indices), c.dqn.gamma, c.seed, c.total_steps) for c in configs]
     # Axes vary in the order the keys are written, [base] first: here all of seed 0, then seed 1.
     assert got == [
         ("pmorl", 2, 0.8, 0, 1000),
         ("pmorl", 3, 0.8, 0, 1000),
         ("pmorl", 2, 0.8, 1, 1000),
         ("pmorl", 3, 0.8, 1, 1000),
-        ("dqn", 3, 0.7, 0, 1000),
-        ("dqn", 3, 0.9, 0, 1000),
-        ("dqn", 3, 0.7, 1, 1000),
-        ("dqn", 3, 0.9, 1, 1000),
+        ("dqn", 1, 0.7, 0, 1000),
+        ("dqn", 1, 0.9, 0, 1000),
+        ("dqn", 1, 0.7, 1, 1000),
+        ("dqn", 1, 0.9, 1, 1000),
     ]
 
 

@@ -10,8 +10,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
-from prefmorl_cli.config import OBJECTIVE_NAMES
-from prefmorl_cli.envs.delivery import OBS_DIM
+from prefmorl_cli.envs.delivery import OBJECTIVE_NAMES, OBS_DIM
 from prefmorl_cli.tasks import (
     GymVectorEnv,
     Task,
@@ -444,7 +443,7 @@ def test_n_step_targets_are_bounded_by_the_tasks_own_episode_length(task, tmp_pa
         # n-step and window lengths are bounded by the task's own episode length.
         (["--task", "minigrid-doorkey", "--n-step", "251"],
          "--n-step must be <= the episode length of minigrid-doorkey (250), got 251"),
-        (["--n-step", "101"], "--n-step must be <= --env-episode-length (100), got 101"),
+        (["--n-step", "101"], "--n-step must be <= the episode length of efficient-delivery (100), got 101"),
         (["--env", "mo-mountaincar-v0", "--w-segment-length", "201"],
          "episode length of mo-mountaincar-v0 (200)"),
     ],

@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 import torch
 
-from prefmorl_cli.config import DQNConfig, LearnerConfig, TrainConfig
+from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig
 from prefmorl_cli.training.loop import EpisodeRecorder, fixed_reward, train, train_together
 
 
@@ -49,7 +49,7 @@ def test_every_method_runs_and_reports_episodes_and_evaluations(method):
 
 
 def test_pmorl_reports_loss_accuracy_and_mean_weights_per_update():
-    updates = train(tiny("pmorl", objectives=2)).frames()["weight_updates"]
+    updates = train(tiny("pmorl", task=TaskConfig(helpers=(1,)))).frames()["weight_updates"]
     assert {"loss", "holdout_accuracy", "w_delivery", "w_charging"} <= set(updates)
     assert "w_acceleration" not in updates  # the two-objective setting does not see pickups
     assert updates["loss"].notna().all() and updates["w_delivery"].between(0, 1).all()
@@ -89,8 +89,8 @@ def test_episode_recorder_turns_finished_episodes_into_trajectories_of_their_eve
 
 
 def test_bad_settings_are_refused_before_training():
-    with pytest.raises(ValueError, match="objectives"):
-        train(tiny("pmorl", objectives=4))
+    with pytest.raises(ValueError, match="helpers"):
+        train(tiny("pmorl", task=TaskConfig(helpers=(1, 2, 3))))
     with pytest.raises(ValueError, match="gamma"):
         train(TrainConfig(dqn=DQNConfig(gamma=1.5)))
 
@@ -121,7 +121,9 @@ def test_seeds_trained_together_give_exactly_what_each_gives_alone(method):
 
 def test_members_of_different_settings_are_refused():
     with pytest.raises(ValueError, match="only in their seed"):
-        train_together([numpy_tiny("pmorl", seed=0), numpy_tiny("pmorl", seed=1, objectives=2)])
+        train_together(
+            [numpy_tiny("pmorl", seed=0), numpy_tiny("pmorl", seed=1, task=TaskConfig(helpers=(1,)))]
+        )
 
 
 def test_the_numpy_backend_resumes_bit_exactly_from_a_checkpoint():

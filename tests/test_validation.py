@@ -150,7 +150,7 @@ def test_horizon_refuses_a_gamma_of_one_or_more(tmp_path):
 
 
 def test_value_iteration_refuses_non_finite_inputs_and_gamma_too_close_to_one():
-    from prefmorl_cli.config import EnvConfig
+    from prefmorl_cli.envs.delivery import EnvConfig
     from prefmorl_cli.reference.horizon import solve
 
     for weight in (float("inf"), float("nan")):
@@ -161,7 +161,7 @@ def test_value_iteration_refuses_non_finite_inputs_and_gamma_too_close_to_one():
 
 
 def test_value_iteration_stops_with_a_clear_error_at_its_iteration_cap(monkeypatch):
-    from prefmorl_cli.config import EnvConfig
+    from prefmorl_cli.envs.delivery import EnvConfig
     from prefmorl_cli.reference import horizon
 
     monkeypatch.setattr(horizon, "MAX_ITERATIONS", 3)

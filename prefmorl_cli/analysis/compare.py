@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable, Mapping, Sequence
-from functools import lru_cache
 from pathlib import Path
 from typing import Any
 
@@ -14,20 +13,18 @@ import pandas as pd
 
 from prefmorl_cli.arguments import check_output_file
 from prefmorl_cli.config import (
+    DEFAULT_TASK,
     EVALUATION_SEED,
-    OBJECTIVE_NAMES,
     PRESET_SELECTION,
     PRESETS,
     VALIDATION_SEED,
-    EnvConfig,
     LearnerConfig,
     Selection,
     TrainConfig,
-    identity,
     with_settings,
 )
 from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
-from prefmorl_cli.tasks import env_kwargs, is_delivery, load_entry_point, resolve, task_label, task_of
+from prefmorl_cli.tasks import env_kwargs, find_task, identity, load_entry_point, resolve, task_label, task_of
 
 FIGURES = ("fig3a", "fig3b", "weights", "ablations", "helpers")
 #: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
@@ -131,8 +128,11 @@ def variant(config: TrainConfig) -> str:
 def _setting_changes(config: TrainConfig) -> dict[str, object]:
     """The settings, by dotted path, in which `config` differs from the defaults (variants only)."""
     changes = _changes(identity(config), identity(TrainConfig()))
-    # The task is a grouping key of its own; off the benchmark the expert weights are the task's.
-    skip = set() if is_delivery(config) else {"expert_weights"}
+    # The task is a grouping key of its own. A task whose ids hash the default weights on every run
+    # (`Task.former_identity`: the benchmark's) has weights a setting can change; elsewhere a run's
+    # weights are its task's own.
+    known = find_task(config.task.name)
+    skip = set() if known is not None and known.former_identity is not None else {"expert_weights"}
     return {
         path: value
         for path, value in changes.items()
@@ -184,11 +184,13 @@ def _shown(value: object) -> str:
 def _config_fields(config: TrainConfig) -> dict:
     """Every scalar config field by name, so that any of them can be a grouping key."""
     fields = {}
-    for section in (config, config.dqn, config.learner, config.env):
+    for section in (config, config.dqn, config.learner):
         for f in dataclasses.fields(section):
             value = getattr(section, f.name)
             if not dataclasses.is_dataclass(value):
                 fields.setdefault(f.name, str(value) if isinstance(value, tuple) else value)
+    for name, value in config.task.env_kwargs.items():  # the env kwargs given
+        fields.setdefault(name, str(value) if isinstance(value, list | tuple) else value)
     return fields
 
 
@@ -302,7 +304,7 @@ def compare_runs(
                     rows[i].update(method="best-fixed", variant=_grid_variant(choice.runs[0]))
                 continue
             for run, score in zip(choice.runs, choice.reported, strict=True):
-                delivered = score if is_delivery(run.config) else math.nan
+                delivered = score if task_of(run.config).score_column == "deliveries" else math.nan
                 rows.append({**run_facts(run), "method": "best-fixed", "deliveries": delivered,
                              "score": score, "eval_seed": EVALUATION_SEED,
                              "variant": _grid_variant(run), "selected_on": BEST_FIXED})  # fmt: skip
@@ -313,7 +315,7 @@ def compare_runs(
     if not rows:
         raise StoreError(f"no finished runs to compare in {runs_dir}")
     facts = pd.DataFrame(rows)
-    if set(facts["task"]) != {"efficient-delivery"} and "task" not in group_by:
+    if set(facts["task"]) != {DEFAULT_TASK} and "task" not in group_by:
         group_by = ["task", *group_by]  # scores of different tasks never pool, nor meet a baseline
     unknown = [key for key in group_by if key not in facts.columns]
     if unknown:
@@ -470,18 +472,9 @@ def choose_best_fixed(pool: Sequence[Run], metric: str | None = None) -> list[Be
     return choices
 
 
-@lru_cache(maxsize=16)
-def _planner_mean(env: EnvConfig, episodes: int, seed: int) -> float:
-    from prefmorl_cli.reference.planner import evaluate_planner
-
-    return float(evaluate_planner(env, episodes, seed)["deliveries"].mean())
-
-
 def planner_reference(config: TrainConfig) -> float:
     """The task's reference player's mean score on the run's own evaluation episodes (Efficient
     Delivery: the scripted planner's deliveries); NaN for a task without one."""
-    if is_delivery(config):
-        return _planner_mean(config.env, config.eval_episodes, config.eval_seed)
     task = task_of(config)
     if task.reference is None:
         return math.nan
@@ -725,8 +718,9 @@ def make_figure(
 def fig3a_gamma(runs: Sequence[Run]) -> float:
     """The discount Figure 3(a) draws: the paper's 0.9 on Efficient Delivery, elsewhere the one the
     runs share (a task's gamma is its own choice); ValueError naming them if they do not share one."""
-    if all(is_delivery(r.config) for r in runs):
-        return PAPER_GAMMA
+    own = {task_of(r.config).figure_gamma for r in runs}
+    if len(own) == 1 and None not in own:
+        return own.pop()  # type: ignore[return-value]
     gammas = sorted({r.config.dqn.gamma for r in runs})
     if len(gammas) > 1:
         shown = ", ".join(f"{g:g}" for g in gammas)
@@ -803,10 +797,10 @@ def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:
     paper = LearnerConfig()
     rows = []
     for run in runs:
-        config = run.config
+        config = resolve(run.config)
         if (
             config.method != "pmorl"
-            or config.objectives != 3
+            or len(config.objective_indices) != 3
             or not math.isclose(config.dqn.gamma, PAPER_GAMMA)
         ):
             continue
@@ -843,13 +837,19 @@ def _weights_figure(
             raise StoreError(f"no finished pmorl run in {runs_dir} to draw weights from")
         # The paper's main setting first: all objectives, gamma 0.9, the lowest seed.
         run = min(
-            learned, key=lambda r: (-r.config.objectives, r.config.dqn.gamma != PAPER_GAMMA, r.config.seed)
+            learned,
+            key=lambda r: (
+                -len(r.config.objective_indices),
+                r.config.dqn.gamma != PAPER_GAMMA,
+                r.config.seed,
+            ),
         )
-    if task_of(run.config).weight_map is None:
+    task = task_of(run.config)
+    if task.weight_map is None:
         raise StoreError(f"{run.path}: task {task_label(run.config)} has no weight map to draw")
     agent, learner = load_agent(run)
     if learner is None:
         raise StoreError(f"{run.path}: method {run.config.method} learns no weights")
-    names = [OBJECTIVE_NAMES[i] for i in run.config.objective_indices]
-    maps = plots.weight_maps(learner.weights, agent.greedy, run.config.env, names)
+    names = [task.objective_names[i] for i in run.config.objective_indices]
+    maps = load_entry_point(task.weight_map)(learner.weights, agent.greedy, env_kwargs(run.config), names)
     return plots.weights_figure(maps)

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import os
 import tempfile
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -23,8 +23,7 @@ from matplotlib.lines import Line2D
 from matplotlib.ticker import FuncFormatter
 
 from prefmorl_cli.analysis.statistics import curve_band
-from prefmorl_cli.config import EnvConfig
-from prefmorl_cli.envs.delivery import MOVES
+from prefmorl_cli.envs.delivery import MOVES, EnvConfig
 
 __all__ = ["SAVE_FORMATS", "fig3a", "fig3b", "save_figure", "weight_maps", "weights_figure"]
 
@@ -198,14 +197,15 @@ def ablations(final: pd.DataFrame, planner: float | None = None) -> Figure:
 def weight_maps(
     weight_fn: Callable[[np.ndarray, np.ndarray], Any],
     policy_fn: Callable[[np.ndarray], Any],
-    env: EnvConfig,
+    env: EnvConfig | Mapping[str, Any],
     objectives: Sequence[str],
     battery_levels: Sequence[float] = (0.2, 0.5, 1.0),
     target: tuple[int, int] = (9, 9),
     accel: tuple[int, int] | None = (5, 5),
     t: int = 50,
 ) -> dict[str, Any]:
-    """The weight of the greedy action at every UAV cell, for each battery level.
+    """The weight of the greedy action at every UAV cell, for each battery level (`env`: the world, or
+    a run's env kwargs).
 
     For each level (a share of the capacity, rounded to whole battery units) and every cell, the
     observation is built exactly as `EfficientDelivery` builds it, with the given delivery location,
@@ -219,6 +219,8 @@ def weight_maps(
     (levels, n_objectives, size, size), `actions` (levels, size, size), `station`, `target`, `accel`,
     `t`, `size` and `obs` (levels, size, size, 10).
     """
+    if not isinstance(env, EnvConfig):
+        env = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in dict(env).items()})
     size = env.size
     names = [str(name) for name in objectives]
     if not names:

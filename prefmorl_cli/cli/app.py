@@ -20,7 +20,7 @@ from prefmorl_cli import __version__
 from prefmorl_cli.arguments import check_arguments, check_folder, check_output_file
 from prefmorl_cli.cli.errors import OneLineErrors
 from prefmorl_cli.cli.options import with_config_options
-from prefmorl_cli.config import EVALUATION_SEED, EnvConfig, TrainConfig
+from prefmorl_cli.config import DEFAULT_TASK, EVALUATION_SEED, TrainConfig
 from prefmorl_cli.experiment.sweeps import ENGINES
 
 
@@ -265,7 +265,12 @@ def eval_command(
         stored = resolve_runs(runs_dir, [str(run)])[0] if run is not None else None
         config = stored.config if stored is not None else TrainConfig()
         first_seed = config.eval_seed if seed is None else seed
-        if config.task.name != "efficient-delivery":
+        from prefmorl_cli.tasks.delivery import NAME as DELIVERY
+        from prefmorl_cli.tasks.delivery import env_config
+
+        # --planner, --render and --gif are Efficient Delivery's (its planner and its drawing).
+        world = env_config(config.task.env_kwargs)
+        if config.task.name != DELIVERY:
             from prefmorl_cli.experiment.runner import load_agent
             from prefmorl_cli.tasks import task_of
             from prefmorl_cli.training.evaluation import evaluation_policy, task_episodes
@@ -283,20 +288,20 @@ def eval_command(
             from prefmorl_cli.reference.planner import Planner, evaluate_planner
 
             name, policy = "planner", None
-            frame = evaluate_planner(config.env, episodes, first_seed)
-            player = Planner(config.env)
+            frame = evaluate_planner(world, episodes, first_seed)
+            player = Planner(world)
         else:
             from prefmorl_cli.experiment.runner import load_agent
 
             agent, _ = load_agent(stored)
             name, policy, player = stored.run_id, evaluation_policy(agent, config, first_seed), None
-            frame = evaluate_episodes(policy, config.env, episodes, first_seed)
+            frame = evaluate_episodes(policy, world, episodes, first_seed)
         if render == "ansi" or gif is not None:
             from prefmorl_cli.cli.playback import play_episode
 
             play_episode(
                 policy,
-                config.env,
+                world,
                 first_seed,
                 ansi=render == "ansi",
                 gif=gif,
@@ -375,7 +380,7 @@ def runs_command(
             cell.append(row.error or "")
         cells.append(cell)
     columns = RUNS_COLUMNS[:-1] + ("score",) + (("error",) if errors else ())
-    if all(row.task in (None, "efficient-delivery") for row in listed):
+    if all(row.task in (None, DEFAULT_TASK) for row in listed):
         # Only the benchmark's runs: the table it always was (no task column, its score by name).
         task = columns.index("task")
         columns = tuple("deliveries" if c == "score" else c for c in columns if c != "task")
@@ -675,6 +680,8 @@ def horizon_command(
         )
         if len(charge_weight) != len(charge_below):
             raise ValueError("give --charge-weight and --charge-below the same number of times")
+        from prefmorl_cli.envs.delivery import EnvConfig
+
         env = EnvConfig()
         best = play(solve(env, None), env, episodes, seed)
         table = Table(title=f"Efficient Delivery without the accelerator, {episodes} evaluation episodes")

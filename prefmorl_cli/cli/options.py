@@ -19,22 +19,34 @@ import typer
 
 from prefmorl_cli import config as cfg
 from prefmorl_cli.cli.errors import SettingError
-from prefmorl_cli.tasks import TaskError, check_config, refuse_foreign, resolve
+from prefmorl_cli.envs.delivery import EnvConfig
+from prefmorl_cli.tasks import TaskError, check_config, find_task, resolve, unalias
+from prefmorl_cli.tasks.delivery import OBJECTIVE_SETS
 
-#: (dataclass, flag prefix, TrainConfig attribute holding it or None for TrainConfig itself)
+#: (dataclass, flag prefix, TrainConfig attribute holding it or None for TrainConfig itself); the
+#: `env` section is Efficient Delivery's world, its env kwargs spelled `--env-SETTING`.
 SECTIONS: tuple[tuple[type, str, str | None], ...] = (
     (cfg.TrainConfig, "", None),
     (cfg.TaskConfig, "", "task"),
     (cfg.DQNConfig, "", "dqn"),
     (cfg.LearnerConfig, "w-", "learner"),
-    (cfg.EnvConfig, "env-", "env"),
+    (EnvConfig, "env-", "env"),
 )
 #: Flags renamed from their field names for the user's sake.
 RENAMED = {"total_steps": "steps", "name": "task", "env_id": "env"}
 #: Plain-typed fields that take only a few values: the flag offers them as choices, as a Literal does.
-CHOICES: dict[tuple[str | None, str], Any] = {
-    (None, "objectives"): Literal[tuple(cfg.OBJECTIVE_SETS)],  # type: ignore[valid-type]
-}
+CHOICES: dict[tuple[str | None, str], Any] = {}
+#: Efficient Delivery's own spellings that are no config field (`tasks.delivery.alias`): flag, type,
+#: default (never given unless typed) and help.
+ALIAS_FLAGS: tuple[tuple[str, Any, Any, str], ...] = (
+    (
+        "objectives",
+        Literal[tuple(OBJECTIVE_SETS)],  # type: ignore[valid-type]
+        3,
+        "Efficient Delivery's objectives given to pmorl and expert: 3 = all, 2 = delivery + charging, "
+        "1 = delivery only (its --helpers 1,2 / 1 / none); refused on other tasks.",
+    ),
+)
 PANELS = {
     None: "Run",
     "task": "Task",
@@ -72,7 +84,7 @@ class Flag:
 
 
 def flags() -> list[Flag]:
-    out = []
+    out = [Flag(name, None, name, hint, default) for name, hint, default, _ in ALIAS_FLAGS]
     for cls, prefix, section in SECTIONS:
         hints = typing.get_type_hints(cls)
         for f in dataclasses.fields(cls):
@@ -87,7 +99,12 @@ def flags() -> list[Flag]:
 
 def _option(flag: Flag, docs: dict[str, str]) -> inspect.Parameter:
     hint, default = flag.hint, flag.default
-    help_text = docs.get(flag.field, "")
+    aliases = {name: text for name, _, _, text in ALIAS_FLAGS}
+    help_text = (
+        aliases.get(flag.field)
+        if flag.section is None and flag.field in aliases
+        else docs.get(flag.field, "")
+    )
     cli_name = "--" + flag.param.replace("_", "-")
     panel = PANELS[flag.section]
     if hint is bool:
@@ -197,14 +214,14 @@ def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], 
                 for name in kwargs
                 if getattr(context.get_parameter_source(name), "name", None) not in ("DEFAULT", "DEFAULT_MAP")
             }
-            config = build_config(all_flags, kwargs, preset, given)
+            renamed: dict[str, str] = {}
             try:
                 # --objectives and --env-* given on another task are refused, whatever their value.
-                refuse_foreign(config, [_flag_path(flag) for flag in all_flags if flag.param in given])
+                config = build_config(all_flags, kwargs, preset, given, renamed)
                 config = resolve(config)  # what the config leaves open (None) is the task's
                 check_config(config)  # before the command touches the runs folder or a lock
             except cfg.ConfigError as error:
-                raise SettingError(error.render(flag_name)) from None
+                raise SettingError(error.render(lambda path: renamed.get(path) or flag_name(path))) from None
             except TaskError as error:
                 raise SettingError(str(error)) from None
             return func(config=config, **own)
@@ -231,9 +248,15 @@ def _preset_option() -> inspect.Parameter:
 
 
 def build_config(
-    all_flags: list[Flag], values: dict[str, Any], preset: str = "paper", given: set[str] | None = None
+    all_flags: list[Flag],
+    values: dict[str, Any],
+    preset: str = "paper",
+    given: set[str] | None = None,
+    renamed: dict[str, str] | None = None,
 ) -> cfg.TrainConfig:
-    """The config of the flag `values` over `preset`; only the flags in `given` (default: all) count."""
+    """The config of the flag `values` over `preset`; only the flags in `given` (default: all) count.
+    A task's own spellings (`--objectives`, `--env-SETTING`) become its settings; `renamed` gets the
+    flag each such setting was given by, to name it by in a message."""
     try:
         start = cfg.with_settings(cfg.TrainConfig(), cfg.preset_settings(preset))
     except ValueError as exc:
@@ -245,4 +268,16 @@ def build_config(
             settings[path] = _parse(flag, values[flag.param])
     if settings.get("task.env_id") and "task.name" not in settings:
         settings["task.name"] = cfg.GYM_TASK  # --env ID alone names the task
-    return cfg.with_settings(start, settings)
+    config_paths = unalias(settings)
+    if renamed is not None:
+        owner = find_task(config_paths.get("task.name", cfg.DEFAULT_TASK))
+        for flag in all_flags:
+            path = _flag_path(flag)
+            translated = owner.alias(path, flag.default) if owner is not None and owner.alias else None
+            if translated is not None and (flag.param in (given or ()) or "." in path):
+                renamed[translated[0]] = "--" + flag.param.replace("_", "-")
+    kwargs = config_paths.pop("task.env_kwargs", None)
+    config = cfg.with_settings(start, config_paths)
+    if kwargs is not None:
+        config = cfg.with_settings(config, {"task.env_kwargs": {**config.task.env_kwargs, **kwargs}})
+    return config

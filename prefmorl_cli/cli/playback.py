@@ -12,8 +12,8 @@ from PIL import Image
 from rich.console import Console
 
 from prefmorl_cli.arguments import ensure_parent
-from prefmorl_cli.config import EnvConfig
 from prefmorl_cli.envs import EfficientDelivery
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.reference.planner import Planner
 from prefmorl_cli.training.evaluation import Policy
 

@@ -8,8 +8,9 @@ constructor argument whose default is the benchmark. `EfficientDelivery` is the 
 from __future__ import annotations
 
 from collections.abc import Sequence
+from dataclasses import dataclass, field
 from types import SimpleNamespace
-from typing import Any
+from typing import Any, ClassVar
 
 import gymnasium as gym
 import numpy as np
@@ -17,11 +18,39 @@ from gymnasium import spaces
 from gymnasium.utils import seeding
 from gymnasium.vector import AutoresetMode, VectorEnv
 
+from prefmorl_cli.config import Rule, domain
+
 #: (row, col) displacement of actions 0 up, 1 right, 2 down, 3 left.
 MOVES = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
 OBS_DIM = 10
 NUM_OBJECTIVES = 3
 DELIVERY, CHARGING, ACCELERATION = 0, 1, 2
+#: The objectives of the reward vector, in order.
+OBJECTIVE_NAMES: tuple[str, ...] = ("delivery", "charging", "acceleration")
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    """The Efficient Delivery world; the defaults are the benchmark."""
+
+    size: int = field(default=10, metadata=domain(ge=3, le=1000))
+    """Side of the square grid."""
+    station: tuple[int, int] = field(default=(0, 0), metadata=domain(ge=0))
+    """(row, col) of the charging station."""
+    episode_length: int = field(default=100, metadata=domain(ge=1, le=1_000_000))
+    """Steps after which an episode is truncated."""
+    battery_capacity: int = field(default=30, metadata=domain(ge=1, le=1_000_000))
+    """Battery units when full; every step costs one."""
+    boost_steps: int = field(default=8, metadata=domain(ge=0, le=1_000_000))
+    """Boosted steps granted by an accelerator pickup."""
+    boost_speed: int = field(default=2, metadata=domain(ge=1))
+    """Cells moved per boosted step."""
+
+    RULES: ClassVar[tuple[Rule, ...]] = (
+        Rule(("station", "size"), lambda station, size: max(station) < size,
+             "must be a cell of the grid: row and col below {n1} ({v1}), got {v0}"),
+        Rule(("boost_speed", "size"), lambda speed, size: speed <= size, "must be <= {n1} ({v1}), got {v0}"),
+    )  # fmt: skip
 
 
 #: Uniforms drawn from an env's generator at once, at each reset and whenever they run out: two per

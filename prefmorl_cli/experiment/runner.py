@@ -21,7 +21,7 @@ from typing import Any
 import pandas as pd
 
 from prefmorl_cli.agents.dqn import DQN
-from prefmorl_cli.config import TrainConfig, identity
+from prefmorl_cli.config import TrainConfig
 from prefmorl_cli.experiment.store import (
     HEARTBEAT_EVERY_S,
     MANIFEST,
@@ -39,7 +39,7 @@ from prefmorl_cli.experiment.store import (
     to_wide,
 )
 from prefmorl_cli.preference.weight_learner import WeightLearner
-from prefmorl_cli.tasks import check_config, check_task, env_kwargs, resolve, task_of
+from prefmorl_cli.tasks import check_config, check_task, env_kwargs, identity, resolve, task_of
 from prefmorl_cli.training.loop import (
     Hooks,
     LogFn,

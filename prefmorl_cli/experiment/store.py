@@ -62,8 +62,18 @@ import pyarrow.parquet as pq
 import torch
 
 import prefmorl_cli
-from prefmorl_cli.config import TrainConfig, from_dict, identity, to_dict
-from prefmorl_cli.tasks import check_config, is_delivery, resolve, task_label, task_of, task_versions
+from prefmorl_cli.config import FORMER_SECTIONS, TrainConfig, identity_of, to_dict
+from prefmorl_cli.tasks import (
+    TaskError,
+    check_config,
+    config_from_dict,
+    find_task,
+    identity,
+    resolve,
+    task_label,
+    task_of,
+    task_versions,
+)
 
 __all__ = [
     "ID_COLUMNS",
@@ -153,18 +163,17 @@ SCHEMAS: dict[str, pa.Schema] = {
 }
 
 
+_KINDS = {"float": pa.float64(), "bool": pa.bool_()}
+
+
 def episodes_schema(config: TrainConfig) -> pa.Schema:
-    """The episodes table of a run: Efficient Delivery's fixed columns, or for another task the
-    return of each objective by name, `success` where the task defines it, and `terminated`."""
-    if is_delivery(config):
-        return SCHEMAS["episodes"]
+    """The episodes table of a run: the ids, the task's columns (`Task.episode_columns`: by default the
+    return of each objective by name, `success` where the task defines it, and `terminated`), the
+    length and epsilon."""
     task = task_of(config)
-    fields = [pa.field(f"return_{name}", pa.float64(), nullable=False) for name in task.objective_names]
-    if task.success is not None:
-        fields.append(pa.field("success", pa.bool_(), nullable=False))
+    fields = [pa.field(name, _KINDS[kind], nullable=False) for name, kind in task.episode_columns()]
     head = [pa.field(name, pa.int64(), nullable=False) for name in ("env_step", "episode", "env")]
     tail = [
-        pa.field("terminated", pa.bool_(), nullable=False),
         pa.field("length", pa.int64(), nullable=False),
         pa.field("epsilon", pa.float64(), nullable=False),
     ]
@@ -199,14 +208,24 @@ def derived_id(config: TrainConfig) -> str:
     hash8 = config_hash(config)[:8]
     n = len(config.objective_indices)
     # Runs on another task than the benchmark start with the task, so that a listing tells them apart.
-    task = "" if is_delivery(config) else re.sub(r"[^A-Za-z0-9_.-]", "_", task_label(config)) + "-"
+    # A task's runs start with its label, so that a listing tells them apart; the tasks whose ids
+    # predate other tasks (`Task.former_identity`: the benchmark's) keep ids without one.
+    known = find_task(config.task.name)
+    if known is not None and known.former_identity is not None:
+        task = ""
+    else:
+        task = re.sub(r"[^A-Za-z0-9_.-]", "_", task_label(config)) + "-"
     return f"{task}{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
 
 
 def config_hash(config: TrainConfig) -> str:
     """The sha256 (hex) of the canonical JSON of the config's identity (every field that can change a
     result); a run id ends with its first 8 digits, and a manifest stores it whole."""
-    canonical = json.dumps(identity(config), sort_keys=True, separators=(",", ":"))
+    return _hash(identity(config))
+
+
+def _hash(data: dict[str, Any]) -> str:
+    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
     return sha256(canonical.encode()).hexdigest()
 
 
@@ -421,19 +440,30 @@ class Run:
     def config(self) -> TrainConfig:
         """The run's config, rebuilt from the manifest only (never from flags)."""
         manifest = self.manifest
+        stored_config = manifest["config"]
         try:
-            config = from_dict(TrainConfig, manifest["config"])
+            config = config_from_dict(stored_config)
             check_config(config, env=False)
         except (TypeError, ValueError) as exc:
             raise self._error(f"{MANIFEST} has an invalid config ({_one_line(exc)})") from None
         # A config edited since the run was made would pass for the run: it must hash to what the run
         # stored (every run made since the hash is stored, `--name`d ones too) and to a derived id.
+        # A config of the layout before the task model is hashed as stored (it is the layout its id
+        # hashed); its conversion is checked to run the same (`run_id_for` gives it the same id or,
+        # for spellings the old layout told apart, an id of the same training).
+        former = isinstance(stored_config, dict) and any(key in stored_config for key in FORMER_SECTIONS)
+        digest = _hash(identity_of(stored_config)) if former else config_hash(config)
         stored = manifest.get("config_hash")
-        if stored is not None and stored != config_hash(config):
+        if stored is not None and stored != digest:
             raise self._error(f"{MANIFEST} holds a config that does not hash to the run's config_hash")
         if _DERIVED_ID.fullmatch(self.run_id):
-            expected = derived_id(config)
-            if expected != self.run_id:
+            try:
+                expected = derived_id(resolve(config))  # a config stored with settings left open
+            except TaskError:
+                expected = derived_id(config)  # a task this process cannot make: as stored
+            same_kind = expected.rsplit("-", 1)[0] == self.run_id.rsplit("-", 1)[0]
+            as_stored = former and same_kind and self.run_id.endswith(f"-{digest[:8]}")
+            if expected != self.run_id and not as_stored:
                 raise self._error(f"{MANIFEST} holds a config whose run id is {expected}, not this run's")
         return config
 
@@ -711,12 +741,13 @@ def create_run(
     in, and only then the old one deleted: a failure midway leaves the old run or the new one.
     """
     runs_dir = Path(runs_dir)
-    run_id = run_id_for(config) if run_id is None else run_id
-    check_run_id(run_id)
     try:
+        config = resolve(config)  # stored as it runs: what the config leaves open is the task's
         check_config(config, env=False)
     except ValueError as exc:
         raise StoreError(f"invalid config: {exc}") from None
+    run_id = run_id_for(config) if run_id is None else run_id
+    check_run_id(run_id)
     final = runs_dir / run_id
     if (final.exists() or final.is_symlink()) and not overwrite:
         raise StoreError(f"run {run_id} already exists in {runs_dir}; pass --overwrite to replace it")

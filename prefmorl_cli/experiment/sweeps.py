@@ -56,7 +56,7 @@ from prefmorl_cli.config import (
     to_dict,
     with_settings,
 )
-from prefmorl_cli.tasks import check_config, check_task, refuse_foreign, resolve
+from prefmorl_cli.tasks import check_config, check_task, registered_tasks, resolve, unalias
 
 ENGINES: tuple[str, ...] = ("local", "ray")
 LOGS = ".sweep-logs"
@@ -184,6 +184,9 @@ def _field_hint(path: str) -> Any:
     """The type of the config field at a dotted path; ValueError naming an unknown setting."""
     if path == "preset":
         return str
+    for task in registered_tasks():  # a task's own spelling of a setting
+        if task.alias_hints and path in task.alias_hints:
+            return task.alias_hints[path]
     cls: Any = TrainConfig
     parts = path.split(".")
     for i, part in enumerate(parts):
@@ -219,8 +222,11 @@ def _config(settings: Mapping[str, Any]) -> TrainConfig:
         if not isinstance(preset, str):
             raise ValueError(f"preset must be a string, got {preset!r}")
         start = with_settings(start, preset_settings(preset))  # the block's own settings override it
-    config = with_settings(start, settings)
-    refuse_foreign(config, settings)  # --objectives and --env-* are Efficient Delivery's alone
+    paths = unalias(settings)  # a task's own spellings (`objectives`, `env.size`), refused on others
+    kwargs = paths.pop("task.env_kwargs", None)
+    config = with_settings(start, paths)
+    if kwargs is not None:
+        config = with_settings(config, {"task.env_kwargs": {**config.task.env_kwargs, **kwargs}})
     config = resolve(config)
     check_config(config)  # types, domains and relations, the task's too, as for every config
     if config.task.name != TrainConfig().task.name:

@@ -18,7 +18,7 @@ import math
 
 import numpy as np
 
-from prefmorl_cli.config import EnvConfig
+from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.training.evaluation import EvalSummary, Policy, evaluate
 
 #: Most value-iteration sweeps `solve` runs; a gamma whose contraction bound needs more is refused

@@ -48,8 +48,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from prefmorl_cli.config import EnvConfig, from_dict
-from prefmorl_cli.envs.delivery import neighbour_cells
+from prefmorl_cli.config import from_dict
+from prefmorl_cli.envs.delivery import EnvConfig, neighbour_cells
 from prefmorl_cli.training.evaluation import play_episodes
 
 #: Value (in deliveries) of a state that cannot avoid a crash before the episode ends.
@@ -568,7 +568,11 @@ def evaluate_planner(env_config: EnvConfig, episodes: int = 100, seed: int = 1_0
 
 
 def reference_score(env_kwargs: Mapping[str, Any], episodes: int, seed: int) -> float:
-    """The planner's mean deliveries on the episodes of `evaluate_episodes` (the task's reference)."""
-    return float(
-        evaluate_planner(from_dict(EnvConfig, dict(env_kwargs)), episodes, seed)["deliveries"].mean()
-    )
+    """The planner's mean deliveries on the episodes of `evaluate_episodes` (the task's reference);
+    computed once per world and episodes in a process (`compare` asks it for every run)."""
+    return _reference_score(from_dict(EnvConfig, dict(env_kwargs)), episodes, seed)
+
+
+@lru_cache(maxsize=16)
+def _reference_score(env: EnvConfig, episodes: int, seed: int) -> float:
+    return float(evaluate_planner(env, episodes, seed)["deliveries"].mean())

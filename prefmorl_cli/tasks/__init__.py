@@ -51,22 +51,25 @@ from prefmorl_cli.tasks.base import (
     TaskError,
     check_env_shape,
     env_shape,
+    find_task,
     get_task,
     load_entry_point,
     register_task,
+    registered_tasks,
     task_names,
 )
 from prefmorl_cli.tasks.gym_env import flat_float_observations, gym_task, make_gym_env
 from prefmorl_cli.tasks.runs import (
     check_config,
     check_task,
+    config_from_dict,
     env_kwargs,
-    is_delivery,
-    refuse_foreign,
+    identity,
     resolve,
     task_label,
     task_of,
     task_versions,
+    unalias,
 )
 from prefmorl_cli.tasks.vector import VECTOR_MODES, GymVectorEnv
 
@@ -84,9 +87,12 @@ __all__ = [
     "check_env_shape",
     "check_config",
     "check_task",
-    "refuse_foreign",
+    "config_from_dict",
+    "identity",
+    "unalias",
+    "find_task",
+    "registered_tasks",
     "env_kwargs",
-    "is_delivery",
     "resolve",
     "task_label",
     "task_of",

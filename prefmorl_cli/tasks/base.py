@@ -44,6 +44,8 @@ class Task:
     """`make_env(**env_kwargs)`: one env (flat float32 Box observations, Discrete actions, vector reward)."""
     objective_names: tuple[str, ...]
     """A name per entry of the reward vector (used in column names: letters, digits and _)."""
+    title: str = ""
+    """How messages name the task ("Efficient Delivery"); "": its name."""
     primary: int = 0
     """Index of the objective that is the task's own goal; the others may help reach it."""
     helpers: tuple[int, ...] | None = None
@@ -75,6 +77,9 @@ class Task:
     reference: str | None = None
     """Optional reference player, "module:function" with `function(env_kwargs, episodes, seed)` giving
     its mean score on those episodes (compare's "% of reference")."""
+    figure_gamma: float | None = None
+    """The discount Figure 3(a) draws the task's runs at (Efficient Delivery: its paper's 0.9); None:
+    the one the runs share."""
     reference_label: str = "reference"
     """The reference player's name in tables and figures ("planner")."""
     weight_map: str | None = None
@@ -88,6 +93,10 @@ class Task:
     """Optional evaluation columns read from the batched env's `info` rather than the reward: column
     name -> info key of an (N,) array holding each env's count so far in its episode (of the episode
     that ended, in the step that ends one); an evaluation episode records its last step's value."""
+    play_episodes: str | None = None
+    """Optional "module:function", `function(policy, env_kwargs, episodes, seed)` giving the frame of
+    the task's evaluation episodes played its own way (Efficient Delivery's batched env); None: the
+    task's env stepped side by side (`training.evaluation.task_episodes`)."""
     summarise: Callable[[pd.DataFrame], dict[str, float]] | None = None
     """Optional summary of an evaluation's episode frame; None: the mean of every column (booleans
     as rates: `success_rate`, `termination_rate`)."""
@@ -106,6 +115,20 @@ class Task:
     """Optional `resolve(config)`: the run config with what it leaves open filled in the task's own
     way (Efficient Delivery spells helpers and env kwargs as its objectives and env section); None:
     `prefmorl_cli.tasks.resolve`'s defaults."""
+    former_identity: Callable[[dict[str, Any]], dict[str, Any]] | None = None
+    """Optional: a run config's dict in the layout the task's run ids hashed before the task model
+    (Efficient Delivery's); None: that layout's constant sections (`config.FORMER_SECTIONS`)."""
+    upgrade: Callable[[dict[str, Any], Mapping[str, Any]], dict[str, Any]] | None = None
+    """Optional `upgrade(config_dict, former)`: a manifest's config stored with the sections of the
+    layout before the task model (`former`: `objectives`, `env`), in today's layout; None: they are
+    dropped (they were the benchmark's, at its defaults)."""
+    alias: Callable[[str, Any], tuple[str, Any] | None] | None = None
+    """Optional `alias(path, value)`: the task's own spelling of a setting (Efficient Delivery's
+    `objectives` and `env.SETTING`) as a config path and value, or None; refused on other tasks."""
+    alias_hints: Mapping[str, Any] | None = None
+    """With `alias`: the type of each path it takes (a sweep file reads a list of values by it)."""
+    episode_fields: tuple[tuple[str, str], ...] | None = None
+    """With `episode_metrics`: its columns and their kinds ("float" or "bool"), in order."""
     packages: tuple[str, ...] = ()
     """Importable modules the env needs beyond prefmorl's own dependencies (checked before a run; their
     versions are recorded in the run's manifest)."""
@@ -172,6 +195,15 @@ class Task:
             return env_shape(env)
         finally:
             env.close()
+
+    def episode_columns(self) -> tuple[tuple[str, str], ...]:
+        """The task columns of an episode record and their kinds ("float", "bool"), in order."""
+        if self.episode_fields is not None:
+            return self.episode_fields
+        columns = [(f"return_{name}", "float") for name in self.objective_names]
+        if self.success is not None:
+            columns.append(("success", "bool"))
+        return (*columns, ("terminated", "bool"))
 
     def episode_record(self, returns: np.ndarray, terminated: bool) -> dict[str, Any]:
         """An episode's task columns (between `env` and `length` in the episodes table)."""
@@ -243,6 +275,16 @@ def load_entry_point(entry_point: str) -> Callable[..., Any]:
 
 
 _REGISTRY: dict[str, Task] = {}
+
+
+def find_task(name: str) -> Task | None:
+    """The registered task of that name, or None (never builds a Gymnasium task)."""
+    return _REGISTRY.get(name)
+
+
+def registered_tasks() -> tuple[Task, ...]:
+    """Every registered task, in registration order."""
+    return tuple(_REGISTRY.values())
 
 
 def register_task(task: Task, *, replace: bool = False) -> Task:

@@ -3,13 +3,22 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Iterable
-from dataclasses import asdict
+from collections.abc import Mapping
 from importlib.metadata import PackageNotFoundError, version
 from typing import Any
 
-from prefmorl_cli.config import DELIVERY_TASK, GYM_TASK, ConfigError, TrainConfig, validate
-from prefmorl_cli.tasks.base import EnvShape, Task, TaskError, get_task
+from prefmorl_cli.config import (
+    DEFAULT_TASK,
+    FORMER_SECTIONS,
+    GYM_TASK,
+    ConfigError,
+    TrainConfig,
+    from_dict,
+    show,
+    validate,
+)
+from prefmorl_cli.config import identity as cfg_identity
+from prefmorl_cli.tasks.base import EnvShape, Task, TaskError, find_task, get_task, registered_tasks
 from prefmorl_cli.tasks.gym_env import gym_task
 
 #: Distributions whose versions the manifest records for a task's env module (beyond prefmorl's own).
@@ -24,15 +33,58 @@ def task_of(config: TrainConfig) -> Task:
 
 
 def env_kwargs(config: TrainConfig) -> dict[str, Any]:
-    """The keyword arguments the run's envs are made with (Efficient Delivery's are its `env` section)."""
-    if config.task.name == DELIVERY_TASK:
-        return asdict(config.env)
+    """The keyword arguments the run's envs are made with (those not given are the task's defaults)."""
     return dict(config.task.env_kwargs)
 
 
-def is_delivery(config: TrainConfig) -> bool:
-    """Whether the run is on Efficient Delivery (its records, planner and weight maps)."""
-    return config.task.name == DELIVERY_TASK
+def identity(config: TrainConfig) -> dict[str, Any]:
+    """`config.identity` in the layout the run's task has always hashed its ids in (its `former_identity`)."""
+    task = find_task(config.task.name)
+    return cfg_identity(config, task.former_identity if task is not None else None)
+
+
+def config_from_dict(data: Any) -> TrainConfig:
+    """A manifest's config, of today's layout or of the one before the task model (`objectives` and
+    the `env` section on every run), which its task converts (`Task.upgrade`); ValueError if neither."""
+    if isinstance(data, dict) and any(key in data for key in FORMER_SECTIONS):
+        former = {key: data[key] for key in FORMER_SECTIONS if key in data}
+        data = {key: value for key, value in data.items() if key not in FORMER_SECTIONS}
+        section = data.get("task") if isinstance(data.get("task"), dict) else {}
+        task = find_task(section.get("name", DEFAULT_TASK))
+        if task is not None and task.upgrade is not None:
+            data = task.upgrade(data, former)
+    return from_dict(TrainConfig, data)
+
+
+def unalias(settings: Mapping[str, Any]) -> dict[str, Any]:
+    """Settings by dotted path with every task's own spellings (`Task.alias`: Efficient Delivery's
+    `objectives` and `env.SETTING`) turned into config paths; ConfigError for one given on a run
+    of another task, whatever its value. `task.env_kwargs.KEY` paths go into the env kwargs."""
+    out = dict(settings)
+    name = out.get("task.name", DEFAULT_TASK) if not out.get("task.env_id") else GYM_TASK
+    for path, value in settings.items():
+        for task in registered_tasks():
+            if task.alias is None:
+                continue
+            translated = task.alias(path, value) if task.name == name else task.alias(path, None)
+            if translated is None:
+                continue
+            if task.name != name:
+                label = out.get("task.env_id") or name
+                raise ConfigError(path, f"is {task.title or task.name}'s setting; {label} does not take it")
+            del out[path]
+            out[translated[0]] = translated[1]
+            break
+    kwargs = {
+        p.removeprefix("task.env_kwargs."): v for p, v in out.items() if p.startswith("task.env_kwargs.")
+    }
+    if kwargs:
+        out = {p: v for p, v in out.items() if not p.startswith("task.env_kwargs.")}
+        given = out.get("task.env_kwargs") or {}
+        if not isinstance(given, Mapping):
+            raise ConfigError("task.env_kwargs", f"must be a table of settings, got {show(given)}")
+        out["task.env_kwargs"] = {**given, **kwargs}
+    return out
 
 
 def resolve(config: TrainConfig) -> TrainConfig:
@@ -68,22 +120,6 @@ def resolve(config: TrainConfig) -> TrainConfig:
     return config
 
 
-#: Settings that only Efficient Delivery has (the CLI's `--objectives` and `--env-*`), by dotted path.
-DELIVERY_ONLY: tuple[str, ...] = ("objectives", "env")
-
-
-def refuse_foreign(config: TrainConfig, given: Iterable[str]) -> None:
-    """ConfigError when a setting only Efficient Delivery has is among the `given` dotted paths of a
-    run on another task, whatever its value (a default given is given)."""
-    if is_delivery(config):
-        return
-    for path in given:
-        if path.split(".")[0] in DELIVERY_ONLY:
-            label = task_label(config)
-            takes = "helpers (--helpers)" if path == "objectives" else "env kwargs (--env-kwargs)"
-            raise ConfigError(path, f"is Efficient Delivery's setting; {label} takes {takes}")
-
-
 def check_config(config: TrainConfig, *, env: bool = True) -> None:
     """ConfigError for the first setting outside its domain: the config's own (`config.validate`),
     then the task's: its env kwargs' declared domains and, with `env` (it may make the env), the
@@ -95,24 +131,17 @@ def check_config(config: TrainConfig, *, env: bool = True) -> None:
         if env:
             raise
         return  # a stored run of a task this process cannot make: `finished_problem` says so
-    if is_delivery(config):
-        task.check_kwargs(dataclasses.asdict(config.env))  # the env section's rules are its kwargs'
-    else:
-        task.check_kwargs(config.task.env_kwargs)
+    task.check_kwargs(config.task.env_kwargs)
     if not env:
         return
     limit = task.max_episode_steps(env_kwargs(config))
     if limit is None:
         return
-    bound = "env.episode_length" if is_delivery(config) else ""
     lengths = {"dqn.n_step": config.dqn.n_step, "learner.segment_length": config.learner.segment_length}
     for path, value in lengths.items():
-        if value <= limit:
-            continue
-        if bound:
-            raise ConfigError(path, f"must be <= {{n1}} ({limit}), got {value}", {"n1": bound})
-        label = task_label(config)
-        raise ConfigError(path, f"must be <= the episode length of {label} ({limit}), got {value}")
+        if value > limit:
+            label = task_label(config)
+            raise ConfigError(path, f"must be <= the episode length of {label} ({limit}), got {value}")
 
 
 def _others(task: Task, primary: int) -> tuple[int, ...]:

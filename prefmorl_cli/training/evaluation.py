@@ -9,7 +9,7 @@ forever where the same agent with a little noise reaches the goal (docs/other-ta
 
 from __future__ import annotations
 
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass
 from functools import partial
 from typing import Any, Protocol
@@ -17,9 +17,10 @@ from typing import Any, Protocol
 import numpy as np
 import pandas as pd
 
-from prefmorl_cli.config import EnvConfig, TrainConfig
+from prefmorl_cli.config import TrainConfig
 from prefmorl_cli.envs import DeliveryVectorEnv
-from prefmorl_cli.tasks import GymVectorEnv, env_kwargs, is_delivery, task_of
+from prefmorl_cli.envs.delivery import EnvConfig
+from prefmorl_cli.tasks import GymVectorEnv, env_kwargs, load_entry_point, task_of
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Maps observations (N, 10) to actions (N,)."""
@@ -81,8 +82,6 @@ def make_task_env(config: TrainConfig, num_envs: int, autoreset_mode: str = "Sam
 def evaluate_task(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict[str, float]:
     """The evaluation summary of the run's task: Efficient Delivery's `EvalSummary`, or the task's
     summary of `task_episodes` (per-objective returns, success where defined, length)."""
-    if is_delivery(config):
-        return evaluate(policy, config.env, episodes, seed).to_dict()
     return task_of(config).summary(task_episodes(policy, config, episodes, seed))
 
 
@@ -93,9 +92,9 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
     episode columns (`Task.episode_record`) and its counts (`Task.episode_counts`). An env's steps
     after its episode ended are not counted.
     """
-    if is_delivery(config):
-        return evaluate_episodes(policy, config.env, episodes, seed)
     task = task_of(config)
+    if task.play_episodes is not None:  # the task's own player (Efficient Delivery's batched env)
+        return load_entry_point(task.play_episodes)(policy, env_kwargs(config), episodes, seed)
     venv = make_task_env(config, episodes)
     try:
         obs, _ = venv.reset(seed=[seed + i for i in range(episodes)])
@@ -132,10 +131,18 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
 
 
 def evaluate_episodes(
-    policy: Policy, env_config: EnvConfig, episodes: int = 100, seed: int = 1_000_000
+    policy: Policy, env_config: EnvConfig | Mapping[str, Any], episodes: int = 100, seed: int = 1_000_000
 ) -> pd.DataFrame:
-    """One row per episode (seeds `seed`, `seed + 1`, ...): deliveries, charges, pickups, crashed, length."""
+    """One row per episode (seeds `seed`, `seed + 1`, ...): deliveries, charges, pickups, crashed, length.
+    `env_config`: the world, or a run's env kwargs."""
+    if not isinstance(env_config, EnvConfig):
+        env_config = EnvConfig(**{k: tuple(v) if isinstance(v, list) else v for k, v in env_config.items()})
     return play_episodes(lambda obs, info, running: policy(obs), env_config, episodes, seed)
+
+
+def summary_of_episodes(frame: pd.DataFrame) -> dict[str, float]:
+    """`summarise` as a dict: Efficient Delivery's evaluation summary (`Task.summarise`)."""
+    return summarise(frame).to_dict()
 
 
 def play_episodes(

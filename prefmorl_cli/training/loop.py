@@ -15,7 +15,7 @@ import torch
 
 from prefmorl_cli.agents.dqn import DQN, linear_epsilon
 from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
-from prefmorl_cli.config import TrainConfig, identity
+from prefmorl_cli.config import TrainConfig
 from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import (
@@ -24,7 +24,7 @@ from prefmorl_cli.preference.weight_learner import (
     numpy_heads,
     numpy_weights,
 )
-from prefmorl_cli.tasks import Task, check_config, env_kwargs, resolve, task_of
+from prefmorl_cli.tasks import Task, check_config, env_kwargs, identity, resolve, task_of
 from prefmorl_cli.tasks.delivery import episode_metrics as delivery_metrics
 from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy, make_task_env
 
