@@ -35,23 +35,15 @@ Every failure a user can cause or meet (missing, corrupt or unwritable files, a 
 
 from __future__ import annotations
 
-import fcntl
 import json
 import math
 import os
-import platform
 import re
 import shutil
-import signal
 import socket
-import subprocess
-import threading
-from collections.abc import Callable, Iterator, Mapping, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from datetime import UTC, datetime
-from hashlib import sha256
-from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import IO, Any
 
@@ -61,22 +53,54 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import torch
 
-import prefmorl_cli
 from prefmorl_cli.config import FORMER_SECTIONS, TrainConfig, identity_of, to_dict
+from prefmorl_cli.experiment.atomic import atomic_write, fsync_dir, json_bytes, signals_deferred, temp_path
+from prefmorl_cli.experiment.errors import StoreError
+from prefmorl_cli.experiment.errors import one_line as _one_line
+from prefmorl_cli.experiment.ids import (
+    DERIVED_ID,
+    SAFE_ID,
+    check_run_id,
+    config_hash,
+    derived_id,
+    hash_of,
+    run_id_for,
+)
+from prefmorl_cli.experiment.locks import LOCKS, RunLock, RunLocked
+from prefmorl_cli.experiment.provenance import git_commit, library_versions
+from prefmorl_cli.experiment.tables import (
+    ID_COLUMNS,
+    SCHEMAS,
+    check_columns,
+    episodes_schema,
+    tables_from_frames,
+    to_long,
+    to_wide,
+)
 from prefmorl_cli.tasks import (
     TaskError,
     check_config,
     config_from_dict,
-    find_task,
-    identity,
     resolve,
     task_label,
     task_of,
     task_versions,
 )
 
+# The store's concerns live in their own modules (ids, tables, atomic, locks, provenance); the names
+# every reader imports from here stay importable from here.
 __all__ = [
     "ID_COLUMNS",
+    "LOCKS",
+    "atomic_write",
+    "check_run_id",
+    "config_hash",
+    "derived_id",
+    "episodes_schema",
+    "git_commit",
+    "library_versions",
+    "signals_deferred",
+    "temp_path",
     "RUN_TABLES",
     "SCHEMAS",
     "STATUSES",
@@ -98,18 +122,9 @@ __all__ = [
 ]
 
 
-class StoreError(Exception):
-    """A run folder cannot be created, read or written; the message is one line and names the folder."""
-
-
-class RunLocked(StoreError):
-    """Another process holds the run's lock."""
-
-
 MANIFEST = "manifest.json"
 CHECKPOINT = "checkpoint.pt"
 CHECKPOINTS = "checkpoints"
-LOCKS = ".locks"
 KEEP_CHECKPOINTS = 2
 RUN_TABLES: tuple[str, ...] = ("episodes", "weights", "evals")
 STATUSES: tuple[str, ...] = ("running", "finished", "failed", "killed")
@@ -129,276 +144,6 @@ MANIFEST_KEYS: tuple[str, ...] = (
     "error",
     "summary",
 )
-
-SCHEMAS: dict[str, pa.Schema] = {
-    "episodes": pa.schema(
-        [
-            pa.field("env_step", pa.int64(), nullable=False),
-            pa.field("episode", pa.int64(), nullable=False),
-            pa.field("env", pa.int64(), nullable=False),
-            pa.field("deliveries", pa.float64(), nullable=False),
-            pa.field("charges", pa.float64(), nullable=False),
-            pa.field("pickups", pa.float64(), nullable=False),
-            pa.field("crashed", pa.bool_(), nullable=False),
-            pa.field("length", pa.int64(), nullable=False),
-            pa.field("epsilon", pa.float64(), nullable=False),
-        ]
-    ),
-    # Long tables: `value` may be NaN (e.g. holdout accuracy with no strict pair), stored as null.
-    "weights": pa.schema(
-        [
-            pa.field("env_step", pa.int64(), nullable=False),
-            pa.field("update", pa.int64(), nullable=False),
-            pa.field("metric", pa.string(), nullable=False),
-            pa.field("value", pa.float64()),
-        ]
-    ),
-    "evals": pa.schema(
-        [
-            pa.field("env_step", pa.int64(), nullable=False),
-            pa.field("metric", pa.string(), nullable=False),
-            pa.field("value", pa.float64()),
-        ]
-    ),
-}
-
-
-_KINDS = {"float": pa.float64(), "bool": pa.bool_()}
-
-
-def episodes_schema(config: TrainConfig) -> pa.Schema:
-    """The episodes table of a run: the ids, the task's columns (`Task.episode_columns`: by default the
-    return of each objective by name, `success` where the task defines it, and `terminated`), the
-    length and epsilon."""
-    task = task_of(config)
-    fields = [pa.field(name, _KINDS[kind], nullable=False) for name, kind in task.episode_columns()]
-    head = [pa.field(name, pa.int64(), nullable=False) for name in ("env_step", "episode", "env")]
-    tail = [
-        pa.field("length", pa.int64(), nullable=False),
-        pa.field("epsilon", pa.float64(), nullable=False),
-    ]
-    return pa.schema(head + fields + tail)
-
-
-#: The id columns of each long table: `to_wide(run.read_table(name), ID_COLUMNS[name])`.
-ID_COLUMNS: dict[str, tuple[str, ...]] = {"weights": ("env_step", "update"), "evals": ("env_step",)}
-
-_SAFE_ID = re.compile(r"[A-Za-z0-9_-][A-Za-z0-9._-]{0,199}")
-#: The form of the ids `run_id_for` derives, on any task: `[<task>-]<method>-obj<n>-g<gamma>-s<seed>-<hash>`.
-_DERIVED_ID = re.compile(r"(?:[A-Za-z0-9_.-]+-)?(?:pmorl|dqn|expert)-obj\d+-g[0-9.e+-]+-s\d+-[0-9a-f]{8}")
-_GIT_TIMEOUT_S = 2.0
-
-
-# -- run ids ---------------------------------------------------------------------------------------
-
-
-def run_id_for(config: TrainConfig) -> str:
-    """A readable, deterministic id: `{method}-obj{n}-g{gamma}-s{seed}-{hash8}`.
-
-    `n` is the number of objectives the learner sees and `hash8` the first 8 hex digits of the
-    sha256 of the canonical JSON of the config's identity (every field that can change a result),
-    so the same config always gets the same id and two configs that could differ in their results
-    get different ones.
-    """
-    return derived_id(resolve(config))  # what a config leaves open is the task's: the id is of what runs
-
-
-def derived_id(config: TrainConfig) -> str:
-    """`run_id_for` of a config whose task settings are filled in (a manifest's), without the task."""
-    hash8 = config_hash(config)[:8]
-    n = len(config.objective_indices)
-    # Runs on another task than the benchmark start with the task, so that a listing tells them apart.
-    # A task's runs start with its label, so that a listing tells them apart; the tasks whose ids
-    # predate other tasks (`Task.former_identity`: the benchmark's) keep ids without one.
-    known = find_task(config.task.name)
-    if known is not None and known.former_identity is not None:
-        task = ""
-    else:
-        task = re.sub(r"[^A-Za-z0-9_.-]", "_", task_label(config)) + "-"
-    return f"{task}{config.method}-obj{n}-g{config.dqn.gamma}-s{config.seed}-{hash8}"
-
-
-def config_hash(config: TrainConfig) -> str:
-    """The sha256 (hex) of the canonical JSON of the config's identity (every field that can change a
-    result); a run id ends with its first 8 digits, and a manifest stores it whole."""
-    return _hash(identity(config))
-
-
-def _hash(data: dict[str, Any]) -> str:
-    canonical = json.dumps(data, sort_keys=True, separators=(",", ":"))
-    return sha256(canonical.encode()).hexdigest()
-
-
-def check_run_id(run_id: str) -> None:
-    """Refuse ids that are not a safe folder name: letters, digits, - _ . and no leading dot."""
-    if not isinstance(run_id, str) or not _SAFE_ID.fullmatch(run_id):
-        raise StoreError(
-            f"invalid run id {run_id!r}: use letters, digits, '-', '_' and '.', not starting with a dot"
-        )
-
-
-# -- long and wide tables --------------------------------------------------------------------------
-
-
-def to_long(frame: pd.DataFrame, id_columns: Sequence[str]) -> pd.DataFrame:
-    """One row per (id, metric): the id columns (int64), `metric` (str) and `value` (float64).
-
-    Every column that is not an id column is a metric and must be numeric (bools become 0/1);
-    NaN values are kept. Rows come out in the frame's order, each row's metrics in column order.
-    A frame without columns (no records at all) gives an empty long table.
-    """
-    ids = list(id_columns)
-    if frame.columns.empty:
-        return _long_frame({c: np.zeros(0, np.int64) for c in ids}, np.zeros(0, object), np.zeros(0))
-    missing = [c for c in ids if c not in frame.columns]
-    if missing:
-        raise StoreError(f"cannot make a long table: no id column {', '.join(missing)}")
-    metrics = [c for c in frame.columns if c not in ids]
-    try:
-        values = frame[metrics].to_numpy(dtype=np.float64, na_value=np.nan)
-    except (TypeError, ValueError) as exc:
-        raise StoreError(f"cannot make a long table: a metric is not numeric ({_one_line(exc)})") from None
-    id_values = {c: _int_column(frame[c]) for c in ids}
-    repeated = {c: np.repeat(v, len(metrics)) for c, v in id_values.items()}
-    names = np.tile(np.asarray(metrics, dtype=object), len(frame))
-    return _long_frame(repeated, names, values.reshape(-1))
-
-
-def _int_column(column: pd.Series) -> np.ndarray:
-    """The values of an id column as int64; StoreError unless every one is a whole number."""
-    try:
-        values = pd.to_numeric(column).to_numpy()
-    except (TypeError, ValueError) as exc:
-        raise StoreError(f"cannot make a long table: id column {column.name} ({_one_line(exc)})") from None
-    with np.errstate(invalid="ignore"):  # NaN casts to garbage, caught by the comparison below
-        ints = values.astype(np.int64)
-    if not np.array_equal(ints, values):
-        raise StoreError(f"cannot make a long table: id column {column.name} holds non-integers")
-    return ints
-
-
-def _long_frame(ids: dict[str, np.ndarray], metrics: np.ndarray, values: np.ndarray) -> pd.DataFrame:
-    columns: dict[str, Any] = dict(ids)
-    columns["metric"] = pd.array(metrics, dtype="str")
-    columns["value"] = values.astype(np.float64)
-    return pd.DataFrame(columns)
-
-
-def to_wide(long_frame: pd.DataFrame, id_columns: Sequence[str]) -> pd.DataFrame:
-    """One column per metric (float64, in order of first appearance) next to the id columns (int64).
-
-    Rows are sorted by the id columns in the order given (env_step, then update). An (id, metric)
-    seen twice is a StoreError: the long table is not what the store writes.
-    """
-    ids = list(id_columns)
-    missing = [c for c in [*ids, "metric", "value"] if c not in long_frame.columns]
-    if missing:
-        raise StoreError(f"cannot make a wide table: no column {', '.join(missing)}")
-    if long_frame.empty:
-        return pd.DataFrame({c: np.zeros(0, np.int64) for c in ids})
-    try:
-        wide = long_frame.pivot(index=ids, columns="metric", values="value")
-    except ValueError as exc:
-        raise StoreError(f"cannot make a wide table: {_one_line(exc)}") from None
-    order = list(pd.unique(long_frame["metric"]))
-    wide = wide[order].astype(np.float64).reset_index().rename_axis(columns=None)
-    wide = wide.sort_values(ids, kind="stable").reset_index(drop=True)
-    return wide.astype({c: np.int64 for c in ids})
-
-
-def tables_from_frames(
-    frames: Mapping[str, pd.DataFrame], episodes: pa.Schema | None = None
-) -> dict[str, pd.DataFrame]:
-    """The stored tables of `TrainResult.frames()`: episodes as they are, W updates and evals made long.
-
-    W updates get an `update` column counting them from 0 in record order; a method without W
-    (empty frame) gives an empty table, so every run has all three tables. `episodes` is the
-    episodes table's schema (default: Efficient Delivery's), for a run without finished episodes.
-    """
-    episode_frame = frames["episodes"]
-    if episode_frame.columns.empty:
-        episode_frame = (episodes or SCHEMAS["episodes"]).empty_table().to_pandas()
-    weights = frames["weight_updates"]
-    if not weights.columns.empty:
-        weights = weights.copy()
-        weights.insert(1, "update", np.arange(len(weights), dtype=np.int64))
-    return {
-        "episodes": episode_frame,
-        "weights": to_long(weights, ID_COLUMNS["weights"]),
-        "evals": to_long(frames["evals"], ID_COLUMNS["evals"]),
-    }
-
-
-# -- atomic files ----------------------------------------------------------------------------------
-
-
-def temp_path(path: Path) -> Path:
-    """The dot-prefixed temp file next to `path` that an atomic write goes through."""
-    return path.with_name(f".{path.name}.tmp-{os.getpid()}")
-
-
-def atomic_write(path: Path, write: Callable[[IO[bytes]], None]) -> None:
-    """Call `write` on a temp file next to `path`, fsync it, then move it over `path` in one step.
-
-    On any failure the temp file is removed and `path` is left as it was. A Ctrl-C or SIGTERM that
-    arrives meanwhile takes effect once the file is in place (`signals_deferred`).
-    """
-    tmp = temp_path(path)
-    with signals_deferred():
-        try:
-            with open(tmp, "wb") as handle:
-                write(handle)
-                handle.flush()
-                os.fsync(handle.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            tmp.unlink(missing_ok=True)
-            raise
-        _fsync_dir(path.parent)
-
-
-@contextmanager
-def signals_deferred() -> Iterator[None]:
-    """SIGINT and SIGTERM held for the duration, then delivered to the handlers they would have met.
-
-    A handler that raises (Ctrl-C's KeyboardInterrupt, the runner's SIGTERM) would otherwise raise
-    inside whatever the block calls, and not every library lets it through: torch.save's zip writer
-    turns it into "RuntimeError: unexpected pos", so a stopped run was marked failed instead of
-    killed. Main thread only (signals are handled there); elsewhere a no-op.
-    """
-    if threading.current_thread() is not threading.main_thread():
-        yield
-        return
-    held: list[int] = []
-    previous = {sig: signal.signal(sig, lambda signum, frame: held.append(signum)) for sig in _DEFERRED}
-    try:
-        yield
-    finally:
-        for sig, handler in previous.items():
-            signal.signal(sig, handler)
-        for sig in dict.fromkeys(held):
-            signal.raise_signal(sig)  # the restored handler runs as this returns
-
-
-_DEFERRED = (signal.SIGINT, signal.SIGTERM)
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make a rename durable; best effort (not every file system lets a folder be opened)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-def _json_bytes(data: Any) -> bytes:
-    return (json.dumps(data, indent=2, allow_nan=False) + "\n").encode()
 
 
 # -- one run ---------------------------------------------------------------------------------------
@@ -452,11 +197,11 @@ class Run:
         # hashed); its conversion is checked to run the same (`run_id_for` gives it the same id or,
         # for spellings the old layout told apart, an id of the same training).
         former = isinstance(stored_config, dict) and any(key in stored_config for key in FORMER_SECTIONS)
-        digest = _hash(identity_of(stored_config)) if former else config_hash(config)
+        digest = hash_of(identity_of(stored_config)) if former else config_hash(config)
         stored = manifest.get("config_hash")
         if stored is not None and stored != digest:
             raise self._error(f"{MANIFEST} holds a config that does not hash to the run's config_hash")
-        if _DERIVED_ID.fullmatch(self.run_id):
+        if DERIVED_ID.fullmatch(self.run_id):
             try:
                 expected = derived_id(resolve(config))  # a config stored with settings left open
             except TaskError:
@@ -479,7 +224,7 @@ class Run:
 
     def _write_manifest(self, manifest: dict[str, Any]) -> None:
         try:
-            payload = _json_bytes(manifest)
+            payload = json_bytes(manifest)
         except (TypeError, ValueError) as exc:
             raise self._error(f"cannot write {MANIFEST} ({_one_line(exc)})") from None
         self._atomic(MANIFEST, lambda handle: handle.write(payload))
@@ -531,7 +276,7 @@ class Run:
         """Replace table `name` with `frame`, whose columns must be exactly the table's schema."""
         path = self.table_path(name)
         schema = self.schema(name)
-        _check_columns(frame, schema, lambda msg: self._error(f"cannot write {name}: {msg}"))
+        check_columns(frame, schema, lambda msg: self._error(f"cannot write {name}: {msg}"))
         try:
             table = pa.Table.from_pandas(frame[schema.names], schema=schema, preserve_index=False)
         except (pa.ArrowException, TypeError, ValueError) as exc:
@@ -635,20 +380,6 @@ def _check_manifest(data: Any, error: Callable[[str], StoreError]) -> None:
         raise error(f"{MANIFEST} lacks {', '.join(missing)}")
     if data["status"] not in STATUSES:
         raise error(f"{MANIFEST} has an unknown status {data['status']!r}")
-
-
-def _check_columns(frame: Any, schema: pa.Schema, error: Callable[[str], StoreError]) -> None:
-    if not isinstance(frame, pd.DataFrame):
-        raise error(f"expected a DataFrame, got {type(frame).__name__}")
-    columns = [str(c) for c in frame.columns]
-    missing = [c for c in schema.names if c not in columns]
-    extra = [c for c in columns if c not in schema.names]
-    if missing:
-        raise error(f"missing column(s) {', '.join(missing)}")
-    if extra:
-        raise error(f"unexpected column(s) {', '.join(extra)}")
-    if len(set(columns)) != len(columns):
-        raise error("duplicate column names")
 
 
 _PLAIN = (str, int, float, bool, type(None), torch.Tensor)
@@ -756,7 +487,7 @@ def create_run(
     try:
         _remove(building)
         building.mkdir()
-        payload = _json_bytes(new_manifest(run_id, config))
+        payload = json_bytes(new_manifest(run_id, config))
         atomic_write(building / MANIFEST, lambda handle: handle.write(payload))
         _move_into_place(building, final, overwrite)
     except OSError as exc:
@@ -783,7 +514,7 @@ def _move_into_place(building: Path, final: Path, overwrite: bool) -> None:
         raise StoreError(f"run {final.name} already exists in {final.parent}; pass --overwrite to replace it")
     if not exists:
         os.rename(building, final)
-        _fsync_dir(final.parent)
+        fsync_dir(final.parent)
         return
     old = final.with_name(f".{final.name}.old-{os.getpid()}")
     _remove(old)
@@ -793,7 +524,7 @@ def _move_into_place(building: Path, final: Path, overwrite: bool) -> None:
     except BaseException:
         os.rename(old, final)
         raise
-    _fsync_dir(final.parent)
+    fsync_dir(final.parent)
     _remove_quietly(old)
 
 
@@ -995,114 +726,11 @@ def resolve_runs(runs_dir: Path, names: Sequence[str]) -> list[Run]:
 
 
 def _locate(runs_dir: Path, name: str) -> Path | None:
-    if _SAFE_ID.fullmatch(name) and (runs_dir / name).is_dir():
+    if SAFE_ID.fullmatch(name) and (runs_dir / name).is_dir():
         return runs_dir / name
     path = Path(name)
     return path if path.is_dir() else None
 
 
-# -- locks -----------------------------------------------------------------------------------------
-
-
-class RunLock:
-    """An exclusive `flock` on `<runs dir>/.locks/<run id>.lock`, held while a process works in a run.
-
-    The lock lives outside the run folder so that it can be taken before the folder exists and
-    survives the folder being replaced. The kernel frees it when the process dies, however it dies,
-    so a crashed run never stays locked. `flock` needs a file system that honours it (local disks
-    and NFSv4 do).
-    """
-
-    def __init__(self, runs_dir: Path, run_id: str) -> None:
-        check_run_id(run_id)
-        self.runs_dir = Path(runs_dir)
-        self.path = self.runs_dir / LOCKS / f"{run_id}.lock"
-        self.run_id = run_id
-        self._fd: int | None = None
-
-    def acquire(self) -> None:
-        """Take the lock now or raise RunLocked naming the holder."""
-        try:
-            self.path.parent.mkdir(parents=True, exist_ok=True)
-            fd = os.open(self.path, os.O_RDWR | os.O_CREAT, 0o644)
-        except OSError as exc:
-            raise StoreError(f"cannot write to {self.runs_dir}: {_one_line(exc)}") from None
-        try:
-            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            holder = _read_holder(fd)
-            os.close(fd)
-            raise RunLocked(f"run {self.run_id} is being worked on by another process{holder}") from None
-        except OSError as exc:
-            os.close(fd)
-            raise StoreError(f"cannot lock run {self.run_id} ({_one_line(exc)})") from None
-        os.ftruncate(fd, 0)
-        os.write(fd, json.dumps({"pid": os.getpid(), "host": socket.gethostname()}).encode())
-        self._fd = fd
-
-    def release(self) -> None:
-        if self._fd is not None:
-            fcntl.flock(self._fd, fcntl.LOCK_UN)
-            os.close(self._fd)
-            self._fd = None
-
-    def __enter__(self) -> RunLock:
-        self.acquire()
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        self.release()
-
-
-def _read_holder(fd: int) -> str:
-    try:
-        holder = json.loads(os.pread(fd, 4096, 0) or b"{}")
-        return f" (pid {int(holder['pid'])} on {holder['host']})"
-    except (OSError, ValueError, KeyError, TypeError):
-        return ""
-
-
-# -- provenance ------------------------------------------------------------------------------------
-
-
-def library_versions() -> dict[str, str | None]:
-    """Versions of prefmorl, Python and the libraries that shape a run's numbers."""
-    versions: dict[str, str | None] = {
-        "prefmorl": prefmorl_cli.__version__,
-        "python": platform.python_version(),
-    }
-    for package in ("numpy", "torch", "gymnasium", "pandas"):
-        try:
-            versions[package] = version(package)
-        except PackageNotFoundError:
-            versions[package] = None
-    return versions
-
-
-def git_commit() -> str | None:
-    """HEAD of the git checkout that holds this package's source, or None (not a checkout, no git)."""
-    source = Path(prefmorl_cli.__file__).resolve().parent
-    tracked = _git(source, "ls-files", "--error-unmatch", "__init__.py")
-    if tracked is None:  # e.g. installed into a venv that happens to sit inside a checkout
-        return None
-    commit = _git(source, "rev-parse", "HEAD")
-    return commit if commit and re.fullmatch(r"[0-9a-f]{40,64}", commit) else None
-
-
-def _git(cwd: Path, *args: str) -> str | None:
-    try:
-        done = subprocess.run(
-            ["git", *args], cwd=cwd, capture_output=True, text=True, timeout=_GIT_TIMEOUT_S, check=False
-        )
-    except (OSError, subprocess.SubprocessError):
-        return None
-    return done.stdout.strip() if done.returncode == 0 else None
-
-
 def _now() -> str:
     return datetime.now(UTC).isoformat(timespec="milliseconds")
-
-
-def _one_line(exc: BaseException) -> str:
-    lines = str(exc).strip().splitlines()
-    return lines[0] if lines else type(exc).__name__
