@@ -335,28 +335,32 @@ def n_step_returns(window: NStepBatch, reward: RewardFn, gamma: float) -> tuple[
     return returns, (np.float32(gamma) ** window.steps).astype(np.float32)
 
 
-def numpy_reward(session: Session) -> RewardFn:
-    """The session's reward in NumPy: W's forward pass on views of its parameters, or fixed weights.
+class WeightReward:
+    """The reward the Q update reads under a W: sum_i w_i(s, a) r_i, in NumPy on views of W's parameters.
 
-    W is evaluated only on the sampled transitions where some objective fired, since every weight
+    W is evaluated only on the transitions where some objective fired, since every weight
     multiplies a zero elsewhere: with sparse events that is a small share of each batch.
+    `sample_together` computes the rewards of all members' `weight_network`s in one pass
+    (`rewards_together`, the same numbers).
     """
-    if session.learner is None:
-        return session.reward_fn
-    network = session.learner.network
 
-    def reward(obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray) -> np.ndarray:
+    def __init__(self, network: WeightNetwork) -> None:
+        self.weight_network = network
+
+    def __call__(self, obs: np.ndarray, actions: np.ndarray, objectives: np.ndarray) -> np.ndarray:
         out = np.zeros(len(obs), dtype=np.float32)
         rows = np.flatnonzero(objectives.any(axis=1))
         if rows.size:
-            w = numpy_weights(network, obs[rows], actions[rows])
+            w = numpy_weights(self.weight_network, obs[rows], actions[rows])
             out[rows] = (w * objectives[rows]).sum(axis=1, dtype=np.float32)
         return out
 
-    # The W this reward runs: `sample_together` computes such rewards of all members in one pass
-    # (`rewards_together`, the same numbers).
-    reward.weight_network = network  # type: ignore[attr-defined]
-    return reward
+
+def numpy_reward(session: Session) -> RewardFn:
+    """The session's reward in NumPy: its W's (`WeightReward`), or its fixed weights'."""
+    if session.learner is None:
+        return session.reward_fn
+    return WeightReward(session.learner.network)
 
 
 class Sample(NamedTuple):
