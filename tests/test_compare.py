@@ -186,7 +186,7 @@ def test_figures_leave_out_the_validation_runs(trained_pool, monkeypatch):
 
     drawn = {}
 
-    def capture(curves, planner=None, score=None):
+    def capture(curves, planner=None, score=None, protocol=None):
         drawn["labels"] = set(curves["label"])
         return plots.Figure()
 

@@ -55,6 +55,12 @@ def _bands(ax) -> list[PolyCollection]:
     return [c for c in ax.collections if isinstance(c, PolyCollection)]
 
 
+def test_curve_axes_name_the_evaluation_protocol_the_runs_were_scored_by():
+    assert fig3a(_label_curves()).axes[0].get_ylabel() == "deliveries per episode (greedy evaluation)"
+    fig = fig3a(_label_curves(), score="success rate", protocol="epsilon-0.05")
+    assert fig.axes[0].get_ylabel() == "success rate (epsilon-0.05 evaluation)"
+
+
 def test_fig3a_draws_one_line_and_band_per_label_with_a_legend():
     fig = fig3a(_label_curves())
     assert isinstance(fig, Figure) and len(fig.axes) == 1

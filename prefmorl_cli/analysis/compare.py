@@ -691,6 +691,8 @@ def make_figure(
                 f"{name} draws the runs of one task, got {', '.join(tasks)}: name the runs to draw"
             )
         score = task_of(runs[0].config).score_label
+        epsilons = {r.config.task.eval_epsilon for r in runs}
+        protocol = "greedy" if epsilons == {0.0} else "/".join(f"epsilon-{e:g}" for e in sorted(epsilons))
         if name == "helpers":
             weights, events = helper_curves(runs)
             if events.empty:
@@ -705,12 +707,14 @@ def make_figure(
             if data.empty:
                 raise StoreError(f"fig3a needs finished runs at gamma {gamma:g} in {runs_dir}")
             reference = next(r for r in runs if math.isclose(r.config.dqn.gamma, gamma))
-            figure = plots.fig3a(data, planner=_reference_line(reference.config), score=score)
+            figure = plots.fig3a(
+                data, planner=_reference_line(reference.config), score=score, protocol=protocol
+            )
         else:
             data = data[(data["method"] == "dqn") | ((data["method"] == "pmorl") & (data["objectives"] == 3))]
             if data.empty:
                 raise StoreError(f"fig3b needs finished pmorl (3 objectives) or dqn runs in {runs_dir}")
-            figure = plots.fig3b(data, score=score)
+            figure = plots.fig3b(data, score=score, protocol=protocol)
     path.parent.mkdir(parents=True, exist_ok=True)
     return plots.save_figure(figure, path)
 

@@ -31,7 +31,7 @@ __all__ = ["SAVE_FORMATS", "fig3a", "fig3b", "save_figure", "weight_maps", "weig
 SAVE_FORMATS: dict[str, str] = {".png": "png", ".pdf": "pdf", ".svg": "svg"}
 
 _X_LABEL = "environment steps"
-_Y_LABEL = "{} (greedy evaluation)"
+_Y_LABEL = "{} ({} evaluation)"
 _BAND_ALPHA = 0.2
 
 
@@ -68,12 +68,14 @@ def fig3a(
     *,
     score: str = "deliveries per episode",
     reference: str = "planner",
+    protocol: str = "greedy",
 ) -> Figure:
     """Learning curves per label: mean greedy-evaluation deliveries over seeds with 95% bands.
 
     `curves` has columns label, seed, env_step, deliveries. Labels keep their order of first
     appearance. `planner` draws a dashed horizontal reference at a planner's mean deliveries.
-    `score` names what the `deliveries` column holds (the task's score), `reference` the line.
+    `score` names what the `deliveries` column holds (the task's score), `reference` the line,
+    `protocol` how the agents were evaluated ("greedy", "epsilon-0.05").
     """
     _require(curves, ("label", "seed", "env_step", "deliveries"), "fig3a")
     band = curve_band(curves, by=("label",))
@@ -84,13 +86,13 @@ def fig3a(
         _draw_band(ax, band[band["label"] == label], colours[i % len(colours)], "-", _with_seeds(label, band))
     if planner is not None:
         ax.axhline(planner, color="0.35", linestyle="--", linewidth=1.2, label=f"{reference} ({planner:.2f})")
-    _style_curve_axes(ax, score)
+    _style_curve_axes(ax, score, protocol)
     ax.set_title(f"Figure 3(a): {_short(score)} during training, by objectives given")
     _legend_below(fig, ax, ncol=2)
     return fig
 
 
-def fig3b(curves: pd.DataFrame, *, score: str = "deliveries per episode") -> Figure:
+def fig3b(curves: pd.DataFrame, *, score: str = "deliveries per episode", protocol: str = "greedy") -> Figure:
     """pmorl (solid) and the dqn baseline (dashed, same colour) at each discount factor, with bands.
 
     `curves` has columns method, gamma, seed, env_step, deliveries; rows of other methods are ignored.
@@ -109,7 +111,7 @@ def fig3b(curves: pd.DataFrame, *, score: str = "deliveries per episode") -> Fig
             if not part.empty:
                 label = f"{method}, \N{GREEK SMALL LETTER GAMMA} = {gamma:g} ({_seed_text(part)})"
                 _draw_band(ax, part, colour, style, label)
-    _style_curve_axes(ax, score)
+    _style_curve_axes(ax, score, protocol)
     ax.set_title(f"Figure 3(b): {_short(score)} during training, by discount factor")
     _legend_below(fig, ax, ncol=2)
     return fig
@@ -371,9 +373,9 @@ def _short(score: str) -> str:
     return score.removesuffix(" per episode")
 
 
-def _style_curve_axes(ax: Axes, score: str = "deliveries per episode") -> None:
+def _style_curve_axes(ax: Axes, score: str = "deliveries per episode", protocol: str = "greedy") -> None:
     ax.set_xlabel(_X_LABEL)
-    ax.set_ylabel(_Y_LABEL.format(score))
+    ax.set_ylabel(_Y_LABEL.format(score, protocol))
     ax.xaxis.set_major_formatter(FuncFormatter(_thousands))
     if ax.dataLim.ymin >= 0:  # a score that can be negative (a return) keeps its own lower limit
         ax.set_ylim(bottom=0)
