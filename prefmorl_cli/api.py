@@ -225,12 +225,7 @@ class PrefMORL:
 
 def _dotted(data: Mapping[str, Any]) -> dict[str, Any]:
     """A config's `to_dict` as the dotted settings `__init__` collects (`dqn.gamma`), sections opened."""
-    sections = {f.name for f in dataclasses.fields(cfg.TrainConfig) if isinstance(data.get(f.name), dict)}
-    sections &= {
-        name
-        for name, hint in typing.get_type_hints(cfg.TrainConfig).items()
-        if dataclasses.is_dataclass(hint)
-    }
+    sections = {section for section, _ in _SECTIONS if section is not None}
     out: dict[str, Any] = {}
     for key, value in data.items():
         if key in sections:

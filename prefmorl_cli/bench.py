@@ -319,13 +319,36 @@ def _time_lunar_lander(job: dict[str, Any]) -> dict[str, float]:
     return {"seconds": time.perf_counter() - start, "cpu_seconds": time.process_time() - cpu}
 
 
+class BenchProcessFailed(RuntimeError):
+    """A benchmark job's process exited with an error; `last` holds its last line of stderr."""
+
+    def __init__(self, last: list[str]) -> None:
+        super().__init__("; ".join(last))
+        self.last = last
+
+
+def in_fresh_process(job: str, payload: dict[str, Any]) -> dict[str, Any]:
+    """Run benchmark job `job` (`python -m prefmorl_cli.bench JOB`, the payload as JSON on stdin) in a
+    fresh process, so that its timings and peak memory are its own; the JSON of its last stdout line."""
+    import json
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "prefmorl_cli.bench", job],
+        input=json.dumps(payload).encode(),
+        capture_output=True,
+        check=False,
+    )
+    if done.returncode != 0:
+        raise BenchProcessFailed(done.stderr.decode().strip().splitlines()[-1:])
+    return json.loads(done.stdout.decode().strip().splitlines()[-1])
+
+
 def bench_lunar_lander(steps: int = 20_000, members: int = 5, seed: int = 0) -> list[SpeedResult]:
     """Env steps/s per core of SB3's DQN with the Zoo's LunarLander config and of prefmorl at the same
     settings (one seed, and `members` seeds trained together as a sweep trains them), each job in a
     fresh one-thread process as a sweep worker runs."""
-    import json
-    import subprocess
-    import sys
 
     cases = [
         ("stable-baselines3 DQN (Zoo config), LunarLander-v3", "sb3", [seed]),
@@ -335,19 +358,13 @@ def bench_lunar_lander(steps: int = 20_000, members: int = 5, seed: int = 0) -> 
     ]
     results = []
     for name, trainer, seeds in cases:
-        payload = json.dumps({"trainer": trainer, "seeds": seeds, "steps": steps})
-        done = subprocess.run(
-            [sys.executable, "-m", "prefmorl_cli.bench", "lunar-lander"],
-            input=payload.encode(),
-            capture_output=True,
-            check=False,
-        )
-        if done.returncode != 0:
-            last = done.stderr.decode().strip().splitlines()[-1:]
-            if any("stable_baselines3" in line for line in last):
-                raise ImportError("stable_baselines3")
-            raise RuntimeError(f"bench lunar lander {name!r} failed: {last}")
-        timing = json.loads(done.stdout.decode().strip().splitlines()[-1])
+        payload = {"trainer": trainer, "seeds": seeds, "steps": steps}
+        try:
+            timing = in_fresh_process("lunar-lander", payload)
+        except BenchProcessFailed as failed:
+            if any("stable_baselines3" in line for line in failed.last):
+                raise ImportError("stable_baselines3") from None
+            raise RuntimeError(f"bench lunar lander {name!r} failed: {failed.last}") from None
         results.append(SpeedResult(name, len(seeds), steps, timing["seconds"], timing["cpu_seconds"]))
     return results
 
@@ -784,9 +801,6 @@ def reproduce_job(members: int) -> str:
 def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[TrainBenchResult]:
     """A pmorl run and a dqn run of `steps` env steps, and `members` pmorl seeds trained together
     as `make reproduce` trains them; each in a fresh process so its peak memory is its own."""
-    import json
-    import subprocess
-    import sys
     import tempfile
 
     base = TrainConfig(total_steps=steps, seed=seed)
@@ -805,18 +819,12 @@ def bench_train(steps: int = 50_000, seed: int = 0, members: int = 5) -> list[Tr
     results = []
     for name, configs in cases:
         with tempfile.TemporaryDirectory(prefix="prefmorl-bench-") as runs_dir:
-            payload = json.dumps({"configs": [to_dict(c) for c in configs], "runs_dir": runs_dir})
-            done = subprocess.run(
-                [sys.executable, "-m", "prefmorl_cli.bench", "train"],
-                input=payload.encode(),
-                capture_output=True,
-                check=False,
-            )
-        if done.returncode != 0:
-            raise RuntimeError(
-                f"bench train {name!r} failed: {done.stderr.decode().strip().splitlines()[-1:]}"
-            )
-        timing = json.loads(done.stdout.decode().strip().splitlines()[-1])
+            try:
+                timing = in_fresh_process(
+                    "train", {"configs": [to_dict(c) for c in configs], "runs_dir": runs_dir}
+                )
+            except BenchProcessFailed as failed:
+                raise RuntimeError(f"bench train {name!r} failed: {failed.last}") from None
         total = timing["seconds"]
         shares = {phase: timing["totals"][phase] / total for phase in PHASES}
         products = tuple(TimedProduct(**p) for p in timing["products"])
