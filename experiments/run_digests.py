@@ -21,7 +21,7 @@ from dataclasses import replace
 
 from prefmorl_cli.config import TaskConfig, TrainConfig
 from prefmorl_cli.experiment.runner import training_process
-from prefmorl_cli.training.loop import train, train_together
+from prefmorl_cli.training.loop import train_together
 
 
 def cases(steps: int) -> dict[str, list[TrainConfig]]:
@@ -60,8 +60,7 @@ def main(path: str, steps: int = 60_000) -> None:
     training_process()
     digests = {}
     for name, configs in cases(steps).items():
-        torch_dqn = configs[0].dqn.backend == "torch"
-        results = [train(configs[0])] if torch_dqn else train_together(configs)
+        results = train_together(configs)
         digests[name] = [r.digest() for r in results]
         print(name, digests[name], flush=True)
     with open(path, "w") as out:

@@ -240,7 +240,7 @@ def test_a_sweep_workers_runs_waiting_behind_an_interrupted_group_are_marked_kil
     """A worker prepares all its runs, then trains them group by group: a SIGTERM during the first
     group marks the runs of the groups still waiting killed too, and a second call trains them all."""
     first, waiting = tiny(method="dqn", total_steps=2_000), tiny(method="dqn", total_steps=3_000)
-    monkeypatch.setattr(runner, "train", sigterm)
+    monkeypatch.setattr(runner, "train_together", sigterm)
     with pytest.raises(Terminated):
         runner.train_and_store_many([first, waiting], tmp_path)
     statuses = {row.run_id: row.status for row in list_runs(tmp_path)}

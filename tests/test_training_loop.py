@@ -119,6 +119,29 @@ def test_seeds_trained_together_give_exactly_what_each_gives_alone(method):
     assert not together[0].frames()["episodes"].equals(together[1].frames()["episodes"])
 
 
+def test_torch_seeds_trained_together_give_exactly_what_each_gives_alone():
+    """The one loop takes K members on either backend: the torch DQN updates each member in turn."""
+    configs = [dataclasses.replace(tiny("pmorl", seed=seed), total_steps=2_000) for seed in (3, 4)]
+    together = train_together(configs)
+    for config, member in zip(configs, together, strict=True):
+        assert_identical_results(train(config), member)
+        assert len(member.weight_updates) > 0
+    assert not together[0].frames()["episodes"].equals(together[1].frames()["episodes"])
+
+
+def test_collecting_never_fits_w_the_loop_does_when_due():
+    from prefmorl_cli.training.loop import Session
+
+    session = Session(tiny("pmorl"))
+    per_round, rng = session.config.learner.episodes_per_round, np.random.default_rng(0)
+    while session.episodes_since_fit < 3 * per_round:  # random play: episodes TPD can tell apart
+        session.collect(rng.integers(0, 4, session.config.num_envs), 1.0)
+    assert session.fit_due() and session.result.weight_updates == []
+    session.fit_weights()
+    assert not session.fit_due() and session.episodes_since_fit == 0
+    assert len(session.result.weight_updates) == session.config.learner.updates_per_round
+
+
 def test_members_of_different_settings_are_refused():
     with pytest.raises(ValueError, match="only in their seed"):
         train_together(

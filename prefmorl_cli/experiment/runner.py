@@ -195,15 +195,10 @@ def _train_members(members: list[tuple[int, Run, tuple[int, dict[str, Any]] | No
                 stack.enter_context(_metrics_log(run, resume[0] if resume else 0))
                 for _, run, resume in members
             ]
-            if len(runs) == 1:
-                hooks = Hooks(_beating(runs[0], None), _committer(runs[0]), logs[0])
-                results = [train(runs[0].config, hooks.progress, hooks.checkpoint, resumes[0], hooks.log)]
-            else:
-                hooks = [
-                    Hooks(_beating(run, None), _committer(run), log)
-                    for run, log in zip(runs, logs, strict=True)
-                ]
-                results = train_together([run.config for run in runs], hooks, resumes)
+            hooks = [
+                Hooks(_beating(run, None), _committer(run), log) for run, log in zip(runs, logs, strict=True)
+            ]
+            results = train_together([run.config for run in runs], hooks, resumes)
         for run, result in zip(runs, results, strict=True):
             _finish(run, result)
     except Exception as error:  # Ctrl-C and SIGTERM: `train_and_store_many` marks the runs killed

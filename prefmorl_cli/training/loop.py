@@ -7,7 +7,7 @@ import hashlib
 from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from functools import partial
-from typing import TYPE_CHECKING, Any, NamedTuple
+from typing import TYPE_CHECKING, Any, NamedTuple, Protocol
 
 import numpy as np
 import pandas as pd
@@ -102,42 +102,15 @@ def train(
     resume: dict[str, Any] | None = None,
     log: LogFn | None = None,
 ) -> TrainResult:
-    """Train one agent as `config.method` says and return it with its metrics.
+    """Train one agent as `config.method` says and return it with its metrics: `train_together`
+    with one member.
 
     With `resume` (a `Session.state_dict()` taken by `checkpoint`), training continues from that
     point and ends exactly as the uninterrupted run would have: same metrics, same parameters.
-    `config.dqn.backend` picks the Q-learning arithmetic: "numpy" (fast, `train_together` with one
-    member) or "torch" (the straightforward reference loop below).
+    `config.dqn.backend` picks the Q-learning arithmetic: "numpy" (fast: `EnsembleQ`) or "torch"
+    (the straightforward reference: `TorchQ`).
     """
-    if config.dqn.backend == "numpy":
-        hooks = Hooks(progress, checkpoint, log)
-        return train_together([config], [hooks], [resume])[0]
-    s = Session(config)
-    if resume is not None:
-        s.load_state_dict(resume)
-    stats: dict[str, float] | None = None
-    while s.env_steps < config.total_steps:
-        epsilon = linear_epsilon(s.env_steps, config.total_steps, config.dqn)
-        s.collect(s.agent.act(s.obs, epsilon, s.explore_rng), epsilon)
-        if s.env_steps >= config.dqn.learning_starts:
-            s.due_updates += config.num_envs / config.dqn.train_freq
-            while s.due_updates >= 1.0:
-                sample = s.sample(config.dqn.batch_size, s.reward_fn)
-                stats = s.agent.update(
-                    sample.batch, sample.rewards, discounts=sample.discounts, weights=sample.weights
-                )
-                if sample.slots is not None:
-                    s.replay.update_priorities(sample.slots, s.agent.last_td())
-                s.due_updates -= 1.0
-        if s.eval_due():
-            s.evaluate()
-        if checkpoint is not None and s.checkpoint_due():
-            checkpoint(s.env_steps, s)
-        if progress is not None:
-            progress(s.env_steps, s.latest_eval)
-        if log is not None:
-            log(s, epsilon, None if stats is None else (lambda stats=stats: stats))
-    return s.result
+    return train_together([config], [Hooks(progress, checkpoint, log)], [resume])[0]
 
 
 @dataclass(frozen=True)
@@ -154,16 +127,15 @@ def train_together(
     hooks: Sequence[Hooks] | None = None,
     resume: Sequence[dict[str, Any] | None] | None = None,
 ) -> list[TrainResult]:
-    """Train several seeds of one setting in lock-step, their Q-networks as one NumPy ensemble.
+    """The training loop, for one seed or several seeds of one setting in lock-step.
 
-    Every member keeps its own envs, generators, replay and trajectory buffers and W, and runs the
-    same loop as `train`; only the Q-learning arithmetic of all members is done in one batched call.
-    Batching never changes a member's numbers: each result is bit for bit what the member gives
-    when trained alone. The configs may differ only in their seed (and checkpoint spacing), and
-    resumed members must all resume from the same env step.
+    Every member keeps its own envs, generators, replay and trajectory buffers and W; the loop is
+    the same for one member or K, and only how the Q update is done for the K members differs
+    (`q_learning`: one NumPy ensemble, or each member's torch DQN in turn). Batching never changes a
+    member's numbers: each result is bit for bit what the member gives when trained alone. The
+    configs may differ only in their seed (and checkpoint spacing), and resumed members must all
+    resume from the same env step.
     """
-    from prefmorl_cli.agents.numpy_ensemble import QEnsemble
-
     check_lockstep(configs)
     hooks = list(hooks) if hooks is not None else [Hooks() for _ in configs]
     sessions = [Session(c) for c in configs]
@@ -172,32 +144,31 @@ def train_together(
             session.load_state_dict(state)
     if len({s.env_steps for s in sessions}) != 1:
         raise ValueError("members trained together must resume from the same env step")
-    q = QEnsemble.from_agents([s.agent for s in sessions])
-    rewards = [numpy_reward(s) for s in sessions]
+    q = q_learning(sessions)
     config, lead = configs[0], sessions[0]
-    updated = False  # whether the ensemble has a last update whose loss a metrics log may read
     while lead.env_steps < config.total_steps:
         epsilon = linear_epsilon(lead.env_steps, config.total_steps, config.dqn)
-        actions = q.act(np.stack([s.obs for s in sessions]), epsilon, [s.explore_rng for s in sessions])
-        for session, member_actions in zip(sessions, actions, strict=True):
-            session.collect(member_actions, epsilon)
+        # Collect: one step of every env, its transitions and finished episodes stored.
+        for session, actions in zip(sessions, q.act(sessions, epsilon), strict=True):
+            session.collect(actions, epsilon)
+        # Fit W on TPD pairs of the stored trajectories, every `episodes_per_round` episodes.
+        for session in sessions:
+            if session.fit_due():
+                session.fit_weights()
+        # The due Q updates: num_envs / train_freq per batch of env steps, the fraction carried over.
         if lead.env_steps >= config.dqn.learning_starts:
             due = lead.due_updates + config.num_envs / config.dqn.train_freq
             while due >= 1.0:
-                batch, slots = sample_together(sessions, rewards, config.dqn.batch_size)
-                q.update(batch)
-                updated = True
-                if slots is not None:
-                    for session, member_slots, td in zip(sessions, slots, q.last_td(), strict=True):
-                        session.replay.update_priorities(member_slots, td)
+                q.update(sessions)
                 due -= 1.0
             for session in sessions:
                 session.due_updates = due
+        # Evaluate on the fixed evaluation episodes when due, checkpoint when due, report.
         evaluating = lead.eval_due()
         for k, (session, hook) in enumerate(zip(sessions, hooks, strict=True)):
             saving = hook.checkpoint is not None and session.checkpoint_due()
             if evaluating or saving:  # the member's torch agent is brought up to date once for both
-                session.agent.load_state_dict(q.member_state_dict(k))
+                q.sync(k, session)
             if evaluating:
                 session.evaluate()
             if saving:
@@ -205,10 +176,92 @@ def train_together(
             if hook.progress is not None:
                 hook.progress(session.env_steps, session.latest_eval)
             if hook.log is not None:
-                hook.log(session, epsilon, partial(_member_stats, q, k) if updated else None)
+                hook.log(session, epsilon, q.last_stats(k))
     for k, session in enumerate(sessions):
-        session.agent.load_state_dict(q.member_state_dict(k))
+        q.sync(k, session)
     return [s.result for s in sessions]
+
+
+class QLearning(Protocol):
+    """How the loop acts and does one Q update for its K members (`TorchQ`, `EnsembleQ`)."""
+
+    def act(self, sessions: Sequence[Session], epsilon: float) -> Sequence[np.ndarray]:
+        """Each member's epsilon-greedy actions for its envs' current observations."""
+        ...
+
+    def update(self, sessions: Sequence[Session]) -> None:
+        """One Q update of every member, each on a batch from its own replay buffer."""
+        ...
+
+    def sync(self, k: int, session: Session) -> None:
+        """Bring member k's `session.agent` up to date (for evaluation, checkpoints and the result)."""
+        ...
+
+    def last_stats(self, k: int) -> Callable[[], dict[str, float]] | None:
+        """Member k's last update's `loss` and `q_mean`, as a function (None before any update)."""
+        ...
+
+
+def q_learning(sessions: Sequence[Session]) -> QLearning:
+    """The Q update the members' backend does: "numpy" as one ensemble, "torch" member by member."""
+    if sessions[0].config.dqn.backend == "numpy":
+        return EnsembleQ(sessions)
+    return TorchQ(sessions)
+
+
+class TorchQ:
+    """The torch DQN (`agents/dqn.py`), each member's on its own: the reference arithmetic."""
+
+    def __init__(self, sessions: Sequence[Session]) -> None:
+        self.stats: list[dict[str, float] | None] = [None] * len(sessions)
+
+    def act(self, sessions: Sequence[Session], epsilon: float) -> list[np.ndarray]:
+        return [s.agent.act(s.obs, epsilon, s.explore_rng) for s in sessions]
+
+    def update(self, sessions: Sequence[Session]) -> None:
+        for k, s in enumerate(sessions):
+            sample = s.sample(s.config.dqn.batch_size, s.reward_fn)
+            self.stats[k] = s.agent.update(
+                sample.batch, sample.rewards, discounts=sample.discounts, weights=sample.weights
+            )
+            if sample.slots is not None:
+                s.replay.update_priorities(sample.slots, s.agent.last_td())
+
+    def sync(self, k: int, session: Session) -> None:
+        pass  # the session's agent is the one trained
+
+    def last_stats(self, k: int) -> Callable[[], dict[str, float]] | None:
+        stats = self.stats[k]
+        return None if stats is None else (lambda: stats)
+
+
+class EnsembleQ:
+    """The members' Q-networks as one NumPy ensemble (`agents/numpy_ensemble.py`): one batched act
+    and one batched update for all K, each member's numbers exactly what it computes alone."""
+
+    def __init__(self, sessions: Sequence[Session]) -> None:
+        from prefmorl_cli.agents.numpy_ensemble import QEnsemble
+
+        self.q = QEnsemble.from_agents([s.agent for s in sessions])
+        self.rewards = [numpy_reward(s) for s in sessions]
+        self.updated = False  # whether there is a last update whose loss a metrics log may read
+
+    def act(self, sessions: Sequence[Session], epsilon: float) -> np.ndarray:
+        return self.q.act(np.stack([s.obs for s in sessions]), epsilon, [s.explore_rng for s in sessions])
+
+    def update(self, sessions: Sequence[Session]) -> None:
+        batch, slots = sample_together(sessions, self.rewards, sessions[0].config.dqn.batch_size)
+        self.q.update(batch)
+        self.updated = True
+        if slots is not None:
+            for session, member_slots, td in zip(sessions, slots, self.q.last_td(), strict=True):
+                session.replay.update_priorities(member_slots, td)
+
+    def sync(self, k: int, session: Session) -> None:
+        session.agent.load_state_dict(self.q.member_state_dict(k))
+
+    def last_stats(self, k: int) -> Callable[[], dict[str, float]] | None:
+        return partial(_member_stats, self.q, k) if self.updated else None
 
 
 def _member_stats(q: Any, k: int) -> dict[str, float]:
@@ -433,7 +486,7 @@ class Session:
         self.next_eval = config.eval_every
 
     def collect(self, actions: np.ndarray, epsilon: float) -> None:
-        """Step the envs once; store transitions, finished episodes and trajectories; fit W when due."""
+        """Step the envs once; store the transitions, the finished episodes and their trajectories."""
         config, result, objectives = self.config, self.result, list(self.objectives)
         next_obs, reward, terminated, truncated, info = self.envs.step(actions)
         self.env_steps += config.num_envs
@@ -453,13 +506,20 @@ class Session:
             if self.trajectories is not None:
                 self.trajectories.add(episode.trajectory)
                 self.episodes_since_fit += 1
-        if self.learner is not None and self.episodes_since_fit >= config.learner.episodes_per_round:
-            self.episodes_since_fit = 0
-            records = fit_weights(
-                self.learner, self.trajectories, self.learner_rng, self.env_steps, self.objective_names
-            )
-            result.weight_updates.extend(records)
         self.obs = next_obs
+
+    def fit_due(self) -> bool:
+        """Whether W (pmorl only) is due a round of fits: `episodes_per_round` episodes since the last."""
+        return self.learner is not None and self.episodes_since_fit >= self.config.learner.episodes_per_round
+
+    def fit_weights(self) -> None:
+        """One round of W updates on TPD pairs of the stored trajectories; recorded."""
+        assert self.learner is not None and self.trajectories is not None
+        self.episodes_since_fit = 0
+        records = fit_weights(
+            self.learner, self.trajectories, self.learner_rng, self.env_steps, self.objective_names
+        )
+        self.result.weight_updates.extend(records)
 
     def sample(self, batch_size: int, reward: RewardFn, out: ReplayBatch | None = None) -> Sample:
         """A replay batch with its rewards under `reward`, per-transition discounts (None: gamma), and
