@@ -29,10 +29,10 @@ import numpy as np
 from prefmorl_cli import bench
 from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch, QEnsemble
 from prefmorl_cli.config import TrainConfig
-from prefmorl_cli.envs.delivery import OBS_DIM
+from prefmorl_cli.envs.delivery import N_ACTIONS, OBS_DIM
 from prefmorl_cli.experiment.runner import training_process
 from prefmorl_cli.preference.weight_learner import _Pairs
-from prefmorl_cli.training.loop import N_ACTIONS, Session, train
+from prefmorl_cli.training.loop import Session, train
 
 ROUNDS = 5
 

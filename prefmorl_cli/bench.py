@@ -575,8 +575,7 @@ def job_products(config: TrainConfig, work: JobWork) -> list[Product]:
     from prefmorl_cli.tasks import resolve
 
     config = resolve(config)  # the objectives the job's W weighs, as its task fills them in
-    from prefmorl_cli.envs.delivery import OBS_DIM
-    from prefmorl_cli.training.loop import N_ACTIONS
+    from prefmorl_cli.envs.delivery import N_ACTIONS, OBS_DIM
 
     q_widths = [OBS_DIM, *config.dqn.hidden, N_ACTIONS]
     products: list[Product] = []

@@ -20,11 +20,10 @@ from prefmorl_cli.analysis.compare import (
 )
 from prefmorl_cli.cli.app import app
 from prefmorl_cli.config import EVALUATION_SEED, VALIDATION_SEED, DQNConfig, TrainConfig
-from prefmorl_cli.envs.delivery import OBS_DIM
+from prefmorl_cli.envs.delivery import N_ACTIONS, OBS_DIM
 from prefmorl_cli.experiment.store import create_run
 from prefmorl_cli.tasks.delivery import env_config
 from prefmorl_cli.training.evaluation import evaluate
-from prefmorl_cli.training.loop import N_ACTIONS
 
 runner = CliRunner()
 SMALL = DQNConfig(hidden=(8,))

@@ -10,6 +10,7 @@ import pytest
 import torch
 from gymnasium import spaces
 
+import prefmorl_cli
 from prefmorl_cli.envs.delivery import OBJECTIVE_NAMES, OBS_DIM
 from prefmorl_cli.tasks import (
     GymVectorEnv,
@@ -367,6 +368,11 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
 
     manifest = json.loads((folder / "manifest.json").read_text())
     assert score in manifest["summary"]
+    if task != "efficient-delivery":  # the task declares no planner and no drawing: refused in one line
+        for flags, said in ((["--planner"], "has no scripted planner"), (["--render", "ansi"], "no drawing")):
+            refused = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, *flags])
+            assert refused.exit_code == 1 and said in refused.output, refused.output
+            assert len(refused.output.strip().splitlines()) == 1, refused.output
     if task != "efficient-delivery":
         assert folder.name.startswith(f"{task}-pmorl-")
         assert set(manifest["versions"]) > {"prefmorl", "numpy", "torch", "gymnasium", "pandas", "python"}
@@ -535,3 +541,77 @@ def test_expert_weights_given_at_the_benchmarks_default_are_trained_as_given_on_
     assert resolve(expert).expert_weights == (0.0, 1.0) and resolve(expert).objective_indices == (0, 3)
     over_helpers = TrainConfig(method="expert", task=TaskConfig(name="minigrid-doorkey", helpers=(1,)))
     assert resolve(over_helpers).expert_weights == (1.0, 1.0)
+
+
+#: The modules that may name Efficient Delivery: its task, its env, the planner (reference/), the
+#: CLI's spellings of its settings (--objectives, --env-*) and its drawing (`Task.playback`).
+DELIVERY_OWN = {"tasks/delivery.py", "envs/delivery.py", "cli/options.py", "cli/playback.py"}
+
+
+def _delivery_tests(source: str) -> list[str]:
+    """Where a module's code tests for Efficient Delivery by name: a comparison with the default
+    task's name (or the task module's NAME, or the literal), an import of the task module, or a
+    rule keyed on `former_identity` being given."""
+    import ast
+
+    names = {"DEFAULT_TASK", "DELIVERY", "DELIVERY_TASK"}
+    found = []
+    for node in ast.walk(ast.parse(source)):
+        if isinstance(node, ast.ImportFrom) and node.module == "prefmorl_cli.tasks.delivery":
+            found.append(f"line {node.lineno}: imports prefmorl_cli.tasks.delivery")
+        if isinstance(node, ast.Compare):
+            for operand in [node.left, *node.comparators]:
+                for sub in ast.walk(operand):
+                    named = (isinstance(sub, ast.Name) and sub.id in names) or (
+                        isinstance(sub, ast.Attribute) and sub.attr in {*names, "former_identity"}
+                    )
+                    literal = isinstance(sub, ast.Constant) and sub.value == "efficient-delivery"
+                    if named or literal:
+                        found.append(f"line {node.lineno}: {ast.unparse(node)}")
+    return found
+
+
+def test_no_module_outside_the_benchmarks_own_tests_for_it_by_name():
+    package = Path(prefmorl_cli.__file__).parent
+    checked, found = 0, {}
+    for path in sorted(package.rglob("*.py")):
+        name = path.relative_to(package).as_posix()
+        if name in DELIVERY_OWN or name.startswith("reference/"):
+            continue
+        checked += 1
+        if hits := _delivery_tests(path.read_text()):
+            found[name] = hits
+    assert checked > 30 and not found, found
+
+
+def test_the_check_for_delivery_by_name_notices_each_kind_of_test():
+    hits = _delivery_tests(
+        "from prefmorl_cli.tasks.delivery import NAME\n"
+        "a = config.task.name == DEFAULT_TASK\n"
+        "b = row.task in (None, DEFAULT_TASK)\n"
+        "c = task.former_identity is not None\n"
+        "d = name != 'efficient-delivery'\n"
+        "e = task.id_prefix and name == other\n"
+    )
+    assert [hit.split(":")[0] for hit in hits] == ["line 1", "line 2", "line 3", "line 4", "line 5"]
+
+
+def test_a_run_config_of_another_task_holds_no_delivery_setting():
+    import dataclasses
+
+    from prefmorl_cli.config import TaskConfig, TrainConfig
+    from prefmorl_cli.tasks import resolve
+
+    pytest.importorskip("minigrid")
+    config = resolve(TrainConfig(task=TaskConfig(name="minigrid-doorkey")))
+    paths = set(_dotted(dataclasses.asdict(config)))
+    assert not paths & {"objectives", "env.size", "env.episode_length", "task.env_kwargs.battery_capacity"}
+    assert not any(p.startswith(("env.", "task.env_kwargs.")) for p in paths), paths
+    assert config.expert_weights != get_task("efficient-delivery").expert_weights
+
+
+def _dotted(data: dict, prefix: str = "") -> list[str]:
+    out = []
+    for key, value in data.items():
+        out += _dotted(value, f"{prefix}{key}.") if isinstance(value, dict) and value else [f"{prefix}{key}"]
+    return out

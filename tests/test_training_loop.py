@@ -10,6 +10,7 @@ import pytest
 import torch
 
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig
+from prefmorl_cli.tasks import get_task
 from prefmorl_cli.training.loop import EpisodeRecorder, fixed_reward, train, train_together
 
 
@@ -64,7 +65,10 @@ def test_dqn_baseline_rewards_only_deliveries_and_expert_uses_its_weights():
 
 
 def test_episode_recorder_turns_finished_episodes_into_trajectories_of_their_events():
-    recorder = EpisodeRecorder(num_envs=2, episode_length=10, num_objectives=2)
+    task = get_task("efficient-delivery")
+    recorder = EpisodeRecorder(
+        num_envs=2, episode_length=10, num_objectives=2, obs_dim=10, reward_dim=3, metrics=task.episode_record
+    )
     obs = np.arange(20, dtype=np.float32).reshape(2, 10)
     steps = [
         (np.array([[0, 1, 0], [0, 0, 0]]), [False, False]),

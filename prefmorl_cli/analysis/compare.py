@@ -13,7 +13,6 @@ import pandas as pd
 
 from prefmorl_cli.arguments import check_output_file
 from prefmorl_cli.config import (
-    DEFAULT_TASK,
     EVALUATION_SEED,
     PRESET_SELECTION,
     PRESETS,
@@ -128,11 +127,10 @@ def variant(config: TrainConfig) -> str:
 def _setting_changes(config: TrainConfig) -> dict[str, object]:
     """The settings, by dotted path, in which `config` differs from the defaults (variants only)."""
     changes = _changes(identity(config), identity(TrainConfig()))
-    # The task is a grouping key of its own. A task whose ids hash the default weights on every run
-    # (`Task.former_identity`: the benchmark's) has weights a setting can change; elsewhere a run's
-    # weights are its task's own.
+    # The task is a grouping key of its own. A task's expert weights are a variant only where the
+    # task says they are a setting (`Task.expert_weights_variant`); elsewhere a run's are its task's own.
     known = find_task(config.task.name)
-    skip = set() if known is not None and known.former_identity is not None else {"expert_weights"}
+    skip = set() if known is not None and known.expert_weights_variant else {"expert_weights"}
     return {
         path: value
         for path, value in changes.items()
@@ -315,7 +313,7 @@ def compare_runs(
     if not rows:
         raise StoreError(f"no finished runs to compare in {runs_dir}")
     facts = pd.DataFrame(rows)
-    if set(facts["task"]) != {DEFAULT_TASK} and "task" not in group_by:
+    if facts["task"].nunique() > 1 and "task" not in group_by:
         group_by = ["task", *group_by]  # scores of different tasks never pool, nor meet a baseline
     unknown = [key for key in group_by if key not in facts.columns]
     if unknown:

@@ -20,7 +20,7 @@ from prefmorl_cli import __version__
 from prefmorl_cli.arguments import check_arguments, check_folder, check_output_file
 from prefmorl_cli.cli.errors import OneLineErrors
 from prefmorl_cli.cli.options import with_config_options
-from prefmorl_cli.config import DEFAULT_TASK, EVALUATION_SEED, TrainConfig
+from prefmorl_cli.config import EVALUATION_SEED, TrainConfig
 from prefmorl_cli.experiment.sweeps import ENGINES
 
 
@@ -163,26 +163,19 @@ def train_command(config: TrainConfig, runs_dir: Path, name: str, overwrite: boo
 
 
 def eval_table(title: str, summary: dict, early_crash: tuple[int, float] | None = None) -> Table:
-    """One row of greedy-evaluation means, as `train` ends and `eval` prints them; `early_crash`
-    (step, rate) adds the share of episodes that crashed before that step."""
+    """One row of evaluation means (the task's summary columns), as `train` ends and `eval` prints
+    them; `early_crash` (step, rate) adds the share of episodes that crashed before that step."""
     table = Table(title=title)
-    if "deliveries" not in summary:  # another task than the benchmark: its own summary columns
-        shown = {k: v for k, v in summary.items() if k not in ("env_step", "episodes")}
-        for column in shown:
-            table.add_column(column.replace("_", " "), justify="right")
-        table.add_row(*[f"{v:.2f}" if isinstance(v, float) else str(v) for v in shown.values()])
-        return table
-    columns = ["deliveries", "charges", "pickups", "crash rate", "length"]
+    shown = {k: v for k, v in summary.items() if k not in ("env_step", "episodes")}
+    columns = [column.replace("_", " ") for column in shown]
     cells = [
-        f"{summary['deliveries']:.2f}",
-        f"{summary['charges']:.2f}",
-        f"{summary['pickups']:.2f}",
-        f"{summary['crash_rate']:.2f}",
-        f"{summary['length']:.1f}",
+        (f"{v:.1f}" if k == "length" else f"{v:.2f}") if isinstance(v, float) else str(v)
+        for k, v in shown.items()
     ]
     if early_crash is not None:
-        columns.insert(4, f"crashed before t={early_crash[0]}")
-        cells.insert(4, f"{early_crash[1]:.2f}")
+        at = columns.index("length") if "length" in columns else len(columns)
+        columns.insert(at, f"crashed before t={early_crash[0]}")
+        cells.insert(at, f"{early_crash[1]:.2f}")
     for column in columns:
         table.add_column(column, justify="right")
     table.add_row(*cells)
@@ -248,12 +241,8 @@ def eval_command(
     """Evaluate a stored agent (or the scripted planner) on fixed seeded episodes, by the run's protocol
     (greedy unless its task sets eval_epsilon)."""
     from prefmorl_cli.experiment.store import resolve_runs
-    from prefmorl_cli.training.evaluation import (
-        early_crash_rate,
-        evaluate_episodes,
-        evaluation_policy,
-        summarise,
-    )
+    from prefmorl_cli.tasks import env_kwargs, load_entry_point, task_label, task_of
+    from prefmorl_cli.training.evaluation import early_crash_rate, evaluation_policy, task_episodes
 
     _set_threads()
     with clear_errors():
@@ -265,58 +254,40 @@ def eval_command(
         stored = resolve_runs(runs_dir, [str(run)])[0] if run is not None else None
         config = stored.config if stored is not None else TrainConfig()
         first_seed = config.eval_seed if seed is None else seed
-        from prefmorl_cli.tasks.delivery import NAME as DELIVERY
-        from prefmorl_cli.tasks.delivery import env_config
-
-        # --planner, --render and --gif are Efficient Delivery's (its planner and its drawing).
-        world = env_config(config.task.env_kwargs)
-        if config.task.name != DELIVERY:
-            from prefmorl_cli.experiment.runner import load_agent
-            from prefmorl_cli.tasks import task_of
-            from prefmorl_cli.training.evaluation import evaluation_policy, task_episodes
-
-            if planner or render == "ansi" or gif is not None:
-                raise ValueError("--planner, --render and --gif are Efficient Delivery's")
-            agent, _ = load_agent(stored)
-            policy = evaluation_policy(agent, config, first_seed)
-            summary = task_of(config).summary(task_episodes(policy, config, episodes, first_seed))
-            protocol = "greedy" if config.task.eval_epsilon == 0 else f"epsilon {config.task.eval_epsilon:g}"
-            title = f"{stored.run_id}: {protocol} evaluation, {episodes} episodes from seed {first_seed}"
-            console.print(eval_table(title, summary))
-            return
+        task, kwargs = task_of(config), env_kwargs(config)
+        drawing = render == "ansi" or gif is not None
+        # --planner and --render/--gif are the task's to offer (`Task.planner`, `Task.playback`).
+        if planner and task.planner is None:
+            raise ValueError(f"--planner: {task_label(config)} has no scripted planner")
+        if drawing and task.playback is None:
+            raise ValueError(f"--render and --gif: {task_label(config)} has no drawing of its episodes")
         if planner:
-            from prefmorl_cli.reference.planner import Planner, evaluate_planner
-
             name, policy = "planner", None
-            frame = evaluate_planner(world, episodes, first_seed)
-            player = Planner(world)
+            frame, player = load_entry_point(task.planner)(kwargs, episodes, first_seed)
+            protocol = "greedy"
         else:
             from prefmorl_cli.experiment.runner import load_agent
 
             agent, _ = load_agent(stored)
             name, policy, player = stored.run_id, evaluation_policy(agent, config, first_seed), None
-            frame = evaluate_episodes(policy, world, episodes, first_seed)
-        if render == "ansi" or gif is not None:
-            from prefmorl_cli.cli.playback import play_episode
-
-            play_episode(
-                policy,
-                world,
-                first_seed,
-                ansi=render == "ansi",
-                gif=gif,
-                console=console,
-                planner=player,
+            frame = task_episodes(policy, config, episodes, first_seed)
+            epsilon = config.task.eval_epsilon
+            protocol = "greedy" if epsilon == 0 else f"epsilon {epsilon:g}"
+        if drawing:
+            load_entry_point(task.playback)(
+                policy, kwargs, first_seed, ansi=render == "ansi", gif=gif, console=console, planner=player
             )
-    title = f"{name}: greedy evaluation, {episodes} episodes from seed {first_seed}"
-    early = (crash_before, early_crash_rate(frame, crash_before))
-    console.print(eval_table(title, summarise(frame).to_dict(), early))
+    title = f"{name}: {protocol} evaluation, {episodes} episodes from seed {first_seed}"
+    # The share that crashed early, for a task whose episodes record crashes.
+    early = (crash_before, early_crash_rate(frame, crash_before)) if "crashed" in frame else None
+    console.print(eval_table(title, task.summary(frame), early))
 
 
 #: The columns of `prefmorl runs`; the first four are never cut. The table leaves out what the run id
 #: says (objectives, gamma, seed: `pmorl-obj3-g0.9-s0-...`), so that it fits 80 columns.
-#: The task too: another task's run ids start with it (the benchmark's have no prefix). The last
-#: column is the task's score, headed "deliveries" when every run is Efficient Delivery's.
+#: The task too: a task's run ids start with it (unless its ids predate other tasks: `Task.id_prefix`),
+#: and a listing of one task's runs has no task column. The last column is the task's score, headed
+#: by the task's score column when every run is of one task.
 RUNS_COLUMNS = ("run", "status", "method", "variant", "task", "objectives", "gamma", "seed", "steps", "score")
 RUNS_IN_ID = frozenset(("task", "objectives", "gamma", "seed"))
 RUNS_CSV = (
@@ -338,6 +309,7 @@ def runs_command(
     and final deliveries; the error of a run that failed or does not read."""
     from prefmorl_cli.cli.tables import Rows, show, to_csv
     from prefmorl_cli.experiment.store import list_runs
+    from prefmorl_cli.tasks import find_task
 
     with clear_errors():
         check_folder("--runs-dir", runs_dir, must_exist=True)
@@ -380,10 +352,13 @@ def runs_command(
             cell.append(row.error or "")
         cells.append(cell)
     columns = RUNS_COLUMNS[:-1] + ("score",) + (("error",) if errors else ())
-    if all(row.task in (None, DEFAULT_TASK) for row in listed):
-        # Only the benchmark's runs: the table it always was (no task column, its score by name).
+    tasks = {row.task for row in listed if row.task is not None}
+    if len(tasks) <= 1:
+        # Runs of one task: no task column, and the score headed by the task's score column.
         task = columns.index("task")
-        columns = tuple("deliveries" if c == "score" else c for c in columns if c != "task")
+        known = find_task(next(iter(tasks))) if tasks else None
+        score = known.score_column if known is not None else "score"
+        columns = tuple(score if c == "score" else c for c in columns if c != "task")
         cells = [cell[:task] + cell[task + 1 :] for cell in cells]
     rows = Rows(
         f"runs in {runs_dir}",

@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Mapping
 from dataclasses import asdict
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 from PIL import Image
 from rich.console import Console
 
 from prefmorl_cli.arguments import ensure_parent
+from prefmorl_cli.config import from_dict
 from prefmorl_cli.envs import EfficientDelivery
 from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.reference.planner import Planner
@@ -20,7 +23,7 @@ from prefmorl_cli.training.evaluation import Policy
 
 def play_episode(
     policy: Policy | None,
-    env_config: EnvConfig,
+    env_config: EnvConfig | Mapping[str, Any],
     seed: int,
     *,
     ansi: bool = False,
@@ -30,7 +33,10 @@ def play_episode(
     delay: float = 0.0,
 ) -> float:
     """Play one episode with a greedy `policy` (or a `planner` reading the raw state); print its
-    frames and/or write them as a GIF. Returns the deliveries."""
+    frames and/or write them as a GIF (`Task.playback`). `env_config`: the world, or a run's env
+    kwargs. Returns the deliveries."""
+    if not isinstance(env_config, EnvConfig):
+        env_config = from_dict(EnvConfig, dict(env_config))
     env = EfficientDelivery(render_mode="rgb_array", **asdict(env_config))
     obs, info = env.reset(seed=seed)
     frames = [env.render()]

@@ -23,6 +23,8 @@ from prefmorl_cli.config import Rule, domain
 #: (row, col) displacement of actions 0 up, 1 right, 2 down, 3 left.
 MOVES = np.array([[-1, 0], [0, 1], [1, 0], [0, -1]], dtype=np.int64)
 OBS_DIM = 10
+#: The action count (the four moves).
+N_ACTIONS = len(MOVES)
 NUM_OBJECTIVES = 3
 DELIVERY, CHARGING, ACCELERATION = 0, 1, 2
 #: The objectives of the reward vector, in order.

@@ -32,11 +32,10 @@ def derived_id(config: TrainConfig) -> str:
     """`run_id_for` of a config whose task settings are filled in (a manifest's), without the task."""
     hash8 = config_hash(config)[:8]
     n = len(config.objective_indices)
-    # Runs on another task than the benchmark start with the task, so that a listing tells them apart.
-    # A task's runs start with its label, so that a listing tells them apart; the tasks whose ids
-    # predate other tasks (`Task.former_identity`: the benchmark's) keep ids without one.
+    # A task's runs start with its label, so that a listing tells them apart, unless the task's ids
+    # were made before there were other tasks (`Task.id_prefix`).
     known = find_task(config.task.name)
-    if known is not None and known.former_identity is not None:
+    if known is not None and not known.id_prefix:
         task = ""
     else:
         task = re.sub(r"[^A-Za-z0-9_.-]", "_", task_label(config)) + "-"

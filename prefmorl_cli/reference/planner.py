@@ -567,6 +567,13 @@ def evaluate_planner(env_config: EnvConfig, episodes: int = 100, seed: int = 1_0
     )
 
 
+def planner_episodes(env_kwargs: Mapping[str, Any], episodes: int, seed: int) -> tuple[pd.DataFrame, Planner]:
+    """The task's scripted player (`Task.planner`, `prefmorl eval --planner`): the planner's episodes
+    of `evaluate_planner` in a run's world (its env kwargs), and the planner to draw one with."""
+    world = from_dict(EnvConfig, dict(env_kwargs))
+    return evaluate_planner(world, episodes, seed), Planner(world)
+
+
 def reference_score(env_kwargs: Mapping[str, Any], episodes: int, seed: int) -> float:
     """The planner's mean deliveries on the episodes of `evaluate_episodes` (the task's reference);
     computed once per world and episodes in a process (`compare` asks it for every run)."""

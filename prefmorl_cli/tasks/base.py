@@ -118,6 +118,21 @@ class Task:
     former_identity: Callable[[dict[str, Any]], dict[str, Any]] | None = None
     """Optional: a run config's dict in the layout the task's run ids hashed before the task model
     (Efficient Delivery's); None: that layout's constant sections (`config.FORMER_SECTIONS`)."""
+    id_prefix: bool = True
+    """Whether the task's run ids start with its label (`minigrid-doorkey-pmorl-...`), so that a listing
+    tells runs of different tasks apart; False for a task whose ids were made before there were
+    other tasks (Efficient Delivery's `pmorl-obj3-...`), so that no stored id changes."""
+    expert_weights_variant: bool = False
+    """Whether expert weights other than the defaults' make a variant of a setting (`compare`'s and
+    `runs`' variant column: Efficient Delivery's ids hash the default weights on every run); False:
+    a run's weights are its task's own, not a setting that varies."""
+    planner: str | None = None
+    """Optional scripted player, "module:function" with `function(env_kwargs, episodes, seed)` giving
+    the frame of its evaluation episodes and the player itself for `playback` (`prefmorl eval
+    --planner`); None: the task has none."""
+    playback: str | None = None
+    """Optional "module:function" drawing one episode, `function(policy, env_kwargs, seed, *, ansi,
+    gif, console, planner)` (`prefmorl eval --render ansi`, `--gif`); None: the task has no drawing."""
     upgrade: Callable[[dict[str, Any], Mapping[str, Any]], dict[str, Any]] | None = None
     """Optional `upgrade(config_dict, former)`: a manifest's config stored with the sections of the
     layout before the task model (`former`: `objectives`, `env`), in today's layout; None: they are

@@ -11,6 +11,7 @@ from prefmorl_cli.config import (
     DEFAULT_TASK,
     FORMER_SECTIONS,
     GYM_TASK,
+    LATER_SECTIONS,
     ConfigError,
     TrainConfig,
     from_dict,
@@ -50,7 +51,8 @@ def config_from_dict(data: Any) -> TrainConfig:
         former = {key: data[key] for key in FORMER_SECTIONS if key in data}
         data = {key: value for key, value in data.items() if key not in FORMER_SECTIONS}
         section = data.get("task") if isinstance(data.get("task"), dict) else {}
-        task = find_task(section.get("name", DEFAULT_TASK))
+        # A manifest without a task section is of the one task there was (`config.LATER_SECTIONS`).
+        task = find_task(section.get("name", LATER_SECTIONS["task"]["name"]))
         if task is not None and task.upgrade is not None:
             data = task.upgrade(data, former)
     return from_dict(TrainConfig, data)
@@ -61,7 +63,7 @@ def unalias(settings: Mapping[str, Any]) -> dict[str, Any]:
     `objectives` and `env.SETTING`) turned into config paths; ConfigError for one given on a run
     of another task, whatever its value. `task.env_kwargs.KEY` paths go into the env kwargs."""
     out = dict(settings)
-    name = out.get("task.name", DEFAULT_TASK) if not out.get("task.env_id") else GYM_TASK
+    name = out.get("task.name", DEFAULT_TASK) if not out.get("task.env_id") else GYM_TASK  # the default's
     for path, value in settings.items():
         for task in registered_tasks():
             if task.alias is None:

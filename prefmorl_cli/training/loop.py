@@ -16,7 +16,6 @@ import torch
 from prefmorl_cli.agents.dqn import DQN, linear_epsilon
 from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import TrainConfig
-from prefmorl_cli.envs.delivery import OBS_DIM
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import (
     WeightLearner,
@@ -25,15 +24,12 @@ from prefmorl_cli.preference.weight_learner import (
     numpy_weights,
 )
 from prefmorl_cli.tasks import Task, check_config, env_kwargs, identity, resolve, task_of
-from prefmorl_cli.tasks.delivery import episode_metrics as delivery_metrics
 from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy, make_task_env
 
 if TYPE_CHECKING:
     from prefmorl_cli.agents.numpy_ensemble import EnsembleBatch
     from prefmorl_cli.preference.weight_learner import EventSteps, WeightNetwork
 
-#: Efficient Delivery's action count (a run reads its own from its task's env).
-N_ACTIONS = 4
 #: Steps an episode buffer holds at first when the task's env declares no time limit (it grows).
 EPISODE_CAPACITY = 256
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
@@ -703,8 +699,8 @@ class EpisodeRecorder:
     """Per-env arrays of the running episodes, turned into metrics and trajectories when they end.
 
     `metrics(returns, terminated)` gives a finished episode's task columns from its whole reward
-    vector's sums (default: Efficient Delivery's deliveries, charges, pickups, crashed). The arrays
-    hold `episode_length` steps and grow when an episode runs longer.
+    vector's sums (`Task.episode_record`). The arrays hold `episode_length` steps and grow when an
+    episode runs longer.
     """
 
     def __init__(
@@ -713,9 +709,9 @@ class EpisodeRecorder:
         episode_length: int,
         num_objectives: int,
         *,
-        obs_dim: int = OBS_DIM,
-        reward_dim: int = 3,
-        metrics: Callable[[np.ndarray, bool], dict[str, Any]] = delivery_metrics,
+        obs_dim: int,
+        reward_dim: int,
+        metrics: Callable[[np.ndarray, bool], dict[str, Any]],
     ) -> None:
         self.metrics = metrics
         self.obs = np.zeros((num_envs, episode_length, obs_dim), dtype=np.float32)
