@@ -363,8 +363,14 @@ class LearnerConfig:
     """What W sees: state-action = W(s, a) (the paper), state = W(s), constant = one learned vector."""
     retention: Literal["topk", "fifo"] = field(default="topk", metadata=domain())
     """Trajectory buffer eviction: topk protects the top_k best (the paper), fifo drops the oldest."""
-    comparison: Literal["tpd", "primary"] = field(default="tpd", metadata=domain())
-    """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is unlabelled."""
+    comparison: Literal["tpd", "primary", "tpd-above-worst"] = field(default="tpd", metadata=domain())
+    """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is
+    unlabelled; tpd-above-worst: Pareto breaks a tie only above the lowest primary return of the
+    pairs drawn, so that among failures more helper reward (a farmed helper) is never preferred."""
+    weight_output: Literal["sigmoid", "clipped"] = field(default="sigmoid", metadata=domain())
+    """W's output: sigmoid (the paper; never exactly 0 or 1) or clipped, (1 + 2 m) sigmoid - m clipped
+    to [0, 1] with m = 0.1, which reaches 0 exactly (a farmed helper can be paid nothing) and keeps
+    the sigmoid's gradient where it clips, so a weight at 0 can rise again."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
@@ -450,6 +456,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "backend"): "torch",
     ("learner", "return_scale"): 1.0,
     ("learner", "segment_length"): 0,
+    ("learner", "weight_output"): "sigmoid",
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).

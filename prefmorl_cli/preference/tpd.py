@@ -6,7 +6,10 @@ another when it earns more of the primary objective, or, failing that, when it P
 The same order, refined by Pareto fronts and recency, ranks the trajectory buffer.
 
 `label_pairs(..., comparison="primary")` is the ablation without the Pareto tie-break: only the
-primary return decides, and equal primary returns carry no preference.
+primary return decides, and equal primary returns carry no preference. `"tpd-above-worst"` is TPD
+whose Pareto tie-break holds only above the lowest primary return among the pairs labelled: two
+failures are never ordered by their helper returns, so a trajectory that farmed a helper without
+reaching the primary is not preferred to one that did not.
 """
 
 from __future__ import annotations
@@ -16,7 +19,7 @@ from typing import Literal
 
 import numpy as np
 
-Comparison = Literal["tpd", "primary"]
+Comparison = Literal["tpd", "primary", "tpd-above-worst"]
 COMPARISONS: tuple[str, ...] = typing.get_args(Comparison)
 
 
@@ -53,6 +56,9 @@ def label_pairs(
     # The two cases cannot both hold: a higher primary for one side rules out Pareto for the other.
     labels[_dominates_rows(eb, ea, primary)] = 0.0
     labels[_dominates_rows(ea, eb, primary)] = 1.0
+    if comparison == "tpd-above-worst" and len(ea):
+        worst = min(ea[:, primary].min(), eb[:, primary].min())
+        labels[(ea[:, primary] == worst) & (eb[:, primary] == worst)] = np.nan
     return labels
 
 

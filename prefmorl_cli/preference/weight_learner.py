@@ -38,6 +38,7 @@ from prefmorl_cli.preference import tpd
 from prefmorl_cli.preference.flat_adam import FlatAdam
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, event_times
 from prefmorl_cli.preference.weight_numpy import (  # the fit and forward pass in NumPy (`backend="numpy"`)
+    CLIP_MARGIN,
     NumpyForward,
     numpy_adam,
     numpy_head_weights,
@@ -59,6 +60,8 @@ __all__ = [
 
 WeightInputs = Literal["state-action", "state", "constant"]
 WEIGHT_INPUTS: tuple[str, ...] = typing.get_args(WeightInputs)
+WeightOutput = Literal["sigmoid", "clipped"]
+WEIGHT_OUTPUTS: tuple[str, ...] = typing.get_args(WeightOutput)
 
 
 class WeightNetwork(nn.Module):
@@ -70,6 +73,9 @@ class WeightNetwork(nn.Module):
 
     Every variant answers with the same shapes, so the learner and the DQN never know which it is.
     `helper_max` scales the sigmoid of every objective but the first (the primary) to [0, helper_max].
+    `output` "clipped" replaces the sigmoid s by (1 + 2 m) s - m clipped to [0, 1] (`CLIP_MARGIN`),
+    whose gradient is the unclipped line's everywhere (straight through the clip), so a weight
+    that reached 0 still learns.
     """
 
     def __init__(
@@ -80,10 +86,14 @@ class WeightNetwork(nn.Module):
         hidden: Sequence[int],
         inputs: WeightInputs = "state-action",
         helper_max: float = 1.0,
+        output: WeightOutput = "sigmoid",
     ) -> None:
         super().__init__()
         if inputs not in WEIGHT_INPUTS:
             raise ValueError(f"inputs must be one of {', '.join(WEIGHT_INPUTS)}, got {inputs!r}")
+        if output not in WEIGHT_OUTPUTS:
+            raise ValueError(f"output must be one of {', '.join(WEIGHT_OUTPUTS)}, got {output!r}")
+        self.output: WeightOutput = output
         # A plain attribute, not a buffer: it comes from the config, and checkpoints keep their keys.
         self.scale = (
             None if helper_max == 1.0 else np.array([1.0] + [helper_max] * (n_objectives - 1), np.float32)
@@ -137,19 +147,28 @@ class WeightNetwork(nn.Module):
             return self._heads(obs).view(-1, self.n_objectives, self.n_actions)
         return self._objective_logits(obs).unsqueeze(2).expand(-1, -1, self.n_actions)
 
+    def _squash(self, logits: torch.Tensor) -> torch.Tensor:
+        """The weight in [0, 1] of each logit: its sigmoid, or the clipped output (class docstring)."""
+        w = torch.sigmoid(logits)
+        if self.output == "sigmoid":
+            return w
+        line = w * (1.0 + 2.0 * CLIP_MARGIN) - CLIP_MARGIN
+        # The clip's value with the line's gradient: at 0 the fit can still push a weight back up.
+        return line + (line.clamp(0.0, 1.0) - line).detach()
+
     def forward(self, obs: torch.Tensor) -> torch.Tensor:
         """All weights, (B, n_objectives, n_actions), in [0, 1] (helpers: [0, helper_max])."""
-        w = torch.sigmoid(self.logits(obs))
+        w = self._squash(self.logits(obs))
         return w if self.scale is None else w * torch.from_numpy(self.scale)[:, None]
 
     def select(self, obs: torch.Tensor, actions: torch.Tensor) -> torch.Tensor:
         """Weights of the taken actions, (B, n_objectives)."""
         if self.inputs != "state-action":
-            w = torch.sigmoid(self._objective_logits(obs))
+            w = self._squash(self._objective_logits(obs))
         else:
             index = actions.long().view(-1, 1, 1).expand(-1, self.n_objectives, 1)
             # Gathering before the sigmoid skips the heads of actions that were not taken.
-            w = torch.sigmoid(self.logits(obs).gather(2, index).squeeze(2))
+            w = self._squash(self.logits(obs).gather(2, index).squeeze(2))
         return w if self.scale is None else w * torch.from_numpy(self.scale)
 
 
@@ -219,7 +238,13 @@ class WeightLearner:
         self.config = config
         self.primary = primary
         self.network = WeightNetwork(
-            obs_dim, n_actions, n_objectives, config.hidden, config.weight_inputs, config.helper_weight_max
+            obs_dim,
+            n_actions,
+            n_objectives,
+            config.hidden,
+            config.weight_inputs,
+            config.helper_weight_max,
+            config.weight_output,
         )
         # The multi-tensor form does the single-tensor form's arithmetic, op for op, in fewer calls;
         # the torch fit steps it on flat buffers (FlatAdam), fewer calls still.

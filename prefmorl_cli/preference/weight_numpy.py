@@ -15,6 +15,11 @@ from torch import nn
 if TYPE_CHECKING:
     from prefmorl_cli.preference.weight_learner import WeightNetwork
 
+#: m of W's clipped output (1 + 2 m) sigmoid(x) - m, clipped to [0, 1] (`LearnerConfig.weight_output`):
+#: 0 below sigmoid(x) = m / (1 + 2 m) (x < -2.4), 1 above (1 + m) / (1 + 2 m); 0.5 at x = 0, where a
+#: zeroed head starts, as the sigmoid's.
+CLIP_MARGIN = 0.1
+
 
 def numpy_weights(network: WeightNetwork, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
     """W of the taken actions (B, n_objectives), as `network.select` computes it, in NumPy."""
@@ -128,7 +133,8 @@ def _head_columns(network: WeightNetwork, shape: tuple[int, ...], actions: np.nd
 def _head_weights(
     network: WeightNetwork, head: np.ndarray, columns: np.ndarray | None
 ) -> tuple[np.ndarray, np.ndarray]:
-    """(sigmoid of the taken actions' logits, the weights: the sigmoid times the helper scale);
+    """(sigmoid of the taken actions' logits, the weights: the sigmoid (or the clipped output) times the
+    helper scale);
     `columns` (`_head_columns`) picks the taken actions' heads of W(s, a) and is not read otherwise."""
     logits = head.reshape(-1)[columns] if network.inputs == "state-action" else head
     # This formula (not scipy's expit) is the one every stored run's reward was computed with:
@@ -138,8 +144,12 @@ def _head_weights(
         np.exp(sigmoid, out=sigmoid)
     sigmoid += 1.0
     sigmoid = np.divide(1.0, sigmoid, out=sigmoid)
+    weights = sigmoid
+    if network.output == "clipped":
+        margin = np.float32(CLIP_MARGIN)
+        weights = np.clip(sigmoid * (np.float32(1.0) + 2 * margin) - margin, np.float32(0.0), np.float32(1.0))
     scale = network.scale
-    return sigmoid, sigmoid if scale is None else sigmoid * scale
+    return sigmoid, weights if scale is None else weights * scale
 
 
 class NumpyForward:
@@ -165,6 +175,8 @@ class NumpyForward:
         """d loss / d parameter, in `network.parameters()` order, from d loss / d weights (B, n)."""
         scale = self.network.scale
         d_logits = d_weights * self.sigmoid * (np.float32(1.0) - self.sigmoid)
+        if self.network.output == "clipped":
+            d_logits *= np.float32(1.0 + 2 * CLIP_MARGIN)  # the line's slope, straight through the clip
         if scale is not None:
             d_logits *= scale
         if self.network.inputs == "constant":
