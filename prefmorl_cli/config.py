@@ -363,10 +363,12 @@ class LearnerConfig:
     """What W sees: state-action = W(s, a) (the paper), state = W(s), constant = one learned vector."""
     retention: Literal["topk", "fifo"] = field(default="topk", metadata=domain())
     """Trajectory buffer eviction: topk protects the top_k best (the paper), fifo drops the oldest."""
-    comparison: Literal["tpd", "primary", "tpd-above-worst"] = field(default="tpd", metadata=domain())
-    """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is
-    unlabelled; tpd-above-worst: Pareto breaks a tie only above the lowest primary return of the
-    pairs drawn, so that among failures more helper reward (a farmed helper) is never preferred."""
+    comparison: Literal["tpd", "primary"] = field(default="tpd", metadata=domain())
+    """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is unlabelled."""
+    tie_break: Literal["everywhere", "above-worst"] = field(default="everywhere", metadata=domain())
+    """Where TPD's Pareto tie-break orders two trajectories of equal primary return: everywhere (the
+    paper), or above-worst: not at the lowest primary return of the pairs drawn, so that among
+    failures more helper reward (a farmed helper) is never preferred."""
     weight_output: Literal["sigmoid", "clipped"] = field(default="sigmoid", metadata=domain())
     """W's output: sigmoid (the paper; never exactly 0 or 1) or clipped, (1 + 2 m) sigmoid - m clipped
     to [0, 1] with m = 0.1, which reaches 0 exactly (a farmed helper can be paid nothing) and keeps
@@ -457,6 +459,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "return_scale"): 1.0,
     ("learner", "segment_length"): 0,
     ("learner", "weight_output"): "sigmoid",
+    ("learner", "tie_break"): "everywhere",
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).

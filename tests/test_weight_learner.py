@@ -631,7 +631,7 @@ def test_an_unknown_weight_input_is_refused_by_the_network_and_the_config() -> N
         WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, (8,), inputs="action")  # type: ignore[arg-type]
     with pytest.raises(ValueError, match=r"^learner\.weight_inputs must be one of state-action, state"):
         validate(TrainConfig(learner=LearnerConfig(weight_inputs="action")))  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"^learner\.comparison must be one of tpd, primary, tpd-above-worst, got 'pareto'$"):
+    with pytest.raises(ValueError, match=r"^learner\.comparison must be one of tpd, primary, got 'pareto'$"):
         validate(TrainConfig(learner=LearnerConfig(comparison="pareto")))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="output"):
         WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, (8,), output="relu")  # type: ignore[arg-type]

@@ -33,10 +33,8 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
     "weight_inputs": {"state": "W(s): no action input", "constant": "W: one learned constant vector"},
     "retention": {"fifo": "trajectory buffer: plain FIFO"},
     "incomparable_label": {0.5: "incomparable pairs labelled 1/2"},
-    "comparison": {
-        "primary": "labels from the primary return only",
-        "tpd-above-worst": "no Pareto tie-break among the worst",
-    },
+    "comparison": {"primary": "labels from the primary return only"},
+    "tie_break": {"above-worst": "no Pareto tie-break among the worst"},
     "weight_output": {"clipped": "W's output clipped to reach 0"},
 }
 PAPER_GAMMA = 0.9

@@ -6,8 +6,8 @@ another when it earns more of the primary objective, or, failing that, when it P
 The same order, refined by Pareto fronts and recency, ranks the trajectory buffer.
 
 `label_pairs(..., comparison="primary")` is the ablation without the Pareto tie-break: only the
-primary return decides, and equal primary returns carry no preference. `"tpd-above-worst"` is TPD
-whose Pareto tie-break holds only above the lowest primary return among the pairs labelled: two
+primary return decides, and equal primary returns carry no preference. `tie_break="above-worst"`
+keeps the Pareto tie-break only above the lowest primary return among the pairs labelled: two
 failures are never ordered by their helper returns, so a trajectory that farmed a helper without
 reaching the primary is not preferred to one that did not.
 """
@@ -19,8 +19,10 @@ from typing import Literal
 
 import numpy as np
 
-Comparison = Literal["tpd", "primary", "tpd-above-worst"]
+Comparison = Literal["tpd", "primary"]
 COMPARISONS: tuple[str, ...] = typing.get_args(Comparison)
+TieBreak = Literal["everywhere", "above-worst"]
+TIE_BREAKS: tuple[str, ...] = typing.get_args(TieBreak)
 
 
 def dominates(e1: np.ndarray, e2: np.ndarray, primary: int = 0) -> bool:
@@ -35,12 +37,17 @@ def dominates(e1: np.ndarray, e2: np.ndarray, primary: int = 0) -> bool:
 
 
 def label_pairs(
-    ea: np.ndarray, eb: np.ndarray, primary: int = 0, comparison: Comparison = "tpd"
+    ea: np.ndarray,
+    eb: np.ndarray,
+    primary: int = 0,
+    comparison: Comparison = "tpd",
+    tie_break: TieBreak = "everywhere",
 ) -> np.ndarray:
     """Preference labels of P pairs of return vectors, each of shape (P, n).
 
     1.0 where a dominates b, 0.0 where b dominates a, NaN where neither does. `comparison="tpd"`
     is TPD; `"primary"` compares the primary returns alone, so a primary tie is always NaN.
+    `tie_break="above-worst"` makes a TPD tie at the lowest primary return of all 2P vectors NaN.
     """
     ea = np.asarray(ea)
     eb = np.asarray(eb)
@@ -48,6 +55,8 @@ def label_pairs(
         raise ValueError(f"expected two (P, n) arrays of the same shape, got {ea.shape} and {eb.shape}")
     if comparison not in COMPARISONS:
         raise ValueError(f"comparison must be one of {', '.join(COMPARISONS)}, got {comparison!r}")
+    if tie_break not in TIE_BREAKS:
+        raise ValueError(f"tie_break must be one of {', '.join(TIE_BREAKS)}, got {tie_break!r}")
     labels = np.full(ea.shape[0], np.nan, dtype=np.float64)
     if comparison == "primary":
         labels[eb[:, primary] > ea[:, primary]] = 0.0
@@ -56,7 +65,7 @@ def label_pairs(
     # The two cases cannot both hold: a higher primary for one side rules out Pareto for the other.
     labels[_dominates_rows(eb, ea, primary)] = 0.0
     labels[_dominates_rows(ea, eb, primary)] = 1.0
-    if comparison == "tpd-above-worst" and len(ea):
+    if tie_break == "above-worst" and len(ea):
         worst = min(ea[:, primary].min(), eb[:, primary].min())
         labels[(ea[:, primary] == worst) & (eb[:, primary] == worst)] = np.nan
     return labels

@@ -367,7 +367,7 @@ class WeightLearner:
         # `cfg.comparison` changes only these labels, never the buffer's TPD ranking: the ablation asks
         # what the Pareto tie-break in the labels is worth to W, and keeping the same trajectories
         # (retention has its own switch) keeps that the one difference between the two runs.
-        labels = tpd.label_pairs(ea, eb, self.primary, cfg.comparison)
+        labels = tpd.label_pairs(ea, eb, self.primary, cfg.comparison, cfg.tie_break)
         incomparable = np.isnan(labels)
         if cfg.incomparable_label is None:
             keep = ~incomparable
