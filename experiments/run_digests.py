@@ -19,13 +19,16 @@ import json
 import sys
 from dataclasses import replace
 
-from prefmorl_cli.config import TaskConfig, TrainConfig
+from prefmorl_cli.config import PAPER_LEARNER, TaskConfig, TrainConfig, with_settings
 from prefmorl_cli.experiment.runner import training_process
 from prefmorl_cli.training.loop import train_together
 
 
 def cases(steps: int) -> dict[str, list[TrainConfig]]:
-    base = TrainConfig(total_steps=steps, seed=0, eval_every=20_000, eval_episodes=20)
+    # The paper's W: the runs these digests were first taken of (the defaults' W came later).
+    base = with_settings(
+        TrainConfig(total_steps=steps, seed=0, eval_every=20_000, eval_episodes=20), PAPER_LEARNER
+    )
     short = replace(base, total_steps=15_000)
     wide = replace(base.dqn, hidden=(128, 128))
     return {

@@ -365,11 +365,11 @@ class LearnerConfig:
     """Trajectory buffer eviction: topk protects the top_k best (the paper), fifo drops the oldest."""
     comparison: Literal["tpd", "primary"] = field(default="tpd", metadata=domain())
     """Pair labels: tpd breaks primary ties by Pareto dominance (the paper); primary: a tie is unlabelled."""
-    tie_break: Literal["everywhere", "above-worst"] = field(default="everywhere", metadata=domain())
+    tie_break: Literal["everywhere", "above-worst"] = field(default="above-worst", metadata=domain())
     """Where TPD's Pareto tie-break orders two trajectories of equal primary return: everywhere (the
     paper), or above-worst: not at the lowest primary return of the pairs drawn, so that among
     failures more helper reward (a farmed helper) is never preferred."""
-    weight_output: Literal["sigmoid", "clipped"] = field(default="sigmoid", metadata=domain())
+    weight_output: Literal["sigmoid", "clipped"] = field(default="clipped", metadata=domain())
     """W's output: sigmoid (the paper; never exactly 0 or 1) or clipped, (1 + 2 m) sigmoid - m clipped
     to [0, 1] with m = 0.1, which reaches 0 exactly (a farmed helper can be paid nothing) and keeps
     the sigmoid's gradient where it clips, so a weight at 0 can rise again."""
@@ -482,16 +482,25 @@ FORMER_DEFAULTS: dict[tuple[str, ...], Any] = {
 }
 
 
+#: W's settings of the method as published: the sigmoid output and the Pareto tie-break everywhere.
+PAPER_LEARNER: dict[str, Any] = {"learner.weight_output": "sigmoid", "learner.tie_break": "everywhere"}
+
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
-#: start from one, and any setting given as well overrides it. "paper" is the defaults.
+#: start from one, and any setting given as well overrides it. "unfarmable" is the defaults.
 PRESETS: dict[str, dict[str, Any]] = {
-    "paper": {},
+    # A W that can pay a helper nothing: its output reaches 0, and two failures are never ordered by
+    # how much helper reward they collected (docs/farming.md chose it on DoorKey's validation episodes).
+    "unfarmable": {"learner.weight_output": "clipped", "learner.tie_break": "above-worst"},
+    # The method as published (every stored result of the paper's figures was made with it).
+    "paper": dict(PAPER_LEARNER),
     # The levers of sweeps/study.toml whose gains cleared their intervals: a 128x128 Q-network over
     # the paper's settings (round 1), then helper weights up to 4x the delivery's on top of it (round 5).
-    "tuned": {"dqn.hidden": (128, 128), "learner.helper_weight_max": 4.0},
+    "tuned": {**PAPER_LEARNER, "dqn.hidden": (128, 128), "learner.helper_weight_max": 4.0},
     # Round 1's lever alone: the base of rounds 4 and 5 (and what "tuned" was before round 5).
-    "wide": {"dqn.hidden": (128, 128)},
+    "wide": {**PAPER_LEARNER, "dqn.hidden": (128, 128)},
 }
+#: The preset the defaults are (`--preset`'s default).
+DEFAULT_PRESET = "unfarmable"
 
 
 @dataclass(frozen=True)
@@ -623,6 +632,16 @@ def to_dict(config: Any) -> dict[str, Any]:
 
 
 T = TypeVar("T")
+
+
+def with_former_values(data: dict[str, Any]) -> dict[str, Any]:
+    """A stored config's dict with each later field it lacks at the value that does what the code did
+    before the field (`LATER_FIELDS`): a manifest written before a default changed keeps its meaning."""
+    out = dict(data)
+    for (section, name), before in LATER_FIELDS.items():
+        if isinstance(out.get(section), dict) and name not in out[section]:
+            out[section] = {**out[section], name: list(before) if isinstance(before, tuple) else before}
+    return out
 
 
 def from_dict(cls: type[T], data: dict[str, Any]) -> T:

@@ -15,6 +15,7 @@ from prefmorl_cli.arguments import check_output_file
 from prefmorl_cli.config import (
     EVALUATION_SEED,
     PRESET_SELECTION,
+    PAPER_LEARNER,
     PRESETS,
     VALIDATION_SEED,
     LearnerConfig,
@@ -99,15 +100,15 @@ _NOT_A_VARIANT = {"method", "objectives", "seed", "dqn.gamma"}
 
 
 def variant(config: TrainConfig) -> str:
-    """How the config differs from the defaults beyond method, objectives, gamma and seed: "paper"
-    for none, a preset's name when it is exactly that preset, `preset + path=value, ...` when it adds
-    settings to the largest preset it contains, else `path=value, ...`."""
+    """How the config differs from the paper's settings beyond method, objectives, gamma and seed:
+    "paper" for none, a preset's name when it is exactly that preset, `preset + path=value, ...` when
+    it adds settings to the largest preset it contains, else `path=value, ...`."""
     changes = _setting_changes(config)
     if not changes:
         return "paper"
     # The preset is applied to a config of the run's own method, so that a baseline trained with a
     # preset is named by it even where the preset's W settings do not apply (the first match wins).
-    start = dataclasses.replace(TrainConfig(), method=config.method)
+    start = dataclasses.replace(_paper(), method=config.method)
     presets = {
         name: _setting_changes(with_settings(start, settings))
         for name, settings in PRESETS.items()
@@ -126,9 +127,15 @@ def variant(config: TrainConfig) -> str:
     return f"{base} + {extra}" if base else extra
 
 
+def _paper() -> TrainConfig:
+    """The defaults with the paper's W (`PAPER_LEARNER`): what every variant is named against, so a
+    run keeps its name whatever the defaults are."""
+    return with_settings(TrainConfig(), PAPER_LEARNER)
+
+
 def _setting_changes(config: TrainConfig) -> dict[str, object]:
-    """The settings, by dotted path, in which `config` differs from the defaults (variants only)."""
-    changes = _changes(identity(config), identity(TrainConfig()))
+    """The settings, by dotted path, in which `config` differs from the paper's (variants only)."""
+    changes = _changes(identity(config), identity(_paper()))
     # The task is a grouping key of its own. A task's expert weights are a variant only where the
     # task says they are a setting (`Task.expert_weights_variant`); elsewhere a run's are its task's own.
     known = find_task(config.task.name)
@@ -147,7 +154,7 @@ def selected_on(config: TrainConfig) -> str:
     on the episodes the choice looked at: the choice kept what did well there. Of several, the one
     with the most settings.
     """
-    start = dataclasses.replace(TrainConfig(), method=config.method)
+    start = dataclasses.replace(_paper(), method=config.method)
     changes = _setting_changes(config)
     chosen = []
     for name, selection in PRESET_SELECTION.items():
@@ -798,7 +805,7 @@ def ablation_table(runs: Sequence[Run]) -> pd.DataFrame:
     the paper's own "pmorl (paper)"; runs that differ in anything else (or in two settings) are left
     out, so every row compares one change against the method as published.
     """
-    paper = LearnerConfig()
+    paper = _paper().learner
     rows = []
     for run in runs:
         config = resolve(run.config)

@@ -236,7 +236,7 @@ def with_config_options(extra: list[inspect.Parameter]) -> Callable[[Callable], 
 
 def _preset_option() -> inspect.Parameter:
     option = typer.Option(
-        "paper",
+        cfg.DEFAULT_PRESET,
         "--preset",
         help="Settings to start from; flags given as well override them.",
         rich_help_panel=PANELS[None],
@@ -250,7 +250,7 @@ def _preset_option() -> inspect.Parameter:
 def build_config(
     all_flags: list[Flag],
     values: dict[str, Any],
-    preset: str = "paper",
+    preset: str = cfg.DEFAULT_PRESET,
     given: set[str] | None = None,
     renamed: dict[str, str] | None = None,
 ) -> cfg.TrainConfig:

@@ -17,6 +17,7 @@ from prefmorl_cli.config import (
     from_dict,
     show,
     validate,
+    with_former_values,
 )
 from prefmorl_cli.config import identity as cfg_identity
 from prefmorl_cli.tasks.base import EnvShape, Task, TaskError, find_task, get_task, registered_tasks
@@ -55,6 +56,8 @@ def config_from_dict(data: Any) -> TrainConfig:
         task = find_task(section.get("name", LATER_SECTIONS["task"]["name"]))
         if task is not None and task.upgrade is not None:
             data = task.upgrade(data, former)
+    if isinstance(data, dict):
+        data = with_former_values(data)
     return from_dict(TrainConfig, data)
 
 
