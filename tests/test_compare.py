@@ -201,8 +201,12 @@ def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(
     from prefmorl_cli.config import LearnerConfig
 
     assert variant(TrainConfig(method="dqn", seed=3, dqn=DQNConfig(gamma=0.7))) == "paper"
-    changed = TrainConfig(dqn=DQNConfig(n_step=3), learner=LearnerConfig(top_k=50))
+    paper = LearnerConfig(top_k=50, weight_output="sigmoid", tie_break="everywhere")
+    changed = TrainConfig(dqn=DQNConfig(n_step=3), learner=paper)
     assert variant(changed) == "dqn.n_step=3, learner.top_k=50"
+    # Variants are named against the paper's W, so the defaults' own W is named by its preset.
+    assert variant(TrainConfig()) == "unfarmable"
+    assert variant(TrainConfig(learner=LearnerConfig(top_k=50))) == "unfarmable + learner.top_k=50"
     assert (
         variant(TrainConfig(method="expert", expert_weights=(1.0, 0.1, 0.0))) == "expert_weights=[1, 0.1, 0]"
     )
@@ -234,7 +238,9 @@ def test_a_preset_with_more_settings_is_named_as_the_largest_preset_it_contains_
     wide = with_settings(TrainConfig(), {**preset_settings("wide"), "learner.helper_weight_max": 2.0})
     assert variant(wide) == "wide + learner.helper_weight_max=2"
     # A setting that contradicts every preset leaves the plain list.
-    other = with_settings(TrainConfig(), {"dqn.hidden": (256, 256), "learner.helper_weight_max": 4.0})
+    other = with_settings(
+        TrainConfig(), {**preset_settings("paper"), "dqn.hidden": (256, 256), "learner.helper_weight_max": 4.0}
+    )
     assert variant(other) == "dqn.hidden=[256, 256], learner.helper_weight_max=4"
 
 

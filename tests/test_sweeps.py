@@ -292,5 +292,5 @@ def test_a_preset_is_an_axis_whose_settings_the_blocks_own_settings_override(mon
     )
     got = [(c.dqn.n_step, c.dqn.learning_rate) for c in configs]
     assert got == [(1, 5e-4), (3, 1e-3), (3, 2e-4)]
-    with pytest.raises(ValueError, match="unknown preset 'nope'; choose one of paper"):
+    with pytest.raises(ValueError, match="unknown preset 'nope'; choose one of unfarmable, paper"):
         expand({"grid": [{"preset": "nope"}]})

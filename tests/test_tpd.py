@@ -105,6 +105,29 @@ def test_label_pairs_agrees_with_dominates(case: tuple[list[list[int]], list[lis
         np.testing.assert_array_equal(label, expected)
 
 
+def test_above_worst_leaves_ties_at_the_lowest_primary_unlabelled_and_labels_the_rest_as_tpd() -> None:
+    ea = np.array([[0.0, 9.0], [1.0, 5.0], [1.0, 1.0], [2.0, 0.0]])
+    eb = np.array([[0.0, 1.0], [1.0, 2.0], [0.0, 7.0], [0.0, 3.0]])
+    np.testing.assert_array_equal(tpd.label_pairs(ea, eb), [1.0, 1.0, 1.0, 1.0])
+    np.testing.assert_array_equal(tpd.label_pairs(ea, eb, tie_break="above-worst"), [np.nan, 1.0, 1.0, 1.0])
+    with pytest.raises(ValueError, match="tie_break must be one of everywhere, above-worst"):
+        tpd.label_pairs(ea, eb, tie_break="never")  # type: ignore[arg-type]
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    st.lists(st.tuples(st.integers(0, 3), st.integers(0, 3), st.integers(0, 3), st.integers(0, 3)), min_size=1)
+)
+def test_above_worst_differs_from_tpd_only_on_ties_at_the_lowest_primary(rows) -> None:
+    pairs = np.array(rows, dtype=np.float64)
+    ea, eb = pairs[:, :2], pairs[:, 2:]
+    full, above = tpd.label_pairs(ea, eb), tpd.label_pairs(ea, eb, tie_break="above-worst")
+    worst = min(ea[:, 0].min(), eb[:, 0].min())
+    at_worst = (ea[:, 0] == worst) & (eb[:, 0] == worst)
+    assert np.isnan(above[at_worst]).all()
+    np.testing.assert_array_equal(above[~at_worst], full[~at_worst])
+
+
 def test_label_pairs_rejects_mismatched_shapes() -> None:
     with pytest.raises(ValueError):
         tpd.label_pairs(np.zeros((3, 2)), np.zeros((2, 2)))

@@ -42,8 +42,12 @@ def one_torch_thread() -> Iterator[None]:
     torch.set_num_threads(threads)
 
 
+#: The paper's W (the sigmoid output, the Pareto tie-break everywhere), which most tests here are about.
+PAPER = LearnerConfig(hidden=(32, 32), weight_output="sigmoid", tie_break="everywhere")
+
+
 def make_learner(seed: int = 0, **overrides: object) -> WeightLearner:
-    config = dataclasses.replace(LearnerConfig(hidden=(32, 32)), **overrides)
+    config = dataclasses.replace(PAPER, **overrides)
     torch.manual_seed(seed)
     return WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
 
@@ -841,8 +845,9 @@ def fitted_pair(inputs: str, **overrides: object) -> tuple[WeightLearner, Weight
             "return_scale": 0.3,
         },
         {"segment_length": 5},
+        {"weight_output": "clipped", "tie_break": "above-worst", "helper_weight_max": 2.0},
     ],
-    ids=["paper", "switches", "windows"],
+    ids=["paper", "switches", "windows", "unfarmable"],
 )
 def test_the_numpy_fit_takes_the_steps_of_the_torch_fit(inputs, overrides) -> None:
     numpy_learner, torch_learner, numpy_records, torch_records = fitted_pair(inputs, **overrides)
@@ -1013,3 +1018,85 @@ def test_window_pairs_refuse_trajectories_without_event_times() -> None:
     with pytest.raises(ValueError, match="event times"):
         make_learner(segment_length=5).fit(trajs, np.random.default_rng(0))
     assert make_learner().fit(trajs, np.random.default_rng(0))  # whole episodes do not need them
+
+
+# -- a helper that can be farmed -----------------------------------------------------------------------
+
+FARM_OBS = np.eye(OBS_DIM, dtype=np.float32)[:3]  # the states of the goal, key and farm events
+
+
+def farmed_trajectory(goal: int, key: int, farms: int) -> Trajectory:
+    """An episode of a small task (DoorKey's shape): the goal pays once, the key once, and the farm
+    event (an opened door) every time it is repeated, each in a state of its own."""
+    kinds = [1] * key + [2] * farms + [0] * goal
+    objectives = np.zeros((len(kinds), N_OBJECTIVES), np.float32)
+    objectives[np.arange(len(kinds)), kinds] = 1.0
+    return trajectory(
+        np.array([goal, key, farms], np.float64), FARM_OBS[kinds], np.array(kinds, np.int64), objectives
+    )
+
+
+def farmed_buffer(rng: np.random.Generator, count: int = 200) -> list[Trajectory]:
+    """A third of the episodes reach the goal, taking the key and farming once or twice on the way;
+    the failures farm anything from 0 to 29 times."""
+    out = []
+    for _ in range(count):
+        if rng.random() < 0.3:
+            out.append(farmed_trajectory(1, 1, int(rng.integers(1, 3))))
+        else:
+            out.append(farmed_trajectory(0, int(rng.random() < 0.7), int(rng.integers(0, 30))))
+    return out
+
+
+def fitted_weights(config: LearnerConfig) -> np.ndarray:
+    """W of the goal, the key and the farm event (each at its own state and action) after 30 rounds."""
+    torch.manual_seed(0)
+    learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
+    rng = np.random.default_rng(0)
+    trajs = farmed_buffer(rng)
+    for _ in range(30):
+        learner.fit(trajs, rng)
+    w = learner.weights(FARM_OBS, np.array([0, 1, 2]))
+    return np.array([w[0, 0], w[1, 1], w[2, 2]])
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_the_defaults_w_pays_a_farmed_helper_nothing_where_the_papers_does_not(backend) -> None:
+    from prefmorl_cli.config import PAPER_LEARNER, with_settings
+
+    default = dataclasses.replace(LearnerConfig(hidden=(16, 16)), backend=backend)
+    paper = with_settings(TrainConfig(learner=default), PAPER_LEARNER).learner
+    goal, key, farm = fitted_weights(default)
+    assert farm == 0.0  # a repeat is worth nothing, however often it is repeated
+    assert goal == 1.0 and key > 0.9  # what the successes needed keeps its weight
+    paper_goal, paper_key, paper_farm = fitted_weights(paper)
+    # The sigmoid never reaches 0 and the tie-break among failures prefers the one that farmed
+    # more: 30 repeats at the paper's weight pay about as much as the goal.
+    assert paper_farm > 0.01 and 30 * paper_farm > 0.5 * paper_goal
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_each_half_of_the_defaults_w_alone_leaves_the_farmed_helper_paid(backend) -> None:
+    base = LearnerConfig(hidden=(16, 16), backend=backend)
+    clipped_only = dataclasses.replace(base, tie_break="everywhere")
+    above_worst_only = dataclasses.replace(base, weight_output="sigmoid")
+    # With the tie-break among failures, a clipped output is pulled off 0; without it, a sigmoid
+    # comes close to 0 but never reaches it.
+    assert fitted_weights(clipped_only)[2] > 0.01
+    assert 0.0 < fitted_weights(above_worst_only)[2] < 0.01
+
+
+def test_the_clipped_output_is_0_and_1_past_its_margins_with_the_sigmoids_gradient() -> None:
+    network = WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, (8,), inputs="constant", output="clipped")
+    with torch.no_grad():
+        network.constant.copy_(torch.tensor([4.0, 0.0, -4.0]))
+    w = network.select(torch.zeros(1, OBS_DIM), torch.zeros(1, dtype=torch.long))
+    np.testing.assert_allclose(w.detach().numpy(), [[1.0, 0.5, 0.0]], atol=1e-6)
+    w.sum().backward()
+    s = torch.sigmoid(torch.tensor([4.0, 0.0, -4.0]))
+    np.testing.assert_allclose(network.constant.grad.numpy(), (1.2 * s * (1 - s)).numpy(), rtol=1e-6)
+    assert (network.constant.grad > 0).all()  # a weight held at 0 (or 1) can still move
+    np.testing.assert_allclose(
+        numpy_weights(network, np.zeros((1, OBS_DIM), np.float32), np.zeros(1, np.int64)), [[1.0, 0.5, 0.0]],
+        atol=1e-6,
+    )

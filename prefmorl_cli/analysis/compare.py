@@ -109,11 +109,8 @@ def variant(config: TrainConfig) -> str:
     # The preset is applied to a config of the run's own method, so that a baseline trained with a
     # preset is named by it even where the preset's W settings do not apply (the first match wins).
     start = dataclasses.replace(_paper(), method=config.method)
-    presets = {
-        name: _setting_changes(with_settings(start, settings))
-        for name, settings in PRESETS.items()
-        if settings
-    }
+    presets = {name: _setting_changes(with_settings(start, settings)) for name, settings in PRESETS.items()}
+    presets = {name: own for name, own in presets.items() if own}  # "paper" is the empty name
     for name, own in presets.items():
         if own == changes:
             return name
