@@ -369,7 +369,7 @@ class LearnerConfig:
     """Where TPD's Pareto tie-break orders two trajectories of equal primary return: everywhere (the
     paper), or above-worst: not at the lowest primary return of the pairs drawn, so that among
     failures more helper reward (a farmed helper) is never preferred."""
-    weight_output: Literal["sigmoid", "clipped"] = field(default="clipped", metadata=domain())
+    weight_output: Literal["sigmoid", "clipped"] = field(default="sigmoid", metadata=domain())
     """W's output: sigmoid (the paper; never exactly 0 or 1) or clipped, (1 + 2 m) sigmoid - m clipped
     to [0, 1] with m = 0.1, which reaches 0 exactly (a farmed helper can be paid nothing) and keeps
     the sigmoid's gradient where it clips, so a weight at 0 can rise again."""
@@ -488,9 +488,10 @@ PAPER_LEARNER: dict[str, Any] = {"learner.weight_output": "sigmoid", "learner.ti
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
 #: start from one, and any setting given as well overrides it. "unfarmable" is the defaults.
 PRESETS: dict[str, dict[str, Any]] = {
-    # A W that can pay a helper nothing: its output reaches 0, and two failures are never ordered by
-    # how much helper reward they collected (docs/farming.md chose it on DoorKey's validation episodes).
-    "unfarmable": {"learner.weight_output": "clipped", "learner.tie_break": "above-worst"},
+    # A W a farmed helper cannot buy: two failures are never ordered by how much helper reward they
+    # collected, so W's weight of a helper that only failures repeat falls toward 0 (docs/farming.md
+    # chose it among four variants on DoorKey's validation episodes).
+    "unfarmable": {"learner.weight_output": "sigmoid", "learner.tie_break": "above-worst"},
     # The method as published (every stored result of the paper's figures was made with it).
     "paper": dict(PAPER_LEARNER),
     # The levers of sweeps/study.toml whose gains cleared their intervals: a 128x128 Q-network over

@@ -1048,42 +1048,42 @@ def farmed_buffer(rng: np.random.Generator, count: int = 200) -> list[Trajectory
     return out
 
 
-def fitted_weights(config: LearnerConfig) -> np.ndarray:
-    """W of the goal, the key and the farm event (each at its own state and action) after 30 rounds."""
+def fitted_weights(config: LearnerConfig, rounds: int = 30) -> np.ndarray:
+    """W of the goal, the key and the farm event (each at its own state and action) after `rounds`."""
     torch.manual_seed(0)
     learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
     rng = np.random.default_rng(0)
     trajs = farmed_buffer(rng)
-    for _ in range(30):
+    for _ in range(rounds):
         learner.fit(trajs, rng)
     w = learner.weights(FARM_OBS, np.array([0, 1, 2]))
     return np.array([w[0, 0], w[1, 1], w[2, 2]])
 
 
 @pytest.mark.parametrize("backend", ["numpy", "torch"])
-def test_the_defaults_w_pays_a_farmed_helper_nothing_where_the_papers_does_not(backend) -> None:
+def test_the_defaults_w_drives_a_farmed_helpers_weight_to_0_where_the_papers_does_not(backend) -> None:
     from prefmorl_cli.config import PAPER_LEARNER, with_settings
 
     default = dataclasses.replace(LearnerConfig(hidden=(16, 16)), backend=backend)
     paper = with_settings(TrainConfig(learner=default), PAPER_LEARNER).learner
-    goal, key, farm = fitted_weights(default)
-    assert farm == 0.0  # a repeat is worth nothing, however often it is repeated
-    assert goal == 1.0 and key > 0.9  # what the successes needed keeps its weight
-    paper_goal, paper_key, paper_farm = fitted_weights(paper)
-    # The sigmoid never reaches 0 and the tie-break among failures prefers the one that farmed
-    # more: 30 repeats at the paper's weight pay about as much as the goal.
-    assert paper_farm > 0.01 and 30 * paper_farm > 0.5 * paper_goal
+    (goal, key, farm), later = fitted_weights(default, 30), fitted_weights(default, 60)
+    assert goal > 0.99 and key > 0.99  # what the successes needed keeps its weight
+    # Only the pairs of a success and a failure speak of the farm, and the failures farmed more:
+    # its weight keeps falling (about 8x per doubling of the rounds).
+    assert farm < 0.005 and later[2] < farm / 4
+    (paper_goal, _, paper_farm), paper_later = fitted_weights(paper, 30), fitted_weights(paper, 60)
+    # The tie-break among failures prefers the one that farmed more and holds the weight up: 30
+    # repeats at the paper's weight pay about as much as the goal, and more rounds do not change it.
+    assert paper_farm > 0.02 and paper_later[2] > 0.02 and 30 * paper_later[2] > 0.5 * paper_goal
 
 
-@pytest.mark.parametrize("backend", ["numpy", "torch"])
-def test_each_half_of_the_defaults_w_alone_leaves_the_farmed_helper_paid(backend) -> None:
-    base = LearnerConfig(hidden=(16, 16), backend=backend)
-    clipped_only = dataclasses.replace(base, tie_break="everywhere")
-    above_worst_only = dataclasses.replace(base, weight_output="sigmoid")
-    # With the tie-break among failures, a clipped output is pulled off 0; without it, a sigmoid
-    # comes close to 0 but never reaches it.
+def test_a_clipped_output_alone_leaves_the_farmed_helper_paid() -> None:
+    base = LearnerConfig(hidden=(16, 16))
+    clipped_only = dataclasses.replace(base, weight_output="clipped", tie_break="everywhere")
+    both = dataclasses.replace(base, weight_output="clipped")
+    # The tie-break among failures pulls a clipped output off 0; without it the clip reaches 0.
     assert fitted_weights(clipped_only)[2] > 0.01
-    assert 0.0 < fitted_weights(above_worst_only)[2] < 0.01
+    assert fitted_weights(both)[2] == 0.0
 
 
 def test_the_clipped_output_is_0_and_1_past_its_margins_with_the_sigmoids_gradient() -> None:
