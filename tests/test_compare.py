@@ -239,7 +239,8 @@ def test_a_preset_with_more_settings_is_named_as_the_largest_preset_it_contains_
     assert variant(wide) == "wide + learner.helper_weight_max=2"
     # A setting that contradicts every preset leaves the plain list.
     other = with_settings(
-        TrainConfig(), {**preset_settings("paper"), "dqn.hidden": (256, 256), "learner.helper_weight_max": 4.0}
+        TrainConfig(),
+        {**preset_settings("paper"), "dqn.hidden": (256, 256), "learner.helper_weight_max": 4.0},
     )
     assert variant(other) == "dqn.hidden=[256, 256], learner.helper_weight_max=4"
 

@@ -304,13 +304,14 @@ def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_pat
     from prefmorl_cli.config import LearnerConfig, TrainConfig
     from prefmorl_cli.experiment.store import create_run
 
-    paper = TrainConfig(total_steps=1_000)
+    paper = TrainConfig(total_steps=1_000, learner=LearnerConfig(tie_break="everywhere"))
     variants = {
         "paper": paper,
-        "fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo")),
+        "fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo", tie_break="everywhere")),
         "two changes": dataclasses.replace(
-            paper, learner=LearnerConfig(retention="fifo", comparison="primary")
+            paper, learner=LearnerConfig(retention="fifo", comparison="primary", tie_break="everywhere")
         ),
+        "defaults and fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo")),
         "other gamma": dataclasses.replace(paper, dqn=dataclasses.replace(paper.dqn, gamma=0.8)),
         "dqn": dataclasses.replace(paper, method="dqn"),
     }
@@ -322,6 +323,10 @@ def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_pat
     table = ablation_table(runs)
     assert table["variant"].tolist() == ["pmorl (paper)", "trajectory buffer: plain FIFO"]
     assert table["deliveries"].tolist() == [0.0, 1.0]
+    # The defaults' W alone is one change of the paper's: its own row.
+    alone = create_run(tmp_path, TrainConfig(total_steps=1_000), run_id="defaults")
+    alone.mark_finished({"deliveries": 9.0})
+    assert ablation_table([*runs, alone])["variant"].tolist()[-1] == "no Pareto tie-break among the worst"
 
 
 def _helper_frames() -> tuple[pd.DataFrame, pd.DataFrame]:

@@ -116,7 +116,9 @@ def test_above_worst_leaves_ties_at_the_lowest_primary_unlabelled_and_labels_the
 
 @settings(max_examples=200, deadline=None)
 @given(
-    st.lists(st.tuples(st.integers(0, 3), st.integers(0, 3), st.integers(0, 3), st.integers(0, 3)), min_size=1)
+    st.lists(
+        st.tuples(st.integers(0, 3), st.integers(0, 3), st.integers(0, 3), st.integers(0, 3)), min_size=1
+    )
 )
 def test_above_worst_differs_from_tpd_only_on_ties_at_the_lowest_primary(rows) -> None:
     pairs = np.array(rows, dtype=np.float64)

@@ -639,7 +639,9 @@ def test_an_unknown_weight_input_is_refused_by_the_network_and_the_config() -> N
         validate(TrainConfig(learner=LearnerConfig(comparison="pareto")))  # type: ignore[arg-type]
     with pytest.raises(ValueError, match="output"):
         WeightNetwork(OBS_DIM, N_ACTIONS, N_OBJECTIVES, (8,), output="relu")  # type: ignore[arg-type]
-    with pytest.raises(ValueError, match=r"^learner\.weight_output must be one of sigmoid, clipped, got 'relu'$"):
+    with pytest.raises(
+        ValueError, match=r"^learner\.weight_output must be one of sigmoid, clipped, got 'relu'$"
+    ):
         validate(TrainConfig(learner=LearnerConfig(weight_output="relu")))  # type: ignore[arg-type]
 
 
@@ -1097,6 +1099,7 @@ def test_the_clipped_output_is_0_and_1_past_its_margins_with_the_sigmoids_gradie
     np.testing.assert_allclose(network.constant.grad.numpy(), (1.2 * s * (1 - s)).numpy(), rtol=1e-6)
     assert (network.constant.grad > 0).all()  # a weight held at 0 (or 1) can still move
     np.testing.assert_allclose(
-        numpy_weights(network, np.zeros((1, OBS_DIM), np.float32), np.zeros(1, np.int64)), [[1.0, 0.5, 0.0]],
+        numpy_weights(network, np.zeros((1, OBS_DIM), np.float32), np.zeros(1, np.int64)),
+        [[1.0, 0.5, 0.0]],
         atol=1e-6,
     )

@@ -14,11 +14,10 @@ import pandas as pd
 from prefmorl_cli.arguments import check_output_file
 from prefmorl_cli.config import (
     EVALUATION_SEED,
-    PRESET_SELECTION,
     PAPER_LEARNER,
+    PRESET_SELECTION,
     PRESETS,
     VALIDATION_SEED,
-    LearnerConfig,
     Selection,
     TrainConfig,
     with_settings,
