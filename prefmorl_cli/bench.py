@@ -260,8 +260,9 @@ LUNAR_LANDER_ID = "mo-lunar-lander-v3"
 
 def zoo_lunar_lander_config(steps: int, seed: int = 0, method: str = "expert") -> TrainConfig:
     """prefmorl's run at the Zoo's settings (`expert`: Gymnasium's weighting (1, 1, 0.3, 0.03)), with
-    one 1-episode evaluation at the end so that its wall time is training."""
-    from prefmorl_cli.config import TaskConfig, with_settings
+    one 1-episode evaluation at the end so that its wall time is training; the paper's W, as
+    sweeps/mo-lunar-lander.toml's rows have it."""
+    from prefmorl_cli.config import PAPER_LEARNER, TaskConfig, with_settings
     from prefmorl_cli.tasks import resolve
 
     base = TrainConfig(
@@ -273,7 +274,7 @@ def zoo_lunar_lander_config(steps: int, seed: int = 0, method: str = "expert") -
         expert_weights=(1.0, 1.0, 0.3, 0.03),
         task=TaskConfig(name="gym", env_id=LUNAR_LANDER_ID),
     )
-    return resolve(with_settings(base, ZOO_LUNAR_LANDER_SETTINGS))
+    return resolve(with_settings(base, {**PAPER_LEARNER, **ZOO_LUNAR_LANDER_SETTINGS}))
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from typer.testing import CliRunner
 
 from prefmorl_cli import __version__
 from prefmorl_cli.cli.app import app
+from prefmorl_cli.config import PAPER_LEARNER
 
 runner = CliRunner()
 
@@ -501,7 +502,9 @@ def test_compare_and_plot_take_the_runs_of_a_sweep_file(tmp_path):
 
 
 #: A run of a few hundred steps, named by a preset so that its variant is short.
+#: A preset of the paper's W (as tuned and wide are), so that pmorl and dqn runs of it share its name.
 TINY_PRESET = {
+    **PAPER_LEARNER,
     "total_steps": 400, "num_envs": 4, "eval_every": 400, "eval_episodes": 2, "dqn.learning_starts": 100,
     "dqn.hidden": (8,), "dqn.batch_size": 16, "learner.hidden": (8,), "learner.episodes_per_round": 2,
     "learner.updates_per_round": 1,

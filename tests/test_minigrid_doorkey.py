@@ -437,7 +437,7 @@ def test_stored_doorkey_runs_keep_their_ids_under_the_greedy_protocol_and_epsilo
     task = TaskConfig(name="minigrid-doorkey", env_kwargs={"size": 5})
     pmorl = with_settings(
         resolve(TrainConfig(method="pmorl", total_steps=75_000, task=task)),
-        {"dqn.gamma": 0.99, "dqn.bootstrap_on_truncation": True},
+        {"dqn.gamma": 0.99, "dqn.bootstrap_on_truncation": True, "learner.tie_break": "everywhere"},
     )
     assert run_id_for(pmorl) == "minigrid-doorkey-pmorl-obj3-g0.99-s0-d21d0012"
     expert = resolve(TrainConfig(method="expert", task=TaskConfig(name="minigrid-doorkey")))

@@ -134,10 +134,17 @@ def test_run_id_is_readable_deterministic_and_differs_between_configs():
 
 def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_once_changed():
     import dataclasses
+    from functools import partial
 
+    from prefmorl_cli import config as cfg
     from prefmorl_cli.config import LATER_FIELDS, DQNConfig, TaskConfig
 
-    # The id of the default pmorl run since before these switches existed (the Figure 3 runs keep it).
+    learner_config, train_config = cfg.LearnerConfig, cfg.TrainConfig
+
+    # The paper's W: the defaults' since the first run was stored, until the tie-break changed.
+    LearnerConfig = partial(learner_config, tie_break="everywhere")  # noqa: N806
+    TrainConfig = partial(train_config, learner=LearnerConfig())  # noqa: N806
+    # The id of the paper's pmorl run since before these switches existed (the Figure 3 runs keep it).
     assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
     changed = {
         ("dqn", "n_step"): TrainConfig(dqn=DQNConfig(n_step=3)),
@@ -151,6 +158,8 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("learner", "backend"): TrainConfig(learner=LearnerConfig(backend="numpy")),
         ("learner", "return_scale"): TrainConfig(learner=LearnerConfig(return_scale=0.5)),
         ("learner", "segment_length"): TrainConfig(learner=LearnerConfig(segment_length=10)),
+        ("learner", "weight_output"): TrainConfig(learner=LearnerConfig(weight_output="clipped")),
+        ("learner", "tie_break"): TrainConfig(learner=learner_config()),  # the defaults' W
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():

@@ -468,12 +468,13 @@ def test_bad_task_settings_are_one_line_errors_and_create_no_run(args, message, 
 
 
 def test_efficient_delivery_run_ids_and_records_do_not_change_with_tasks():
-    from prefmorl_cli.config import TaskConfig, TrainConfig
+    from prefmorl_cli.config import PAPER_LEARNER, TaskConfig, TrainConfig, with_settings
     from prefmorl_cli.experiment.store import episodes_schema, run_id_for
 
-    # The id every stored Figure 3 run has had since before tasks existed.
-    assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
-    assert run_id_for(TrainConfig(seed=0, task=TaskConfig())) == "pmorl-obj3-g0.9-s0-d6920150"
+    # The id every stored Figure 3 run (the paper's W) has had since before tasks existed.
+    assert run_id_for(with_settings(TrainConfig(seed=0), PAPER_LEARNER)) == "pmorl-obj3-g0.9-s0-d6920150"
+    paper = with_settings(TrainConfig(seed=0, task=TaskConfig()), PAPER_LEARNER)
+    assert run_id_for(paper) == "pmorl-obj3-g0.9-s0-d6920150"
     assert episodes_schema(TrainConfig()).names == [
         "env_step", "episode", "env", "deliveries", "charges", "pickups", "crashed", "length", "epsilon",
     ]  # fmt: skip
@@ -507,9 +508,10 @@ def test_efficient_delivery_trains_bit_for_bit_as_before_tasks():
     sys.path.insert(0, str(Path(__file__).parent))
     from test_training_loop import tiny
 
+    from prefmorl_cli.config import PAPER_LEARNER, with_settings
     from prefmorl_cli.training.loop import train
 
-    result = train(tiny("pmorl"))
+    result = train(with_settings(tiny("pmorl"), PAPER_LEARNER))  # the W of that time
     kind = cpu_kind()
     if kind not in BEFORE_TASKS_DIGEST:
         pytest.skip(f"no digest recorded for {kind} CPUs; add this machine's from commit f740342")

@@ -13,6 +13,7 @@ import pandas as pd
 
 from prefmorl_cli.arguments import check_output_file
 from prefmorl_cli.config import (
+    DEFAULT_PRESET,
     EVALUATION_SEED,
     PAPER_LEARNER,
     PRESET_SELECTION,
@@ -101,7 +102,8 @@ _NOT_A_VARIANT = {"method", "objectives", "seed", "dqn.gamma"}
 def variant(config: TrainConfig) -> str:
     """How the config differs from the paper's settings beyond method, objectives, gamma and seed:
     "paper" for none, a preset's name when it is exactly that preset, `preset + path=value, ...` when
-    it adds settings to the largest preset it contains, else `path=value, ...`."""
+    it adds settings to the largest preset it contains, else `path=value, ...`. The defaults' W
+    (`DEFAULT_PRESET`) is named first when the config has it: `unfarmable + dqn.n_step=3`."""
     changes = _setting_changes(config)
     if not changes:
         return "paper"
@@ -110,9 +112,17 @@ def variant(config: TrainConfig) -> str:
     start = dataclasses.replace(_paper(), method=config.method)
     presets = {name: _setting_changes(with_settings(start, settings)) for name, settings in PRESETS.items()}
     presets = {name: own for name, own in presets.items() if own}  # "paper" is the empty name
+    names: list[str] = []
+    w = presets.pop(DEFAULT_PRESET, None)
+    if w and all(path in changes and changes[path] == value for path, value in w.items()):
+        # A preset that sets no W of its own runs with the defaults' W: `unfarmable + tiny`.
+        names.append(DEFAULT_PRESET)
+        changes = {path: value for path, value in changes.items() if path not in w}
+        if not changes:
+            return DEFAULT_PRESET
     for name, own in presets.items():
         if own == changes:
-            return name
+            return " + ".join([*names, name])
     contained = [
         (name, own)
         for name, own in presets.items()
@@ -120,7 +130,7 @@ def variant(config: TrainConfig) -> str:
     ]
     base, own = max(contained, key=lambda item: len(item[1]), default=("", {}))
     extra = ", ".join(f"{path}={_shown(value)}" for path, value in changes.items() if path not in own)
-    return f"{base} + {extra}" if base else extra
+    return " + ".join([*names, *([base] if base else []), *([extra] if extra else [])])
 
 
 def _paper() -> TrainConfig:
