@@ -91,6 +91,7 @@ def test_every_command_of_the_readmes_common_jobs_runs_or_says_which_runs_it_lac
             assert any(reason in output for reason in MISSING_RUNS), f"{command}\n{result.output[-2000:]}"
             assert len([line for line in result.output.splitlines() if line.strip()]) <= 2, result.output
     assert (tmp_path / "fig3a.pdf").is_file() and (tmp_path / "episode.gif").is_file()
-    # pmorl, dqn and tuned; the --tensorboard line names the first run again (tiny, same settings).
-    assert len([p for p in store.iterdir() if not p.name.startswith(".")]) == 3
+    # pmorl, dqn, tuned and the paper's W; the --tensorboard line names the first run again (tiny,
+    # same settings).
+    assert len([p for p in store.iterdir() if not p.name.startswith(".")]) == 4
     assert len([p for p in other_tasks.iterdir() if not p.name.startswith(".")]) == 2  # Lunar Lander, DoorKey

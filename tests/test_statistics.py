@@ -477,3 +477,23 @@ def test_compare_table_grouped_by_seed_lists_every_run_on_its_own():
     pmorl = table[table["method"] == "pmorl"].set_index("seed")
     assert pmorl["mean"].tolist() == [4.0, 7.0]
     assert pmorl["diff_vs_dqn"].tolist() == [3.0, 5.0]  # each seed against the baseline's same seed
+
+
+def test_a_matched_column_lets_a_group_meet_baseline_runs_of_another_variant():
+    final = pd.DataFrame(
+        {
+            "method": ["dqn"] * 3 + ["pmorl"] * 3 + ["pmorl"] * 3,
+            "objectives": [1] * 3 + [3] * 6,
+            "gamma": [0.9] * 9,
+            "variant": ["paper"] * 6 + ["unfarmable"] * 3,
+            "baseline_variant": ["paper"] * 9,
+            "seed": [0, 1, 2] * 3,
+            "deliveries": [5.0, 5.1, 4.9, 7.0, 7.2, 6.8, 8.0, 8.1, 7.9],
+        }
+    )
+    keys = ("method", "objectives", "gamma", "variant")
+    plain = compare_table(final, keys).set_index("variant")
+    assert math.isnan(plain.loc["unfarmable", "diff_vs_dqn"])  # no dqn run is named "unfarmable"
+    matched = compare_table(final, keys, match={"variant": "baseline_variant"})
+    diffs = dict(zip(matched["variant"] + "/" + matched["method"], matched["diff_vs_dqn"], strict=True))
+    assert diffs["unfarmable/pmorl"] == pytest.approx(3.0) and diffs["paper/pmorl"] == pytest.approx(2.0)

@@ -88,6 +88,7 @@ def run_facts(run: Run, metric: str | None = None) -> dict:
         "seed": config.seed,
         "steps": config.total_steps,
         "variant": variant(config),
+        "baseline_variant": variant(with_settings(config, PAPER_LEARNER)),
         "selected_on": selected_on(config),
         "task": task_label(config),
         "deliveries": summary.get("deliveries", math.nan),
@@ -340,7 +341,11 @@ def compare_runs(
     if unmatched and baseline is not None:
         present = ", ".join(sorted(set(facts[key].astype(str))))
         raise ValueError(f"--baseline {key}={value} matches none of the runs; their {key}: {present}")
-    table = compare_table(facts, group_by=list(group_by), baseline=value, baseline_key=key, value="score")
+    # A baseline method has no W: a pmorl row meets the baseline runs of its variant but its W.
+    match = {"variant": "baseline_variant"} if key == "method" and "variant" in group_by else None
+    table = compare_table(
+        facts, group_by=list(group_by), baseline=value, baseline_key=key, value="score", match=match
+    )
     if unmatched:  # the default baseline, absent: no difference to show rather than a column of "-"
         say(f"no {key}={value} run among these runs, so no differences are shown; "
             "--baseline KEY=VALUE compares with other runs, e.g. --baseline method=expert")  # fmt: skip

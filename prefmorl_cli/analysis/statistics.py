@@ -35,7 +35,7 @@ interval (nan, nan); one without spread has the zero-width interval at its estim
 from __future__ import annotations
 
 import inspect
-from collections.abc import Callable, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from typing import Any, Literal
 
 import numpy as np
@@ -185,6 +185,7 @@ def compare_table(
     baseline_key: str = "method",
     value: str = "deliveries",
     confidence: float = 0.95,
+    match: Mapping[str, str] | None = None,
 ) -> pd.DataFrame:
     """One row per configuration: seeds, the mean with its t interval, the IQM, and the difference
     to a baseline with Welch's interval and the probability of improvement over it with its interval.
@@ -200,13 +201,17 @@ def compare_table(
     with its interval in `diff_low`, `diff_high`; `p_gt_<baseline>` is P(group run > baseline run)
     with its interval in `p_low`, `p_high` (nan below `MIN_IMPROVEMENT_SEEDS` seeds a side). The
     baseline's own rows have 0.0 and 0.5 with nan intervals, and groups without a baseline have nan
-    throughout. The IQM has no interval (see the module docstring).
+    throughout. The IQM has no interval (see the module docstring). `match` maps a group key to a
+    column of `final` whose value (the group's first run's) the baseline runs' key must equal instead
+    of the group's own: `{"variant": "baseline_variant"}` matches pmorl runs of the defaults' W with
+    the baseline runs of their variant under the paper's W, since a baseline has no W.
     """
     keys = list(group_by)
     if baseline_key not in keys:
         raise ValueError(f"group_by must include {baseline_key!r} to find the baseline of each group")
     per_run = list(dict.fromkeys([*keys, "seed"]))  # grouping by seed lists every run on its own
-    required = [*per_run, value]
+    match = dict(match or {})
+    required = [*per_run, value, *[c for c in match.values() if c not in per_run]]
     missing = [c for c in required if c not in final.columns]
     if missing:
         raise ValueError(f"compare_table: missing columns {', '.join(missing)}")
@@ -240,7 +245,7 @@ def compare_table(
         else:
             mask = is_baseline.copy()
             for k in match_keys:
-                mask &= runs[k] == label[k]
+                mask &= runs[k] == (frame[match[k]].iloc[0] if k in match else label[k])
             reference = runs.loc[mask, value].to_numpy(dtype=float)
             row[diff_col], row["diff_low"], row["diff_high"] = difference_ci(values, reference, confidence)
             row[p_col], row["p_low"], row["p_high"] = probability_of_improvement(
