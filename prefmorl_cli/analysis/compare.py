@@ -296,6 +296,7 @@ def compare_runs(
         )
     reference = {run.run_id: planner_reference(run.config) for run in runs} if planner else {}
     labels = {metric_label(run.config, metric) for run in runs}
+    epsilons = sorted({run.config.task.eval_epsilon for run in runs})
     chosen_on: dict[str, Selection] = {}
     if best_fixed:
         pool = [run for run in runs if candidate(run)]
@@ -360,6 +361,8 @@ def compare_runs(
         table = table.merge(means, on=list(group_by), how="left")
         table["pct_of_planner"] = 100.0 * table["mean"] / table.pop("planner_mean")
     table.attrs["score_label"] = " / ".join(sorted(labels))
+    # How the final evaluations played: the title says it (DoorKey's evaluate at epsilon 0.05).
+    table.attrs["protocol"] = "greedy" if epsilons == [0.0] else "/".join(f"epsilon-{e:g}" for e in epsilons)
     table.attrs["chosen_on"] = chosen_on  # the best-fixed choice's `Selection`, for `legend`
     return table
 
@@ -459,8 +462,8 @@ def best_fixed_candidates(pool: Sequence[Run]) -> pd.DataFrame:
 
 def choose_best_fixed(pool: Sequence[Run], metric: str | None = None) -> list[BestFixed]:
     """Per setting, the eligible weighting with the best mean validation score (ties: the first
-    in sorted order), its runs re-evaluated greedily on the evaluation episodes (`reported`: their
-    `metric`, see `summary_metric`)."""
+    in sorted order), its runs re-evaluated on the evaluation episodes by their task's protocol
+    (greedy, or at its `eval_epsilon`; `reported`: their `metric`, see `summary_metric`)."""
     from prefmorl_cli.experiment.runner import load_agent
     from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy
 
@@ -584,7 +587,7 @@ def _interval(value: float, low: float, high: float) -> str:
 
 
 #: The title the compare table is printed under (`legend` says what its intervals are).
-TITLE = "final greedy-evaluation deliveries per episode"
+TITLE = "final greedy-evaluation deliveries per episode"  # "greedy" and the score: the runs' own
 
 
 def table_cells(frame: pd.DataFrame) -> tuple[list[str], list[list[str]]]:

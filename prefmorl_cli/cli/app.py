@@ -588,6 +588,7 @@ def compare_command(
     names = frozenset(keys) & {"method", "variant", "run_id"}
     # The runs' own score: "deliveries per episode" for the benchmark, the task's label otherwise.
     title = TITLE.replace("deliveries per episode", frame.attrs.get("score_label", "deliveries per episode"))
+    title = title.replace("greedy", frame.attrs.get("protocol", "greedy"))
     show(Rows(title, columns, cells, keys=names, left=names, notes=tuple(legend(frame))), console, fmt)
 
 
