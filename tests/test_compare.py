@@ -403,3 +403,21 @@ def test_the_lunar_landers_return_weighs_the_engines_power_as_gymnasiums_lunar_l
     summary = {"return_landing": 100.0, "return_shaping": 50.0, "return_main_fuel": -100.0,
                "return_side_fuel": -100.0}  # fmt: skip
     assert summary_metric(summary, config, "return") == pytest.approx(100 + 50 - 30 - 3)
+
+
+def test_fixed_weightings_of_a_task_are_variants_and_its_own_weighting_is_not():
+    from prefmorl_cli.analysis.compare import variant
+    from prefmorl_cli.config import TaskConfig
+    from prefmorl_cli.tasks import resolve
+
+    task = TaskConfig(name="minigrid-doorkey", env_kwargs={"size": 5})
+    designer = resolve(TrainConfig(method="expert", task=task))
+    assert "expert_weights" not in variant(designer)  # MiniGrid's reward: the task's own
+    both = dataclasses.replace(task, helpers=(1, 2))
+    grid = [
+        resolve(TrainConfig(method="expert", expert_weights=w, task=both))
+        for w in ((1.0, 0.2, 0.2), (1.0, 1.0, 0.2))
+    ]
+    names = [variant(config) for config in grid]
+    # `compare --no-best-fixed` lists a grid's weightings as rows of their own, never one pooled row.
+    assert names == ["expert_weights=[1, 0.2, 0.2]", "expert_weights=[1, 1, 0.2]"]

@@ -143,10 +143,14 @@ def _paper() -> TrainConfig:
 def _setting_changes(config: TrainConfig) -> dict[str, object]:
     """The settings, by dotted path, in which `config` differs from the paper's (variants only)."""
     changes = _changes(identity(config), identity(_paper()))
-    # The task is a grouping key of its own. A task's expert weights are a variant only where the
-    # task says they are a setting (`Task.expert_weights_variant`); elsewhere a run's are its task's own.
+    # The task is a grouping key of its own. A task's expert weights are a variant where the task says
+    # they are a setting (`Task.expert_weights_variant`); elsewhere only weights other than the task's
+    # own are (a fixed weighting of a best-fixed grid), never the task's own weighting.
     known = find_task(config.task.name)
+    own = known is not None and config.expert_weights == known.expert_weights
     skip = set() if known is not None and known.expert_weights_variant else {"expert_weights"}
+    if known is not None and not known.expert_weights_variant and config.method == "expert" and not own:
+        skip = set()
     return {
         path: value
         for path, value in changes.items()
