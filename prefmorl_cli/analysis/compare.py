@@ -79,6 +79,8 @@ def run_facts(run: Run, metric: str | None = None) -> dict:
     config = run.config
     summary = run.manifest.get("summary") or {}
     score = summary_metric(summary, config, metric)
+    # What a baseline (which has no W) is matched on: the run's variant under the paper's W.
+    name, paper_w = variant(config), with_settings(config, PAPER_LEARNER)
     return {
         **_config_fields(config),
         "run_id": run.run_id,
@@ -87,8 +89,8 @@ def run_facts(run: Run, metric: str | None = None) -> dict:
         "gamma": config.dqn.gamma,
         "seed": config.seed,
         "steps": config.total_steps,
-        "variant": variant(config),
-        "baseline_variant": variant(with_settings(config, PAPER_LEARNER)),
+        "variant": name,
+        "baseline_variant": name if paper_w == config else variant(paper_w),
         "selected_on": selected_on(config),
         "task": task_label(config),
         "deliveries": summary.get("deliveries", math.nan),
@@ -147,10 +149,11 @@ def _setting_changes(config: TrainConfig) -> dict[str, object]:
     # they are a setting (`Task.expert_weights_variant`); elsewhere only weights other than the task's
     # own are (a fixed weighting of a best-fixed grid), never the task's own weighting.
     known = find_task(config.task.name)
-    own = known is not None and config.expert_weights == known.expert_weights
-    skip = set() if known is not None and known.expert_weights_variant else {"expert_weights"}
-    if known is not None and not known.expert_weights_variant and config.method == "expert" and not own:
-        skip = set()
+    weights_vary = known is not None and (
+        known.expert_weights_variant
+        or (config.method == "expert" and config.expert_weights != known.expert_weights)
+    )
+    skip = set() if weights_vary else {"expert_weights"}
     return {
         path: value
         for path, value in changes.items()
