@@ -373,6 +373,10 @@ class LearnerConfig:
     """W's output: sigmoid (the paper; never exactly 0 or 1) or clipped, (1 + 2 m) sigmoid - m clipped
     to [0, 1] with m = 0.1, which reaches 0 exactly (a farmed helper can be paid nothing) and keeps
     the sigmoid's gradient where it clips, so a weight at 0 can rise again."""
+    helper_returns_input: bool = field(default=False, metadata=domain())
+    """Whether W and the Q-network see, beside the observation, the episode's return so far of each
+    helper (x / (1 + |x|) of it): the first opening of a door and the fifth are then different
+    inputs, so W can pay the first and price a repeat at 0, and Q knows which one it is paid for."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
@@ -460,6 +464,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "segment_length"): 0,
     ("learner", "weight_output"): "sigmoid",
     ("learner", "tie_break"): "everywhere",
+    ("learner", "helper_returns_input"): False,
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
@@ -483,7 +488,11 @@ FORMER_DEFAULTS: dict[tuple[str, ...], Any] = {
 
 
 #: W's settings of the method as published: the sigmoid output and the Pareto tie-break everywhere.
-PAPER_LEARNER: dict[str, Any] = {"learner.weight_output": "sigmoid", "learner.tie_break": "everywhere"}
+PAPER_LEARNER: dict[str, Any] = {
+    "learner.weight_output": "sigmoid",
+    "learner.tie_break": "everywhere",
+    "learner.helper_returns_input": False,
+}
 
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
 #: start from one, and any setting given as well overrides it. "unfarmable" is the defaults.
@@ -491,7 +500,11 @@ PRESETS: dict[str, dict[str, Any]] = {
     # A W a farmed helper cannot buy: two failures are never ordered by how much helper reward they
     # collected, so W's weight of a helper that only failures repeat falls toward 0 (docs/farming.md
     # chose it among four variants on DoorKey's validation episodes).
-    "unfarmable": {"learner.weight_output": "sigmoid", "learner.tie_break": "above-worst"},
+    "unfarmable": {
+        "learner.weight_output": "sigmoid",
+        "learner.tie_break": "above-worst",
+        "learner.helper_returns_input": False,
+    },
     # The method as published (every stored result of the paper's figures was made with it).
     "paper": dict(PAPER_LEARNER),
     # The levers of sweeps/study.toml whose gains cleared their intervals: a 128x128 Q-network over

@@ -24,7 +24,17 @@ from prefmorl_cli.config import (
     with_settings,
 )
 from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
-from prefmorl_cli.tasks import env_kwargs, find_task, identity, load_entry_point, resolve, task_label, task_of
+from prefmorl_cli.tasks import (
+    env_kwargs,
+    find_task,
+    helper_columns,
+    identity,
+    load_entry_point,
+    resolve,
+    sees_helper_returns,
+    task_label,
+    task_of,
+)
 
 FIGURES = ("fig3a", "fig3b", "weights", "ablations", "helpers")
 #: What `prefmorl plot all` (and so `make reproduce`) draws: Figure 3 and the learned weights.
@@ -37,6 +47,7 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
     "comparison": {"primary": "labels from the primary return only"},
     "tie_break": {"above-worst": "no Pareto tie-break among the worst"},
     "weight_output": {"clipped": "W's output clipped to reach 0"},
+    "helper_returns_input": {True: "W and Q see the episode's helper returns"},
 }
 PAPER_GAMMA = 0.9
 
@@ -883,5 +894,15 @@ def _weights_figure(
     if learner is None:
         raise StoreError(f"{run.path}: method {run.config.method} learns no weights")
     names = [task.objective_names[i] for i in run.config.objective_indices]
-    maps = load_entry_point(task.weight_map)(learner.weights, agent.greedy, env_kwargs(run.config), names)
+    weight_fn, policy_fn = learner.weights, agent.greedy
+    if sees_helper_returns(run.config):
+        # The map's states are the env's; W and Q also read the episode's helper returns: drawn at 0.
+        extra = len(helper_columns(run.config))
+
+        def padded(obs: np.ndarray) -> np.ndarray:
+            return np.concatenate([obs, np.zeros((len(obs), extra), dtype=np.float32)], axis=1)
+
+        weight_fn = lambda obs, actions: learner.weights(padded(obs), actions)  # noqa: E731
+        policy_fn = lambda obs: agent.greedy(padded(obs))  # noqa: E731
+    maps = load_entry_point(task.weight_map)(weight_fn, policy_fn, env_kwargs(run.config), names)
     return plots.weights_figure(maps)

@@ -39,7 +39,7 @@ from prefmorl_cli.experiment.store import (
     to_wide,
 )
 from prefmorl_cli.preference.weight_learner import WeightLearner
-from prefmorl_cli.tasks import check_config, check_task, env_kwargs, identity, resolve, task_of
+from prefmorl_cli.tasks import check_config, check_task, identity, resolve, run_shape
 from prefmorl_cli.training.loop import (
     Hooks,
     LogFn,
@@ -451,7 +451,7 @@ def load_agent(run: Run) -> tuple[DQN, WeightLearner | None]:
     """The trained Q-network and, for pmorl, W, rebuilt from the run's manifest and checkpoint."""
     config = run.config
     state = run.load_checkpoint()
-    shape = task_of(config).shape(env_kwargs(config))
+    shape = run_shape(config)
     agent = DQN(shape.obs_dim, shape.n_actions, config.dqn)
     agent.load_state_dict(state["dqn"])
     learner = None

@@ -64,14 +64,17 @@ from prefmorl_cli.tasks.runs import (
     check_task,
     config_from_dict,
     env_kwargs,
+    helper_columns,
     identity,
     resolve,
+    run_shape,
+    sees_helper_returns,
     task_label,
     task_of,
     task_versions,
     unalias,
 )
-from prefmorl_cli.tasks.vector import VECTOR_MODES, GymVectorEnv
+from prefmorl_cli.tasks.vector import VECTOR_MODES, GymVectorEnv, HelperReturnsObservation, squash_returns
 
 #: Modules that register the built-in tasks when imported.
 _BUILTIN: tuple[str, ...] = ("prefmorl_cli.tasks.delivery", "prefmorl_cli.tasks.minigrid_doorkey")
@@ -81,6 +84,7 @@ for _module in _BUILTIN:
 __all__ = [
     "EnvShape",
     "GymVectorEnv",
+    "HelperReturnsObservation",
     "Task",
     "TaskError",
     "VECTOR_MODES",
@@ -93,7 +97,11 @@ __all__ = [
     "find_task",
     "registered_tasks",
     "env_kwargs",
+    "helper_columns",
     "resolve",
+    "run_shape",
+    "sees_helper_returns",
+    "squash_returns",
     "task_label",
     "task_of",
     "task_versions",

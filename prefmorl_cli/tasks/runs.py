@@ -166,6 +166,26 @@ def check_task(config: TrainConfig) -> EnvShape:
     return shape
 
 
+def sees_helper_returns(config: TrainConfig) -> bool:
+    """Whether the run's learners see the episode's helper returns beside the observation (pmorl with
+    `learner.helper_returns_input`)."""
+    return config.method == "pmorl" and config.learner.helper_returns_input
+
+
+def helper_columns(config: TrainConfig) -> tuple[int, ...]:
+    """The reward-vector columns of the run's helpers, in the order the learner sees them."""
+    return tuple(resolve(config).objective_indices[1:])
+
+
+def run_shape(config: TrainConfig) -> EnvShape:
+    """The shape the run's networks are built for: the env's, with one input more per helper when
+    the run sees the episode's helper returns (`sees_helper_returns`)."""
+    shape = task_of(config).shape(env_kwargs(config))
+    if not sees_helper_returns(config):
+        return shape
+    return dataclasses.replace(shape, obs_dim=shape.obs_dim + len(helper_columns(config)))
+
+
 def task_label(config: TrainConfig) -> str:
     """The task as `runs` and `compare` show it: its name, or the env id of a "gym" task."""
     return config.task.env_id if config.task.name == GYM_TASK else config.task.name

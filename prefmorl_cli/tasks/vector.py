@@ -169,3 +169,68 @@ class GymVectorEnv:
 
     def __exit__(self, *exc: object) -> None:
         self.close()
+
+
+def squash_returns(returns: np.ndarray) -> np.ndarray:
+    """x / (1 + |x|) as float32: a return of any size as an input in (-1, 1) that still tells 0 from
+    1 from 2 (0, 0.5, 0.67), as a count of a repeated helper event needs."""
+    returns = np.asarray(returns, dtype=np.float64)
+    return (returns / (1.0 + np.abs(returns))).astype(np.float32)
+
+
+class HelperReturnsObservation:
+    """A batched env (`GymVectorEnv`'s interface) whose observations end with the episode's return so
+    far of some reward columns (`columns`, the helpers), squashed (`squash_returns`).
+
+    The return of an observation is that of the steps before it: 0 at an episode's first observation,
+    and SAME_STEP's `info["final_obs"]` carries the finished episode's whole return. `state_dict`
+    adds the running returns to the wrapped env's state.
+    """
+
+    def __init__(self, venv: Any, columns: Sequence[int]) -> None:
+        self.venv = venv
+        self.columns = [int(c) for c in columns]
+        self.num_envs = venv.num_envs
+        self.returns = np.zeros((self.num_envs, len(self.columns)))
+        self.resumable = bool(getattr(venv, "resumable", hasattr(venv, "state_dict")))
+        inner = venv.single_observation_space
+        extra = len(self.columns)
+        self.single_observation_space = gym.spaces.Box(
+            np.concatenate([np.broadcast_to(inner.low, inner.shape), -np.ones(extra)]).astype(np.float32),
+            np.concatenate([np.broadcast_to(inner.high, inner.shape), np.ones(extra)]).astype(np.float32),
+            dtype=np.float32,
+        )
+        self.single_action_space = venv.single_action_space
+
+    def _with_returns(self, obs: np.ndarray, returns: np.ndarray) -> np.ndarray:
+        return np.concatenate([np.asarray(obs, dtype=np.float32), squash_returns(returns)], axis=1)
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.venv.reset(**kwargs)
+        self.returns[:] = 0.0
+        return self._with_returns(obs, self.returns), info
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        obs, reward, terminated, truncated, info = self.venv.step(actions)
+        after = self.returns + np.asarray(reward, dtype=np.float64)[:, self.columns]
+        if "final_obs" in info:
+            info = dict(info, final_obs=self._with_returns(info["final_obs"], after))
+        done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+        self.returns = np.where(done[:, None], 0.0, after)
+        return self._with_returns(obs, self.returns), reward, terminated, truncated, info
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"envs": self.venv.state_dict(), "helper_returns": self.returns.copy()}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.venv.load_state_dict(state["envs"])
+        self.returns = np.asarray(state["helper_returns"], dtype=np.float64).copy()
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def __enter__(self) -> HelperReturnsObservation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()

@@ -20,7 +20,15 @@ import pandas as pd
 from prefmorl_cli.config import TrainConfig
 from prefmorl_cli.envs import DeliveryVectorEnv
 from prefmorl_cli.envs.delivery import EnvConfig
-from prefmorl_cli.tasks import GymVectorEnv, env_kwargs, load_entry_point, task_of
+from prefmorl_cli.tasks import (
+    GymVectorEnv,
+    HelperReturnsObservation,
+    env_kwargs,
+    helper_columns,
+    load_entry_point,
+    sees_helper_returns,
+    task_of,
+)
 
 Policy = Callable[[np.ndarray], np.ndarray]
 """Maps observations (N, 10) to actions (N,)."""
@@ -72,11 +80,17 @@ def make_task_env(config: TrainConfig, num_envs: int, autoreset_mode: str = "Sam
     task without one, Gymnasium's vector API over its env (`config.vector_env`: sync or async)."""
     task, kwargs = task_of(config), env_kwargs(config)
     if task.make_vector_env is not None:
-        return task.make_vector_env(num_envs, autoreset_mode=autoreset_mode, **kwargs)
-    if autoreset_mode != "SameStep":
+        venv = task.make_vector_env(num_envs, autoreset_mode=autoreset_mode, **kwargs)
+    elif autoreset_mode != "SameStep":
         raise ValueError("tasks collected through Gymnasium's vector API autoreset in SameStep mode")
-    reward_dim = task.shape(kwargs).reward_dim
-    return GymVectorEnv([partial(task.env, kwargs)] * num_envs, reward_dim, mode=config.vector_env)
+    else:
+        reward_dim = task.shape(kwargs).reward_dim
+        venv = GymVectorEnv([partial(task.env, kwargs)] * num_envs, reward_dim, mode=config.vector_env)
+    if sees_helper_returns(config):  # the learners' inputs end with the episode's helper returns
+        if autoreset_mode != "SameStep":
+            raise ValueError("helper returns are observed in SameStep autoreset mode only")
+        return HelperReturnsObservation(venv, helper_columns(config))
+    return venv
 
 
 def evaluate_task(policy: Policy, config: TrainConfig, episodes: int, seed: int) -> dict[str, float]:
@@ -93,7 +107,8 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
     after its episode ended are not counted.
     """
     task = task_of(config)
-    if task.play_episodes is not None:  # the task's own player (Efficient Delivery's batched env)
+    # The task's own player (Efficient Delivery's batched env) shows the env's observations only.
+    if task.play_episodes is not None and not sees_helper_returns(config):
         return load_entry_point(task.play_episodes)(policy, env_kwargs(config), episodes, seed)
     venv = make_task_env(config, episodes)
     try:

@@ -23,7 +23,7 @@ from prefmorl_cli.preference.weight_learner import (
     numpy_heads,
     numpy_weights,
 )
-from prefmorl_cli.tasks import Task, check_config, env_kwargs, identity, resolve, task_of
+from prefmorl_cli.tasks import Task, check_config, env_kwargs, identity, resolve, run_shape, task_of
 from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy, make_task_env
 
 if TYPE_CHECKING:
@@ -446,7 +446,7 @@ class Session:
         self.objectives = config.objective_indices
         n = config.num_envs
         self.task: Task = task_of(config)
-        shape = self.task.shape(env_kwargs(config))
+        shape = run_shape(config)  # with the helper returns when the learners see them
         self.objective_names = tuple(self.task.objective_names[i] for i in self.objectives)
         self.envs = make_task_env(config, n, autoreset_mode="SameStep")
         self.agent = DQN(shape.obs_dim, shape.n_actions, config.dqn)
