@@ -3,7 +3,8 @@ state, and the training episodes', where the learner is farming or not.
 
     python experiments/farming.py SWEEP.toml [SWEEP.toml ...] [--runs-dir runs] [--after 100000]
 
-prints one markdown row per finished run of the sweep files: its W (output, tie-break), helpers,
+prints one markdown row per finished run of the sweep files: its W (output, tie-break, whether W and Q
+see the episode's helper returns), helpers,
 seed and evaluation episode set; the final evaluation's success rate and door openings per episode;
 over the training episodes that started after `--after` env steps (the learner's epsilon is at its
 floor from 60k on), the door openings per episode, the share of those episodes that opened the door
@@ -46,7 +47,8 @@ def rows(sweeps: list[Path], runs_dir: Path, after: int) -> list[dict]:
             door = weights[weights["metric"] == "w_door"]
             last = door[door["update"] >= door["update"].max() - 9]["value"]
             out.append({
-                "W": f"{config.learner.weight_output}, tie-break {config.learner.tie_break}",
+                "W": f"{config.learner.weight_output}, tie-break {config.learner.tie_break}"
+                + (", helper returns seen" if config.learner.helper_returns_input else ""),
                 "helpers": ",".join(map(str, config.task.helpers or ())),
                 "seed": config.seed, "episodes": config.eval_seed,
                 "success": summary.get("success_rate", math.nan),

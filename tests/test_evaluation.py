@@ -2,7 +2,10 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
+import pandas as pd
 
 from prefmorl_cli.config import TaskConfig, TrainConfig
 from prefmorl_cli.envs import EfficientDelivery
@@ -12,6 +15,7 @@ from prefmorl_cli.training.evaluation import (
     evaluate,
     evaluate_episodes,
     evaluation_policy,
+    task_episodes,
 )
 
 
@@ -98,3 +102,22 @@ def test_an_epsilon_protocol_leaves_a_policy_that_cannot_leave_home():
     policy = evaluation_policy(_Agent(), config, seed=0)
     assert evaluate(stay_home, EnvConfig(), episodes=10, seed=0).length == 100.0
     assert evaluate(policy, EnvConfig(), episodes=10, seed=0) != evaluate(stay_home, EnvConfig(), 10, 0)
+
+
+def test_a_delivery_run_that_sees_its_helper_returns_is_scored_on_the_same_episodes_as_its_own_player():
+    plain = TrainConfig()
+    seeing = dataclasses.replace(plain, learner=dataclasses.replace(plain.learner, helper_returns_input=True))
+    mix = np.random.default_rng(0).normal(size=(10, 4))
+    seen: list[np.ndarray] = []
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        return np.argmax(obs[:, :10] @ mix, axis=1)
+
+    def seeing_policy(obs: np.ndarray) -> np.ndarray:
+        seen.append(obs[:, 10:].copy())
+        return policy(obs)
+
+    own = task_episodes(policy, plain, 30, 1_000_000)
+    through_returns = task_episodes(seeing_policy, seeing, 30, 1_000_000)
+    pd.testing.assert_frame_equal(own, through_returns, check_dtype=False)
+    assert own["charges"].sum() > 0 and np.any(np.concatenate(seen) > 0)  # the returns were shown

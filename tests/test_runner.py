@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
 import signal
@@ -10,6 +11,7 @@ import sys
 import time
 from pathlib import Path
 
+import numpy as np
 import pandas as pd
 import pytest
 import torch
@@ -131,6 +133,20 @@ def test_a_lunar_lander_run_resumed_in_process_ends_as_the_uninterrupted_run(met
     resumed = train(config, resume=states[2_000])
     assert full.digest() == resumed.digest()
     assert train(config).digest() == full.digest()  # saving the envs' state changes nothing
+
+
+@pytest.mark.parametrize("task", ["efficient-delivery", "mo-lunar-lander-v3"])
+def test_a_run_that_sees_its_helper_returns_resumes_in_process_as_the_uninterrupted_run(task):
+    base = tiny() if task == "efficient-delivery" else tiny_lander("pmorl")
+    config = dataclasses.replace(base, learner=dataclasses.replace(base.learner, helper_returns_input=True))
+    states = {}
+    full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
+    middle = sorted(states)[len(states) // 2]
+    assert np.any(states[middle]["envs"]["helper_returns"] != 0)  # mid-episode: the returns are saved
+    in_features = next(full.agent.online.parameters()).shape[1]
+    assert in_features == (12 if task == "efficient-delivery" else 11)  # the helpers, one input each
+    resumed = train(config, resume=states[middle])
+    assert full.digest() == resumed.digest()
 
 
 @pytest.mark.long

@@ -9,17 +9,21 @@ import numpy as np
 import pytest
 import torch
 from gymnasium import spaces
+from hypothesis import given, settings
+from hypothesis import strategies as st
 
 import prefmorl_cli
 from prefmorl_cli.envs.delivery import OBJECTIVE_NAMES, OBS_DIM
 from prefmorl_cli.tasks import (
     GymVectorEnv,
+    HelperReturnsObservation,
     Task,
     TaskError,
     check_env_shape,
     get_task,
     gym_task,
     register_task,
+    squash_returns,
     task_names,
 )
 
@@ -188,6 +192,62 @@ def test_gym_vector_env_rebuilt_from_its_state_continues_bit_for_bit_mid_episode
             np.testing.assert_array_equal(x, y)
     venv.close()
     rebuilt.close()
+
+
+def test_helper_returns_observation_ends_each_observation_with_its_episodes_helper_returns_so_far():
+    rng = np.random.default_rng(1)
+    actions = rng.integers(4, size=(400, 2))  # random landers end and autoreset on the way
+    plain, seen = _lunar_landers(2), HelperReturnsObservation(_lunar_landers(2), columns=(1, 2, 3))
+    obs, _ = plain.reset(seed=[3, 4])
+    first, _ = seen.reset(seed=[3, 4])
+    np.testing.assert_array_equal(first, np.concatenate([obs, np.zeros((2, 3), np.float32)], axis=1))
+    returns, ends = np.zeros((2, 3)), 0
+    for a in actions:
+        obs, reward, terminated, truncated, info = plain.step(a)
+        got, got_reward, *_, got_info = seen.step(a)
+        np.testing.assert_array_equal(got_reward, reward)
+        returns += reward[:, 1:]
+        if "final_obs" in info:  # the finished episode's last observation carries its whole return
+            np.testing.assert_array_equal(got_info["final_obs"][:, :8], info["final_obs"])
+            np.testing.assert_array_equal(got_info["final_obs"][:, 8:], squash_returns(returns))
+        done = terminated | truncated
+        ends += int(done.sum())
+        returns[done] = 0.0  # the next episode's first observation has seen no step yet
+        np.testing.assert_array_equal(got, np.concatenate([obs, squash_returns(returns)], axis=1))
+    assert ends >= 2 and seen.single_observation_space.shape == (11,)
+    plain.close()
+    seen.close()
+
+
+def test_helper_returns_observation_rebuilt_from_its_state_continues_bit_for_bit():
+    rng = np.random.default_rng(2)
+    actions = rng.integers(4, size=(300, 2))
+    venv = HelperReturnsObservation(_lunar_landers(2), columns=(1, 3))
+    venv.reset(seed=[5, 6])
+    for a in actions[:150]:
+        venv.step(a)
+    state = venv.state_dict()
+    assert np.any(state["helper_returns"] != 0)
+    rebuilt = HelperReturnsObservation(_lunar_landers(2), columns=(1, 3))
+    rebuilt.reset(seed=[1, 2])
+    rebuilt.load_state_dict(state)
+    for a in actions[150:]:
+        for x, y in zip(venv.step(a), rebuilt.step(a), strict=True):
+            if isinstance(x, dict):
+                x, y = x.get("final_obs"), y.get("final_obs")
+            np.testing.assert_array_equal(x, y)
+    venv.close()
+    rebuilt.close()
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.lists(st.floats(-1e6, 1e6, allow_nan=False, width=32), min_size=2, max_size=20))
+def test_squashed_returns_keep_the_order_and_sign_of_returns_inside_minus_one_one(values):
+    x = np.sort(np.asarray(values))
+    y = squash_returns(x)
+    assert np.all(np.abs(y) <= 1.0) and np.all(np.diff(y) >= 0)
+    assert np.array_equal(np.sign(y), np.sign(x))
+    np.testing.assert_array_equal(squash_returns(np.array([0.0, 1.0, 2.0])), np.float32([0.0, 0.5, 2 / 3]))
 
 
 def test_gym_vector_env_refuses_a_state_it_cannot_rebuild_exactly():
@@ -377,6 +437,24 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
         assert folder.name.startswith(f"{task}-pmorl-")
         assert set(manifest["versions"]) > {"prefmorl", "numpy", "torch", "gymnasium", "pandas", "python"}
     assert_tampering_is_corrupt(runner, folder, tmp_path)
+
+
+def test_a_run_that_sees_its_helper_returns_evaluates_and_draws_its_weights_but_refuses_a_drawing(tmp_path):
+    from typer.testing import CliRunner
+
+    from prefmorl_cli.cli.app import app
+
+    runner, runs = CliRunner(), str(tmp_path / "runs")
+    trained = runner.invoke(app, ["train", *SHORT_RUN, "--w-helper-returns-input", "--runs-dir", runs])
+    assert trained.exit_code == 0, trained.output
+    (folder,) = [p for p in (tmp_path / "runs").iterdir() if (p / "manifest.json").is_file()]
+    evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
+    assert evaluated.exit_code == 0, evaluated.output
+    drawn = runner.invoke(app, ["plot", "weights", "--runs-dir", runs, "--out", str(tmp_path / "w.png")])
+    assert drawn.exit_code == 0 and (tmp_path / "w.png").stat().st_size > 0, drawn.output
+    refused = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--render", "ansi"])
+    assert refused.exit_code == 1 and "helper returns" in refused.output, refused.output
+    assert len(refused.output.strip().splitlines()) == 1, refused.output
 
 
 def assert_tampering_is_corrupt(runner, folder: Path, tmp_path: Path) -> None:
