@@ -374,9 +374,13 @@ class LearnerConfig:
     to [0, 1] with m = 0.1, which reaches 0 exactly (a farmed helper can be paid nothing) and keeps
     the sigmoid's gradient where it clips, so a weight at 0 can rise again."""
     helper_returns_input: bool = field(default=False, metadata=domain())
-    """Whether W and the Q-network see, beside the observation, the episode's return so far of each
-    helper (x / (1 + |x|) of it): the first opening of a door and the fifth are then different
-    inputs, so W can pay the first and price a repeat at 0, and Q knows which one it is paid for."""
+    """Whether W and the Q-network see, beside the observation, how much of each helper's reward
+    (its positive part) the episode has collected so far, as x / (1 + x): the first opening of a
+    door and the fifth are then different inputs, and Q knows which one it is paid for."""
+    helper_budget: bool = field(default=False, metadata=domain())
+    """Whether a helper's reward in an episode is paid only up to what the stored trajectory of the
+    best primary return collected (the least among ties), in the Q-learner's reward and in W's fit:
+    what the primary did not need pays 0 (`preference.helper_budget`). Needs helper_returns_input."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
@@ -398,6 +402,8 @@ class LearnerConfig:
     RULES: ClassVar[tuple[Rule, ...]] = (
         Rule(("top_k", "buffer_capacity"), lambda k, capacity: k <= capacity,
              "must be <= {n1} ({v1}), got {v0}"),
+        Rule(("helper_budget", "helper_returns_input"), lambda budget, seen: not budget or seen,
+             "needs {n1} true (the budget is read from what the episode collected), got {v1}"),
     )  # fmt: skip
 
 
@@ -465,6 +471,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "weight_output"): "sigmoid",
     ("learner", "tie_break"): "everywhere",
     ("learner", "helper_returns_input"): False,
+    ("learner", "helper_budget"): False,
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
@@ -492,6 +499,7 @@ PAPER_LEARNER: dict[str, Any] = {
     "learner.weight_output": "sigmoid",
     "learner.tie_break": "everywhere",
     "learner.helper_returns_input": False,
+    "learner.helper_budget": False,
 }
 
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
@@ -504,6 +512,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "learner.weight_output": "sigmoid",
         "learner.tie_break": "above-worst",
         "learner.helper_returns_input": False,
+        "learner.helper_budget": False,
     },
     # The method as published (every stored result of the paper's figures was made with it).
     "paper": dict(PAPER_LEARNER),

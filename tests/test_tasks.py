@@ -206,7 +206,7 @@ def test_helper_returns_observation_ends_each_observation_with_its_episodes_help
         obs, reward, terminated, truncated, info = plain.step(a)
         got, got_reward, *_, got_info = seen.step(a)
         np.testing.assert_array_equal(got_reward, reward)
-        returns += reward[:, 1:]
+        returns += np.maximum(reward[:, 1:], 0.0)  # the positive part: what the episode collected
         if "final_obs" in info:  # the finished episode's last observation carries its whole return
             np.testing.assert_array_equal(got_info["final_obs"][:, :8], info["final_obs"])
             np.testing.assert_array_equal(got_info["final_obs"][:, 8:], squash_returns(returns))

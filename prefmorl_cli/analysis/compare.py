@@ -48,6 +48,7 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
     "tie_break": {"above-worst": "no Pareto tie-break among the worst"},
     "weight_output": {"clipped": "W's output clipped to reach 0"},
     "helper_returns_input": {True: "W and Q see the episode's helper returns"},
+    "helper_budget": {True: "helpers paid up to the best trajectory's"},
 }
 PAPER_GAMMA = 0.9
 

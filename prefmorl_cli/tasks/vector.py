@@ -179,12 +179,13 @@ def squash_returns(returns: np.ndarray) -> np.ndarray:
 
 
 class HelperReturnsObservation:
-    """A batched env (`GymVectorEnv`'s interface) whose observations end with the episode's return so
-    far of some reward columns (`columns`, the helpers), squashed (`squash_returns`).
+    """A batched env (`GymVectorEnv`'s interface) whose observations end with how much reward of some
+    columns (`columns`, the helpers) the episode has collected so far: the sum of each column's
+    positive part (its return, for a helper that never costs), squashed (`squash_returns`).
 
-    The return of an observation is that of the steps before it: 0 at an episode's first observation,
-    and SAME_STEP's `info["final_obs"]` carries the finished episode's whole return. `state_dict`
-    adds the running returns to the wrapped env's state.
+    An observation carries the steps before it: 0 at an episode's first observation, and SAME_STEP's
+    `info["final_obs"]` carries the finished episode's whole sum. `state_dict` adds the running sums
+    to the wrapped env's state.
     """
 
     def __init__(self, venv: Any, columns: Sequence[int]) -> None:
@@ -212,7 +213,7 @@ class HelperReturnsObservation:
 
     def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
         obs, reward, terminated, truncated, info = self.venv.step(actions)
-        after = self.returns + np.asarray(reward, dtype=np.float64)[:, self.columns]
+        after = self.returns + np.maximum(np.asarray(reward, dtype=np.float64)[:, self.columns], 0.0)
         if "final_obs" in info:
             info = dict(info, final_obs=self._with_returns(info["final_obs"], after))
         done = np.asarray(terminated, bool) | np.asarray(truncated, bool)

@@ -16,6 +16,7 @@ import torch
 from prefmorl_cli.agents.dqn import DQN, linear_epsilon
 from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import TrainConfig
+from prefmorl_cli.preference.helper_budget import BudgetedReward, budgeted_trajectory, helper_budget
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import (
     WeightLearner,
@@ -409,6 +410,8 @@ def numpy_reward(session: Session) -> RewardFn:
     """The session's reward in NumPy: its W's (`WeightReward`), or its fixed weights'."""
     if session.learner is None:
         return session.reward_fn
+    if session.helper_budget is not None:
+        return BudgetedReward(WeightReward(session.learner.network), session._budget)
     return WeightReward(session.learner.network)
 
 
@@ -466,6 +469,11 @@ class Session:
         self.reward_fn = (
             self.learner.reward if self.learner is not None else fixed_reward(_fixed_weights(config))
         )
+        # Helper budgets (pmorl with `learner.helper_budget`): unlimited until a fit sets them.
+        self.helper_budget: np.ndarray | None = None
+        if self.learner is not None and config.learner.helper_budget:
+            self.helper_budget = np.full(len(self.objectives) - 1, np.inf)
+            self.reward_fn = BudgetedReward(self.learner.reward, self._budget)
         self.result = TrainResult(config, self.agent, self.learner)
         self.episodes = EpisodeRecorder(
             n,
@@ -509,13 +517,20 @@ class Session:
         return self.learner is not None and self.episodes_since_fit >= self.config.learner.episodes_per_round
 
     def fit_weights(self) -> None:
-        """One round of W updates on TPD pairs of the stored trajectories; recorded."""
+        """One round of W updates on TPD pairs of the stored trajectories; recorded. With helper
+        budgets, the budgets are set from the stored trajectories first and W fits their paid rewards."""
         assert self.learner is not None and self.trajectories is not None
         self.episodes_since_fit = 0
-        records = fit_weights(
-            self.learner, self.trajectories, self.learner_rng, self.env_steps, self.objective_names
-        )
+        stored = self.trajectories.trajectories
+        if self.helper_budget is not None and stored:
+            self.helper_budget = helper_budget(stored)
+            stored = [budgeted_trajectory(t, self.helper_budget) for t in stored]
+        records = fit_weights(self.learner, stored, self.learner_rng, self.env_steps, self.objective_names)
         self.result.weight_updates.extend(records)
+
+    def _budget(self) -> np.ndarray:
+        assert self.helper_budget is not None
+        return self.helper_budget
 
     def sample(self, batch_size: int, reward: RewardFn, out: ReplayBatch | None = None) -> Sample:
         """A replay batch with its rewards under `reward`, per-transition discounts (None: gamma), and
@@ -596,6 +611,7 @@ class Session:
             "replay": self.replay.state_dict(),
             "weights": copy.deepcopy(self.learner.state_dict()) if self.learner is not None else None,
             "trajectories": self.trajectories.state_dict() if self.trajectories is not None else None,
+            **({"helper_budget": self.helper_budget.copy()} if self.helper_budget is not None else {}),
             "recorder": self.episodes.state_dict(),
             "records": {
                 "episodes": list(self.result.episodes),
@@ -619,6 +635,8 @@ class Session:
         if self.learner is not None and self.trajectories is not None:
             self.learner.load_state_dict(state["weights"])
             self.trajectories.load_state_dict(state["trajectories"])
+        if self.helper_budget is not None:
+            self.helper_budget = np.asarray(state["helper_budget"], dtype=np.float64).copy()
         self.episodes.load_state_dict(state["recorder"])
         records = state["records"]
         self.result.episodes = [dict(r) for r in records["episodes"]]
@@ -643,14 +661,13 @@ def _fixed_weights(config: TrainConfig) -> np.ndarray:
 
 def fit_weights(
     learner: WeightLearner,
-    trajectories: TrajectoryBuffer,
+    stored: Sequence[Trajectory],
     rng: np.random.Generator,
     env_step: int,
     names: Sequence[str],
 ) -> list[dict[str, Any]]:
-    """One round of W updates, each record with the mean weight of every objective (`names`, in the
-    order the learner sees them) where it fired."""
-    stored = trajectories.trajectories
+    """One round of W updates on the stored trajectories, each record with the mean weight of every
+    objective (`names`, in the order the learner sees them) where it fired."""
     if len(stored) < 2:  # no pairs to fit on
         return []
     # The fit and the mean weights read the same concatenated steps: built once per round.
