@@ -135,14 +135,20 @@ def test_a_lunar_lander_run_resumed_in_process_ends_as_the_uninterrupted_run(met
     assert train(config).digest() == full.digest()  # saving the envs' state changes nothing
 
 
-@pytest.mark.parametrize("task", ["efficient-delivery", "mo-lunar-lander-v3"])
-def test_a_run_that_sees_its_helper_returns_resumes_in_process_as_the_uninterrupted_run(task):
+@pytest.mark.parametrize(
+    ("task", "budget"),
+    [("efficient-delivery", False), ("mo-lunar-lander-v3", False), ("efficient-delivery", True)],
+)
+def test_a_run_that_sees_its_helper_returns_resumes_in_process_as_the_uninterrupted_run(task, budget):
     base = tiny() if task == "efficient-delivery" else tiny_lander("pmorl")
-    config = dataclasses.replace(base, learner=dataclasses.replace(base.learner, helper_returns_input=True))
+    learner = dataclasses.replace(base.learner, helper_returns_input=True, helper_budget=budget)
+    config = dataclasses.replace(base, learner=learner)
     states = {}
     full = train(config, checkpoint=lambda step, session: states.setdefault(step, session.state_dict()))
     middle = sorted(states)[len(states) // 2]
     assert np.any(states[middle]["envs"]["helper_returns"] != 0)  # mid-episode: the returns are saved
+    if budget:  # a trajectory beat the worst by then: the budget is finite and saved
+        assert np.all(np.isfinite(states[middle]["helper_budget"]))
     in_features = next(full.agent.online.parameters()).shape[1]
     assert in_features == (12 if task == "efficient-delivery" else 11)  # the helpers, one input each
     resumed = train(config, resume=states[middle])
