@@ -4,7 +4,7 @@ state, and the training episodes', where the learner is farming or not.
     python experiments/farming.py SWEEP.toml [SWEEP.toml ...] [--runs-dir runs] [--after 100000]
 
 prints one markdown row per finished run of the sweep files: its W (output, tie-break, whether W and Q
-see the episode's helper returns), helpers,
+see the episode's helper returns, whether the helpers are paid under a budget), helpers,
 seed and evaluation episode set; the final evaluation's success rate and door openings per episode;
 over the training episodes that started after `--after` env steps (the learner's epsilon is at its
 floor from 60k on), the door openings per episode, the share of those episodes that opened the door
@@ -48,7 +48,10 @@ def rows(sweeps: list[Path], runs_dir: Path, after: int) -> list[dict]:
             last = door[door["update"] >= door["update"].max() - 9]["value"]
             out.append({
                 "W": f"{config.learner.weight_output}, tie-break {config.learner.tie_break}"
-                + (", helper returns seen" if config.learner.helper_returns_input else ""),
+                + (", helper returns seen" if config.learner.helper_returns_input else "")
+                + (", helper budget" if config.learner.helper_budget else "")
+                + (" (Q only)" if config.learner.helper_budget and not config.learner.helper_budget_fit
+                   else ""),
                 "helpers": ",".join(map(str, config.task.helpers or ())),
                 "seed": config.seed, "episodes": config.eval_seed,
                 "success": summary.get("success_rate", math.nan),

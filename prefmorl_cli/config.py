@@ -381,6 +381,9 @@ class LearnerConfig:
     """Whether a helper's reward in an episode is paid only up to what the stored trajectory of the
     best primary return collected (the least among ties), in the Q-learner's reward and in W's fit:
     what the primary did not need pays 0 (`preference.helper_budget`). Needs helper_returns_input."""
+    helper_budget_fit: bool = field(default=True, metadata=domain())
+    """With helper_budget: whether W is also fitted on the budgeted rewards (true), or on the
+    trajectories' rewards as collected while only the Q-learner's reward is capped (false)."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
@@ -472,6 +475,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "tie_break"): "everywhere",
     ("learner", "helper_returns_input"): False,
     ("learner", "helper_budget"): False,
+    ("learner", "helper_budget_fit"): True,
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).

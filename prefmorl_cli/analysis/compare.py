@@ -49,6 +49,7 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
     "weight_output": {"clipped": "W's output clipped to reach 0"},
     "helper_returns_input": {True: "W and Q see the episode's helper returns"},
     "helper_budget": {True: "helpers paid up to the best trajectory's"},
+    "helper_budget_fit": {False: "W fitted on the helpers as collected"},
 }
 PAPER_GAMMA = 0.9
 

@@ -524,7 +524,8 @@ class Session:
         stored = self.trajectories.trajectories
         if self.helper_budget is not None and stored:
             self.helper_budget = helper_budget(stored)
-            stored = [budgeted_trajectory(t, self.helper_budget) for t in stored]
+            if self.config.learner.helper_budget_fit:
+                stored = [budgeted_trajectory(t, self.helper_budget) for t in stored]
         records = fit_weights(self.learner, stored, self.learner_rng, self.env_steps, self.objective_names)
         self.result.weight_updates.extend(records)
 
