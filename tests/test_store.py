@@ -160,6 +160,13 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("learner", "segment_length"): TrainConfig(learner=LearnerConfig(segment_length=10)),
         ("learner", "weight_output"): TrainConfig(learner=LearnerConfig(weight_output="clipped")),
         ("learner", "tie_break"): TrainConfig(learner=learner_config()),  # the defaults' W
+        ("learner", "helper_returns_input"): TrainConfig(learner=LearnerConfig(helper_returns_input=True)),
+        ("learner", "helper_budget"): TrainConfig(
+            learner=LearnerConfig(helper_returns_input=True, helper_budget=True)
+        ),
+        ("learner", "helper_budget_fit"): TrainConfig(
+            learner=LearnerConfig(helper_returns_input=True, helper_budget=True, helper_budget_fit=False)
+        ),
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():
