@@ -247,15 +247,56 @@ def row_label(config: TrainConfig) -> str:
     return "dqn (landing only)"
 
 
+def evaluation_row(config: TrainConfig, runs_dir: Path) -> dict[str, Any] | None:
+    """A finished run's final agent on the evaluation episodes, whichever episodes it was trained on
+    (best-fixed's weighting, chosen on the validation episodes, is reported on these)."""
+    path = runs_dir / run_id_for(config)
+    if not (path / "manifest.json").exists() or open_run(path).status != "finished":
+        return None
+    agent, _ = load_agent(open_run(path))
+    return scores(agent.greedy, dataclasses.replace(config, eval_seed=TrainConfig.eval_seed))
+
+
+def best_fixed(configs: list[TrainConfig], runs_dir: Path) -> tuple[str, dict[int, dict[str, Any]]] | None:
+    """best-fixed: of the fixed weightings trained on the validation episodes (and the designer's, on
+    the same seeds replayed there), the one of the highest mean LunarLander return on the validation
+    episodes, with its runs scored on the evaluation episodes; None until every candidate finished."""
+    chosen_on = sorted({c.seed for c in configs if c.method == "expert" and c.eval_seed == VALIDATION_SEED})
+    candidates: dict[tuple[float, ...], list[TrainConfig]] = {}
+    for config in configs:
+        if config.method == "expert" and config.seed in chosen_on:
+            candidates.setdefault(tuple(config.expert_weights), []).append(config)
+    means: dict[tuple[float, ...], float] = {}
+    for weights, members in candidates.items():
+        validation = [prefmorl_row(c, runs_dir, validation=True) for c in members if c.seed in chosen_on]
+        if len(validation) != len(chosen_on) or any(v is None for v in validation):
+            return None
+        means[weights] = float(np.mean([v["gym_return"] for v in validation]))
+    if not means:
+        return None
+    for weights, mean in means.items():
+        print(f"best-fixed candidate ({', '.join(f'{w:g}' for w in weights)}): validation return {mean:.2f}")
+    weights = max(means, key=lambda w: means[w])
+    reported = {}
+    for config in candidates[weights]:
+        if config.seed in chosen_on:
+            row = evaluation_row(config, runs_dir)
+            assert row is not None
+            reported[config.seed] = row
+    return f"best-fixed: ({', '.join(f'{w:g}' for w in weights)}) †", reported
+
+
 def rows_command(args: argparse.Namespace) -> None:
     """Every row of the sweep at `--steps` with finished runs: per seed and mean, against the designer's."""
     rows: dict[str, dict[int, dict[str, Any]]] = {}
-    for config in load_sweep(args.sweep).configs:
-        if config.total_steps != args.steps:
-            continue
+    configs = [c for c in load_sweep(args.sweep).configs if c.total_steps == args.steps]
+    for config in configs:
         row = prefmorl_row(config, args.runs_dir, validation=config.eval_seed != TrainConfig.eval_seed)
         if row is not None:
             rows.setdefault(row_label(config), {})[config.seed] = row
+    chosen = best_fixed(configs, args.runs_dir)
+    if chosen is not None:
+        rows[chosen[0]] = chosen[1]
     designer = rows.get("expert (1, 1, 0.3, 0.03)", {})
     print(
         f"{args.steps:,} env steps; final greedy agents; LunarLander return: Gymnasium's (LunarLander-v3).\n"
@@ -282,6 +323,8 @@ def rows_command(args: argparse.Namespace) -> None:
             f"{s}: {r['gym_return']:.1f} ({r['landing_rate']:.2f})" for s, r in sorted(seeds.items())
         )
         print(f"{label}, per seed, return (landing rate): {per_seed}")
+    if chosen is not None:
+        print("\n† best-fixed: chosen on its seeds' validation episodes, reported on the evaluation episodes")
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -110,3 +110,26 @@ def test_the_zoo_config_is_the_one_the_sweep_file_cites():
     assert list(dqn.hidden) == zoo["policy_kwargs"]["net_arch"] and config.num_envs == 1
     # gradient_steps -1 with train_freq 4 on one env: one gradient step per env step.
     assert dqn.train_freq == 1 and zoo["gradient_steps"] == -1
+
+
+@pytest.mark.long
+def test_rows_choose_best_fixed_on_the_validation_episodes_and_report_it_on_the_evaluation_episodes(
+    tmp_path, capsys
+):
+    import re
+
+    script, sweep = _script(), _short_sweep(tmp_path)
+    sweep.write_text(
+        sweep.read_text()
+        + '\n[[grid]]\nmethod = "expert"\neval_seed = 2_000_000\nexpert_weights = [[1, 1, 0, 0]]\n'
+    )
+    for config in load_sweep(sweep).configs:
+        train_and_store(config, tmp_path / "runs")
+    capsys.readouterr()
+    script.main(["rows", "--runs-dir", str(tmp_path / "runs"), "--steps", "1000", "--sweep", str(sweep)])
+    out = capsys.readouterr().out
+    found = re.findall(r"best-fixed candidate \(([^)]*)\): validation return (\S+)", out)
+    means = {weights: float(value) for weights, value in found}
+    assert set(means) == {"1, 1, 0.3, 0.03", "1, 1, 0, 0"}
+    chosen = max(means, key=means.get)
+    assert f"| best-fixed: ({chosen}) † | 2 (" in out and "reported on the evaluation episodes" in out
