@@ -166,9 +166,12 @@ def steps_per_second(record: dict[str, Any]) -> float:
     return record["steps"] / record["seconds"]
 
 
-def prefmorl_row(config: TrainConfig, runs_dir: Path, validation: bool = False) -> dict[str, Any] | None:
-    """The designer run's final scores, or None while it has not finished; with `validation` on the
-    validation episodes (env seeds 2,000,000 + i) instead, which no reported number is made on."""
+def prefmorl_row(
+    config: TrainConfig, runs_dir: Path, validation: bool = False, eval_seed: int | None = None
+) -> dict[str, Any] | None:
+    """The run's final scores, or None while it has not finished; with `validation` on the validation
+    episodes (env seeds 2,000,000 + i) instead, which no reported number is made on, and with
+    `eval_seed` on the episodes from that env seed (a run trained on others: best-fixed's)."""
     path = runs_dir / run_id_for(config)
     if not (path / "manifest.json").exists():
         return None
@@ -176,8 +179,9 @@ def prefmorl_row(config: TrainConfig, runs_dir: Path, validation: bool = False) 
     if run.status != "finished":
         return None
     agent, _ = load_agent(run)
-    if validation:
-        return scores(agent.greedy, dataclasses.replace(config, eval_seed=VALIDATION_SEED))
+    if validation or eval_seed is not None:
+        first = VALIDATION_SEED if validation else eval_seed
+        return scores(agent.greedy, dataclasses.replace(config, eval_seed=first))
     row = scores(agent.greedy, config)
     stored = summary_metric(run.manifest["summary"], config, "return")
     if not np.isclose(row["return"], stored, rtol=0, atol=1e-6 * max(1.0, abs(stored))):
@@ -247,16 +251,6 @@ def row_label(config: TrainConfig) -> str:
     return "dqn (landing only)"
 
 
-def evaluation_row(config: TrainConfig, runs_dir: Path) -> dict[str, Any] | None:
-    """A finished run's final agent on the evaluation episodes, whichever episodes it was trained on
-    (best-fixed's weighting, chosen on the validation episodes, is reported on these)."""
-    path = runs_dir / run_id_for(config)
-    if not (path / "manifest.json").exists() or open_run(path).status != "finished":
-        return None
-    agent, _ = load_agent(open_run(path))
-    return scores(agent.greedy, dataclasses.replace(config, eval_seed=TrainConfig.eval_seed))
-
-
 def best_fixed(configs: list[TrainConfig], runs_dir: Path) -> tuple[str, dict[int, dict[str, Any]]] | None:
     """best-fixed: of the fixed weightings trained on the validation episodes (and the designer's, on
     the same seeds replayed there), the one of the highest mean LunarLander return on the validation
@@ -268,7 +262,7 @@ def best_fixed(configs: list[TrainConfig], runs_dir: Path) -> tuple[str, dict[in
             candidates.setdefault(tuple(config.expert_weights), []).append(config)
     means: dict[tuple[float, ...], float] = {}
     for weights, members in candidates.items():
-        validation = [prefmorl_row(c, runs_dir, validation=True) for c in members if c.seed in chosen_on]
+        validation = [prefmorl_row(c, runs_dir, validation=True) for c in members]
         if len(validation) != len(chosen_on) or any(v is None for v in validation):
             return None
         means[weights] = float(np.mean([v["gym_return"] for v in validation]))
@@ -277,12 +271,8 @@ def best_fixed(configs: list[TrainConfig], runs_dir: Path) -> tuple[str, dict[in
     for weights, mean in means.items():
         print(f"best-fixed candidate ({', '.join(f'{w:g}' for w in weights)}): validation return {mean:.2f}")
     weights = max(means, key=lambda w: means[w])
-    reported = {}
-    for config in candidates[weights]:
-        if config.seed in chosen_on:
-            row = evaluation_row(config, runs_dir)
-            assert row is not None
-            reported[config.seed] = row
+    evaluation = TrainConfig.eval_seed
+    reported = {c.seed: prefmorl_row(c, runs_dir, eval_seed=evaluation) for c in candidates[weights]}
     return f"best-fixed: ({', '.join(f'{w:g}' for w in weights)}) †", reported
 
 

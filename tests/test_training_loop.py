@@ -372,7 +372,7 @@ def test_rewards_of_members_together_are_bit_for_bit_each_members_own(inputs, he
         objectives[1] = 0.0  # a member without any event
         together = rewards_together([member.network for member in learners], obs, actions, objectives)
         for k, learner in enumerate(learners):
-            session = type("S", (), {"learner": learner})()
+            session = type("S", (), {"learner": learner, "helper_budget": None})()
             own = numpy_reward(session)(obs[k], actions[k], objectives[k])
             assert together[k].dtype == np.float32
             assert np.array_equal(together[k].view(np.int32), own.view(np.int32)), (share, k)

@@ -410,7 +410,7 @@ def numpy_reward(session: Session) -> RewardFn:
     """The session's reward in NumPy: its W's (`WeightReward`), or its fixed weights'."""
     if session.learner is None:
         return session.reward_fn
-    if getattr(session, "helper_budget", None) is not None:
+    if session.helper_budget is not None:
         return BudgetedReward(WeightReward(session.learner.network), session._budget)
     return WeightReward(session.learner.network)
 
