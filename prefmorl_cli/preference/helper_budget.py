@@ -21,6 +21,7 @@ import numpy as np
 
 from prefmorl_cli.preference.trajectory_buffer import Trajectory
 
+#: A reward function of a replay batch: (obs, actions, objectives) -> (B,) rewards.
 RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 

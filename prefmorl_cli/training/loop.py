@@ -16,7 +16,7 @@ import torch
 from prefmorl_cli.agents.dqn import DQN, linear_epsilon
 from prefmorl_cli.agents.replay_buffer import BATCH_FIELDS, NStepBatch, ReplayBatch, ReplayBuffer
 from prefmorl_cli.config import TrainConfig
-from prefmorl_cli.preference.helper_budget import BudgetedReward, budgeted_trajectory, helper_budget
+from prefmorl_cli.preference.helper_budget import BudgetedReward, RewardFn, budgeted_trajectory, helper_budget
 from prefmorl_cli.preference.trajectory_buffer import Trajectory, TrajectoryBuffer
 from prefmorl_cli.preference.weight_learner import (
     WeightLearner,
@@ -33,7 +33,6 @@ if TYPE_CHECKING:
 
 #: Steps an episode buffer holds at first when the task's env declares no time limit (it grows).
 EPISODE_CAPACITY = 256
-RewardFn = Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]
 
 
 @dataclass
