@@ -4,7 +4,9 @@ from __future__ import annotations
 
 import json
 import os
+import platform
 import subprocess
+import sys
 from datetime import datetime
 from pathlib import Path
 
@@ -16,6 +18,7 @@ import torch
 
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig, from_dict, with_settings
 from prefmorl_cli.experiment import store
+from prefmorl_cli.experiment.provenance import compute_kernels
 from prefmorl_cli.experiment.store import (
     ID_COLUMNS,
     SCHEMAS,
@@ -115,6 +118,8 @@ def test_manifest_is_written_first_and_round_trips_the_config_exactly(tmp_path):
     assert manifest["started"] is manifest["ended"] is manifest["error"] is manifest["summary"] is None
     assert set(manifest["versions"]) == {"prefmorl", "python", "numpy", "torch", "gymnasium", "pandas"}
     assert manifest["versions"]["numpy"] == np.__version__
+    assert manifest["kernels"] == compute_kernels()
+    assert manifest["kernels"]["torch_cpu"] == torch.backends.cpu.get_cpu_capability()
     assert datetime.fromisoformat(manifest["created"]).utcoffset().total_seconds() == 0
     commit = manifest["git_commit"]
     assert commit is None or (len(commit) == 40 and int(commit, 16) >= 0)
@@ -579,6 +584,24 @@ def test_git_commit_never_fails(monkeypatch, failure):
 
     monkeypatch.setattr(subprocess, "run", run)
     assert store.git_commit() is None
+
+
+@pytest.mark.skipif(platform.machine() != "x86_64", reason="OpenBLAS's x86-64 core types")
+@pytest.mark.parametrize("coretype", ["Haswell", "Sandybridge"])
+def test_the_manifest_names_the_openblas_kernel_the_process_runs(tmp_path, coretype):
+    # OPENBLAS_CORETYPE is read when OpenBLAS loads, so each kernel is checked in a process of its own.
+    script = (
+        "import json, sys; from prefmorl_cli.experiment.store import create_run; "
+        "from prefmorl_cli.config import TrainConfig; "
+        "run = create_run(__import__('pathlib').Path(sys.argv[1]), TrainConfig(seed=3)); "
+        "print(json.dumps(json.loads((run.path / 'manifest.json').read_text())['kernels']))"
+    )
+    env = {**os.environ, "OPENBLAS_CORETYPE": coretype}
+    done = subprocess.run(
+        [sys.executable, "-c", script, str(tmp_path)], env=env, capture_output=True, text=True, check=True
+    )
+    kernels = json.loads(done.stdout.strip().splitlines()[-1])
+    assert kernels == {"openblas": coretype, "torch_cpu": torch.backends.cpu.get_cpu_capability()}
 
 
 # -- durability ------------------------------------------------------------------------------------

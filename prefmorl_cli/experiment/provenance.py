@@ -27,6 +27,22 @@ def library_versions() -> dict[str, str | None]:
     return versions
 
 
+def compute_kernels() -> dict[str, str | None]:
+    """The matrix kernels this process runs: OpenBLAS's (NumPy's) core type and torch's CPU capability.
+
+    Kernels for different instruction sets round differently, so a run reproduces bit for bit only
+    where these are the same (docs/runs.md); `OPENBLAS_CORETYPE` fixes OpenBLAS's choice.
+    """
+    import torch
+    from threadpoolctl import threadpool_info
+
+    openblas = [i.get("architecture") for i in threadpool_info() if i.get("internal_api") == "openblas"]
+    return {
+        "openblas": openblas[0] if openblas else None,
+        "torch_cpu": str(torch.backends.cpu.get_cpu_capability()),
+    }
+
+
 def git_commit() -> str | None:
     """HEAD of the git checkout that holds this package's source, or None (not a checkout, no git)."""
     source = Path(prefmorl_cli.__file__).resolve().parent

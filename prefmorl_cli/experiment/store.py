@@ -67,7 +67,7 @@ from prefmorl_cli.experiment.ids import (
     run_id_for,
 )
 from prefmorl_cli.experiment.locks import LOCKS, RunLock, RunLocked
-from prefmorl_cli.experiment.provenance import git_commit, library_versions
+from prefmorl_cli.experiment.provenance import compute_kernels, git_commit, library_versions
 from prefmorl_cli.experiment.tables import (
     ID_COLUMNS,
     SCHEMAS,
@@ -447,6 +447,7 @@ def new_manifest(run_id: str, config: TrainConfig) -> dict[str, Any]:
         "config_hash": config_hash(config),
         "seed": config.seed,
         "versions": {**library_versions(), **task_versions(config)},
+        "kernels": compute_kernels(),
         "git_commit": git_commit(),
         "created": _now(),
         "started": None,
