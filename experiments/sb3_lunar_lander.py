@@ -166,12 +166,11 @@ def steps_per_second(record: dict[str, Any]) -> float:
     return record["steps"] / record["seconds"]
 
 
-def prefmorl_row(
-    config: TrainConfig, runs_dir: Path, validation: bool = False, eval_seed: int | None = None
-) -> dict[str, Any] | None:
-    """The run's final scores, or None while it has not finished; with `validation` on the validation
-    episodes (env seeds 2,000,000 + i) instead, which no reported number is made on, and with
-    `eval_seed` on the episodes from that env seed (a run trained on others: best-fixed's)."""
+def prefmorl_row(config: TrainConfig, runs_dir: Path, eval_seed: int | None = None) -> dict[str, Any] | None:
+    """The run's final scores on its own evaluation episodes (checked against its stored final
+    evaluation), or None while it has not finished; with `eval_seed` on the episodes from that env
+    seed instead: the validation episodes (`VALIDATION_SEED`), which no reported number is made on,
+    or the evaluation episodes for a run trained on others (best-fixed's)."""
     path = runs_dir / run_id_for(config)
     if not (path / "manifest.json").exists():
         return None
@@ -179,9 +178,8 @@ def prefmorl_row(
     if run.status != "finished":
         return None
     agent, _ = load_agent(run)
-    if validation or eval_seed is not None:
-        first = VALIDATION_SEED if validation else eval_seed
-        return scores(agent.greedy, dataclasses.replace(config, eval_seed=first))
+    if eval_seed is not None:
+        return scores(agent.greedy, dataclasses.replace(config, eval_seed=eval_seed))
     row = scores(agent.greedy, config)
     stored = summary_metric(run.manifest["summary"], config, "return")
     if not np.isclose(row["return"], stored, rtol=0, atol=1e-6 * max(1.0, abs(stored))):
@@ -191,9 +189,8 @@ def prefmorl_row(
 
 def table_command(args: argparse.Namespace) -> None:
     configs = designer_configs(args.steps, args.sweep)
-    ours = {
-        c.seed: row for c in configs if (row := prefmorl_row(c, args.runs_dir, args.validation)) is not None
-    }
+    episodes = VALIDATION_SEED if args.validation else None
+    ours = {c.seed: row for c in configs if (row := prefmorl_row(c, args.runs_dir, episodes)) is not None}
     theirs = {}
     for path in (
         sorted(args.sb3.glob(f"sb3-dqn-s*-{args.steps}.json")) if args.sb3 and not args.validation else []
@@ -262,7 +259,7 @@ def best_fixed(configs: list[TrainConfig], runs_dir: Path) -> tuple[str, dict[in
             candidates.setdefault(tuple(config.expert_weights), []).append(config)
     means: dict[tuple[float, ...], float] = {}
     for weights, members in candidates.items():
-        validation = [prefmorl_row(c, runs_dir, validation=True) for c in members]
+        validation = [prefmorl_row(c, runs_dir, VALIDATION_SEED) for c in members]
         if len(validation) != len(chosen_on) or any(v is None for v in validation):
             return None
         means[weights] = float(np.mean([v["gym_return"] for v in validation]))
@@ -271,8 +268,7 @@ def best_fixed(configs: list[TrainConfig], runs_dir: Path) -> tuple[str, dict[in
     for weights, mean in means.items():
         print(f"best-fixed candidate ({', '.join(f'{w:g}' for w in weights)}): validation return {mean:.2f}")
     weights = max(means, key=lambda w: means[w])
-    evaluation = TrainConfig.eval_seed
-    reported = {c.seed: prefmorl_row(c, runs_dir, eval_seed=evaluation) for c in candidates[weights]}
+    reported = {c.seed: prefmorl_row(c, runs_dir, TrainConfig.eval_seed) for c in candidates[weights]}
     return f"best-fixed: ({', '.join(f'{w:g}' for w in weights)}) †", reported
 
 
@@ -281,7 +277,8 @@ def rows_command(args: argparse.Namespace) -> None:
     rows: dict[str, dict[int, dict[str, Any]]] = {}
     configs = [c for c in load_sweep(args.sweep).configs if c.total_steps == args.steps]
     for config in configs:
-        row = prefmorl_row(config, args.runs_dir, validation=config.eval_seed != TrainConfig.eval_seed)
+        validation = config.eval_seed != TrainConfig.eval_seed  # trained on the validation episodes
+        row = prefmorl_row(config, args.runs_dir, VALIDATION_SEED if validation else None)
         if row is not None:
             rows.setdefault(row_label(config), {})[config.seed] = row
     chosen = best_fixed(configs, args.runs_dir)
