@@ -384,6 +384,12 @@ class LearnerConfig:
     helper_budget_fit: bool = field(default=True, metadata=domain())
     """With helper_budget: whether W is also fitted on the budgeted rewards (true), or on the
     trajectories' rewards as collected while only the Q-learner's reward is capped (false)."""
+    helper_repeats: Literal["paid", "unpaid"] = field(default="paid", metadata=domain())
+    """A helper's reward earned at a state-action pair its episode was already at: paid (the paper),
+    or unpaid: the Q-learner and W's fit see 0 for it (its positive part; costs stay), so an episode
+    that comes back to where it was is paid nothing again for going round (a cycle pays nothing, as
+    with potential-based shaping), whatever W's weight. Where no state repeats within an episode (a
+    clock in the observation, continuous states) everything is paid as before."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
@@ -476,6 +482,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "helper_returns_input"): False,
     ("learner", "helper_budget"): False,
     ("learner", "helper_budget_fit"): True,
+    ("learner", "helper_repeats"): "paid",
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).
@@ -504,6 +511,7 @@ PAPER_LEARNER: dict[str, Any] = {
     "learner.tie_break": "everywhere",
     "learner.helper_returns_input": False,
     "learner.helper_budget": False,
+    "learner.helper_repeats": "paid",
 }
 
 #: Named sets of settings (dotted config paths): `--preset NAME` and `preset = "NAME"` in a sweep
@@ -517,6 +525,7 @@ PRESETS: dict[str, dict[str, Any]] = {
         "learner.tie_break": "above-worst",
         "learner.helper_returns_input": False,
         "learner.helper_budget": False,
+        "learner.helper_repeats": "paid",
     },
     # The method as published (every stored result of the paper's figures was made with it).
     "paper": dict(PAPER_LEARNER),

@@ -77,9 +77,8 @@ def test_episode_recorder_turns_finished_episodes_into_trajectories_of_their_eve
     ]
     finished = []
     for reward, done in steps:
-        finished += recorder.record(
-            obs, np.array([1, 2]), reward.astype(np.float32), [0, 1], np.array(done), np.array(done)
-        )
+        reward = reward.astype(np.float32)
+        finished += recorder.record(obs, np.array([1, 2]), reward, reward[:, [0, 1]], np.array(done), np.array(done))
     assert len(finished) == 1
     episode = finished[0]
     assert (
@@ -90,6 +89,43 @@ def test_episode_recorder_turns_finished_episodes_into_trajectories_of_their_eve
     assert episode.trajectory.evaluation.tolist() == [1.0, 1.0]
     assert episode.trajectory.num_events == 2  # the step with no event is not stored
     assert recorder.length.tolist() == [0, 3]
+
+
+def test_a_helper_earned_again_where_the_episode_already_was_is_unpaid_and_costs_stay():
+    task = get_task("efficient-delivery")
+    recorder = EpisodeRecorder(
+        num_envs=2, episode_length=4, num_objectives=3, obs_dim=2, reward_dim=3, metrics=task.episode_record
+    )
+    here, there = np.array([0.0, 1.0], dtype=np.float32), np.array([0.5, 1.0], dtype=np.float32)
+    # Env 0 goes here -> there -> here, paid a helper each time it acts at `here` with action 1;
+    # env 1 is paid at three different states.
+    path = [
+        (np.stack([here, here]), [1, 1]),
+        (np.stack([there, there]), [0, 1]),
+        (np.stack([here, here + 0.25]), [1, 1]),
+        (np.stack([here, here + 0.5]), [1, 1]),
+    ]
+    paid = []
+    for t, (obs, actions) in enumerate(path):
+        actions = np.array(actions)
+        reward = np.array([[0.0, 1.0, -0.5], [0.0, 1.0, 0.0]], dtype=np.float32)
+        learned = reward.copy()
+        recorder.unpay_repeats(obs, actions, learned)
+        paid.append(learned)
+        done = np.array([t == 3, False])
+        finished = recorder.record(obs, actions, reward, learned, done, done)
+    # Env 0: paid at its first visit of (here, 1) and at (there, 0); its returns to (here, 1) pay no
+    # helper, but the cost (-0.5) stays. Env 1 never repeats and is paid every time.
+    assert [p[0].tolist() for p in paid] == [[0, 1, -0.5], [0, 1, -0.5], [0, 0, -0.5], [0, 0, -0.5]]
+    assert [p[1].tolist() for p in paid] == [[0, 1, 0]] * 4
+    # The episode's metrics count what the env paid; its trajectory (what W is fitted on) what was paid.
+    (episode,) = finished
+    assert episode.metrics["charges"] == 4.0
+    assert episode.trajectory.evaluation.tolist() == [0.0, 2.0, -2.0]
+    # A new episode starts with nothing seen.
+    learned = np.array([[0.0, 1.0, 0.0], [0.0, 1.0, 0.0]], dtype=np.float32)
+    recorder.unpay_repeats(np.stack([here, here]), np.array([1, 1]), learned)
+    assert learned[0].tolist() == [0.0, 1.0, 0.0] and learned[1].tolist() == [0.0, 0.0, 0.0]
 
 
 def test_bad_settings_are_refused_before_training():

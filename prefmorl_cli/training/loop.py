@@ -473,6 +473,8 @@ class Session:
         if self.learner is not None and config.learner.helper_budget:
             self.helper_budget = np.full(len(self.objectives) - 1, np.inf)
             self.reward_fn = BudgetedReward(self.learner.reward, self._budget)
+        # `learner.helper_repeats = "unpaid"`: a helper earned again where the episode already was pays 0.
+        self.unpaid_repeats = self.learner is not None and config.learner.helper_repeats == "unpaid"
         self.result = TrainResult(config, self.agent, self.learner)
         self.episodes = EpisodeRecorder(
             n,
@@ -496,15 +498,18 @@ class Session:
         done = terminated | truncated
         # SAME_STEP autoreset: a finished env already shows its next episode; store the true last state.
         final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
+        learned = reward[:, objectives]  # what the learners are paid: a copy (fancy index)
+        if self.unpaid_repeats:
+            self.episodes.unpay_repeats(self.obs, actions, learned)
         self.replay.add(
             obs=self.obs,
             actions=actions,
-            objectives=reward[:, objectives],
+            objectives=learned,
             next_obs=final_obs,
             terminated=terminated,
             truncated=truncated,
         )
-        for episode in self.episodes.record(self.obs, actions, reward, objectives, done, terminated):
+        for episode in self.episodes.record(self.obs, actions, reward, learned, done, terminated):
             result.episodes.append({"env_step": self.env_steps, "epsilon": epsilon, **episode.metrics})
             if self.trajectories is not None:
                 self.trajectories.add(episode.trajectory)
@@ -764,21 +769,34 @@ class EpisodeRecorder:
             array = getattr(self, name)
             setattr(self, name, np.concatenate([array, np.zeros_like(array)], axis=1))
 
+    def unpay_repeats(self, obs: np.ndarray, actions: np.ndarray, learned: np.ndarray) -> None:
+        """Set in place to 0 the positive helper rewards of `learned` (N, k; primary first) of the envs
+        whose (obs, action) their running episode already took (exactly, before this step); costs
+        stay. Only envs paid some helper reward this step are looked up."""
+        for i in np.flatnonzero((learned[:, 1:] > 0).any(axis=1)):
+            t = int(self.length[i])
+            earlier = np.flatnonzero(self.actions[i, :t] == actions[i])
+            if earlier.size and (self.obs[i, earlier] == obs[i]).all(axis=1).any():
+                np.minimum(learned[i, 1:], 0.0, out=learned[i, 1:])
+
     def record(
         self,
         obs: np.ndarray,
         actions: np.ndarray,
         reward: np.ndarray,
-        objectives: list[int],
+        learned: np.ndarray,
         done: np.ndarray,
         terminated: np.ndarray,
     ) -> list[FinishedEpisode]:
+        """Append a step of every env: its whole reward vector `reward` to the episode's sums (the
+        metrics), the learners' objectives `learned` (N, k) to its trajectory; the episodes that
+        `done` ends, finished."""
         t = self.length
         if t.max() >= self.obs.shape[1]:
             self._grow()
         self.obs[self._rows, t] = obs
         self.actions[self._rows, t] = actions
-        self.objectives[self._rows, t] = reward[:, objectives]
+        self.objectives[self._rows, t] = learned
         self.totals += reward
         self.length += 1
         finished = []
