@@ -4,7 +4,8 @@ state, and the training episodes', where the learner is farming or not.
     python experiments/farming.py SWEEP.toml [SWEEP.toml ...] [--runs-dir runs] [--after 100000]
 
 prints one markdown row per finished run of the sweep files: its W (output, tie-break, whether W and Q
-see the episode's helper returns, whether the helpers are paid under a budget), helpers,
+see the episode's helper returns, whether the helpers are paid under a budget, whether a helper
+earned again where the episode already was is paid), helpers,
 seed and evaluation episode set; the final evaluation's success rate and door openings per episode;
 over the training episodes that started after `--after` env steps (the learner's epsilon is at its
 floor from 60k on), the door openings per episode, the share of those episodes that opened the door
@@ -51,7 +52,9 @@ def rows(sweeps: list[Path], runs_dir: Path, after: int) -> list[dict]:
                 + (", helper returns seen" if config.learner.helper_returns_input else "")
                 + (", helper budget" if config.learner.helper_budget else "")
                 + (" (Q only)" if config.learner.helper_budget and not config.learner.helper_budget_fit
-                   else ""),
+                   else "")
+                + {"paid": "", "unpaid": ", repeats unpaid",
+                   "unpaid-to-q": ", repeats unpaid (Q only)"}[config.learner.helper_repeats],
                 "helpers": ",".join(map(str, config.task.helpers or ())),
                 "seed": config.seed, "episodes": config.eval_seed,
                 "success": summary.get("success_rate", math.nan),

@@ -384,12 +384,13 @@ class LearnerConfig:
     helper_budget_fit: bool = field(default=True, metadata=domain())
     """With helper_budget: whether W is also fitted on the budgeted rewards (true), or on the
     trajectories' rewards as collected while only the Q-learner's reward is capped (false)."""
-    helper_repeats: Literal["paid", "unpaid"] = field(default="paid", metadata=domain())
-    """A helper's reward earned at a state-action pair its episode was already at: paid (the paper),
-    or unpaid: the Q-learner and W's fit see 0 for it (its positive part; costs stay), so an episode
+    helper_repeats: Literal["paid", "unpaid", "unpaid-to-q"] = field(default="paid", metadata=domain())
+    """A helper's reward earned at a state-action pair its episode was already at: paid (the paper);
+    unpaid: the Q-learner and W's fit see 0 for it (its positive part; costs stay), so an episode
     that comes back to where it was is paid nothing again for going round (a cycle pays nothing, as
-    with potential-based shaping), whatever W's weight. Where no state repeats within an episode (a
-    clock in the observation, continuous states) everything is paid as before."""
+    with potential-based shaping), whatever W's weight; unpaid-to-q: 0 in the Q-learner's reward
+    only, W fitted on the helpers as collected. Where no state repeats within an episode (a clock in
+    the observation, continuous states) everything is paid as before."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))

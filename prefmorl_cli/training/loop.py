@@ -474,7 +474,7 @@ class Session:
             self.helper_budget = np.full(len(self.objectives) - 1, np.inf)
             self.reward_fn = BudgetedReward(self.learner.reward, self._budget)
         # `learner.helper_repeats = "unpaid"`: a helper earned again where the episode already was pays 0.
-        self.unpaid_repeats = self.learner is not None and config.learner.helper_repeats == "unpaid"
+        self.unpaid_repeats = self.learner is not None and config.learner.helper_repeats != "paid"
         self.result = TrainResult(config, self.agent, self.learner)
         self.episodes = EpisodeRecorder(
             n,
@@ -498,9 +498,12 @@ class Session:
         done = terminated | truncated
         # SAME_STEP autoreset: a finished env already shows its next episode; store the true last state.
         final_obs = np.where(done[:, None], info["final_obs"], next_obs) if done.any() else next_obs
-        learned = reward[:, objectives]  # what the learners are paid: a copy (fancy index)
+        collected = reward[:, objectives]  # a copy (fancy index)
+        learned = collected  # what the Q-learner is paid
         if self.unpaid_repeats:
+            learned = collected.copy()
             self.episodes.unpay_repeats(self.obs, actions, learned)
+        fitted = learned if config.learner.helper_repeats == "unpaid" else collected  # W's trajectories
         self.replay.add(
             obs=self.obs,
             actions=actions,
@@ -509,7 +512,7 @@ class Session:
             terminated=terminated,
             truncated=truncated,
         )
-        for episode in self.episodes.record(self.obs, actions, reward, learned, done, terminated):
+        for episode in self.episodes.record(self.obs, actions, reward, fitted, done, terminated):
             result.episodes.append({"env_step": self.env_steps, "epsilon": epsilon, **episode.metrics})
             if self.trajectories is not None:
                 self.trajectories.add(episode.trajectory)
