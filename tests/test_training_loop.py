@@ -4,14 +4,17 @@ from __future__ import annotations
 
 import dataclasses
 
+import gymnasium as gym
 import numpy as np
 import pandas as pd
 import pytest
 import torch
+from gymnasium import spaces
 
+from prefmorl_cli.api import PrefMORL
 from prefmorl_cli.config import DQNConfig, LearnerConfig, TaskConfig, TrainConfig
 from prefmorl_cli.tasks import get_task
-from prefmorl_cli.training.loop import EpisodeRecorder, fixed_reward, train, train_together
+from prefmorl_cli.training.loop import EpisodeRecorder, Session, fixed_reward, train, train_together
 
 
 def tiny(method: str, **overrides) -> TrainConfig:
@@ -78,7 +81,8 @@ def test_episode_recorder_turns_finished_episodes_into_trajectories_of_their_eve
     finished = []
     for reward, done in steps:
         reward = reward.astype(np.float32)
-        finished += recorder.record(obs, np.array([1, 2]), reward, reward[:, [0, 1]], np.array(done), np.array(done))
+        done = np.array(done)
+        finished += recorder.record(obs, np.array([1, 2]), reward, reward[:, [0, 1]], done, done)
     assert len(finished) == 1
     episode = finished[0]
     assert (
@@ -412,3 +416,48 @@ def test_rewards_of_members_together_are_bit_for_bit_each_members_own(inputs, he
             own = numpy_reward(session)(obs[k], actions[k], objectives[k])
             assert together[k].dtype == np.float32
             assert np.array_equal(together[k].view(np.int32), own.view(np.int32)), (share, k)
+
+
+class Switch(gym.Env):
+    """A switch the agent flips with action 1; turning it on pays the helper (reward [goal, on])."""
+
+    def __init__(self, max_steps: int = 8):
+        self.max_steps = max_steps
+        self.observation_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
+        self.action_space = spaces.Discrete(2)
+        self.reward_space = spaces.Box(0.0, 1.0, (2,), dtype=np.float32)
+
+    def reset(self, *, seed=None, options=None):
+        super().reset(seed=seed)
+        self.on, self.t = 0, 0
+        return np.eye(2, dtype=np.float32)[self.on], {}
+
+    def step(self, action):
+        self.t += 1
+        reward = np.zeros(2, dtype=np.float32)
+        if action == 1:
+            self.on = 1 - self.on
+            reward[1] = float(self.on)
+        return np.eye(2, dtype=np.float32)[self.on], reward, False, self.t >= self.max_steps, {}
+
+
+@pytest.mark.parametrize(
+    ("repeats", "q_paid", "fitted"),
+    [
+        ("paid", [1, 0, 1, 0, 1, 0, 1, 0], 4.0),
+        ("unpaid", [1, 0] + [0] * 6, 1.0),
+        ("unpaid-to-q", [1, 0] + [0] * 6, 4.0),
+    ],
+)
+def test_a_switch_turned_on_again_pays_q_and_ws_fit_as_helper_repeats_says(repeats, q_paid, fitted):
+    model = PrefMORL(
+        Switch, name="switch-repeats", helpers=(1,), num_envs=1, **{"learner.helper_repeats": repeats}
+    )
+    session = Session(model.config)
+    for _ in range(8):  # one episode of flipping every step: on, off, on, off, ...
+        session.collect(np.array([1]), epsilon=1.0)
+    assert session.replay.objectives[:8, 1].tolist() == q_paid
+    (trajectory,) = session.trajectories.trajectories
+    assert trajectory.evaluation.tolist() == [0.0, fitted]
+    # The episode's record counts every turn on, paid or not.
+    assert session.result.episodes[0]["return_r1"] == 4.0
