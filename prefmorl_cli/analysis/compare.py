@@ -50,6 +50,10 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
     "helper_returns_input": {True: "W and Q see the episode's helper returns"},
     "helper_budget": {True: "helpers paid up to the best trajectory's"},
     "helper_budget_fit": {False: "W fitted on the helpers as collected"},
+    "helper_repeats": {
+        "unpaid": "a helper earned again where the episode was pays nothing",
+        "unpaid-to-q": "a helper earned again where the episode was pays Q nothing",
+    },
 }
 PAPER_GAMMA = 0.9
 
