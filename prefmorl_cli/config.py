@@ -384,7 +384,7 @@ class LearnerConfig:
     helper_budget_fit: bool = field(default=True, metadata=domain())
     """With helper_budget: whether W is also fitted on the budgeted rewards (true), or on the
     trajectories' rewards as collected while only the Q-learner's reward is capped (false)."""
-    helper_repeats: Literal["paid", "unpaid", "unpaid-to-q"] = field(default="unpaid-to-q", metadata=domain())
+    helper_repeats: Literal["paid", "unpaid", "unpaid-to-q"] = field(default="paid", metadata=domain())
     """A helper's reward earned at a state-action pair its episode was already at: paid (the paper);
     unpaid: the Q-learner and W's fit see 0 for it (its positive part; costs stay), so an episode
     that comes back to where it was is paid nothing again for going round (a cycle pays nothing, as
@@ -519,19 +519,9 @@ PAPER_LEARNER: dict[str, Any] = {
 #: start from one, and any setting given as well overrides it. "unfarmable" is the defaults.
 PRESETS: dict[str, dict[str, Any]] = {
     # A W a farmed helper cannot buy: two failures are never ordered by how much helper reward they
-    # collected, so W's weight of a helper that only failures repeat falls toward 0, and a helper
-    # earned again at a state-action pair the episode was already at pays the Q-learner nothing, so
-    # that going round a cycle pays nothing whatever W's weight (docs/farming.md chose it on DoorKey's
-    # validation episodes, round 4b).
+    # collected, so W's weight of a helper that only failures repeat falls toward 0 (docs/farming.md
+    # chose it among four variants on DoorKey's validation episodes).
     "unfarmable": {
-        "learner.weight_output": "sigmoid",
-        "learner.tie_break": "above-worst",
-        "learner.helper_returns_input": False,
-        "learner.helper_budget": False,
-        "learner.helper_repeats": "unpaid-to-q",
-    },
-    # The tie-break alone: the defaults' W before round 4b of docs/farming.md (its runs keep it).
-    "above-worst": {
         "learner.weight_output": "sigmoid",
         "learner.tie_break": "above-worst",
         "learner.helper_returns_input": False,

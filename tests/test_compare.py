@@ -201,7 +201,7 @@ def test_variant_names_the_settings_that_differ_from_the_defaults_or_the_preset(
     from prefmorl_cli.config import LearnerConfig
 
     assert variant(TrainConfig(method="dqn", seed=3, dqn=DQNConfig(gamma=0.7))) == "paper"
-    paper = LearnerConfig(top_k=50, weight_output="sigmoid", tie_break="everywhere", helper_repeats="paid")
+    paper = LearnerConfig(top_k=50, weight_output="sigmoid", tie_break="everywhere")
     changed = TrainConfig(dqn=DQNConfig(n_step=3), learner=paper)
     assert variant(changed) == "dqn.n_step=3, learner.top_k=50"
     # Variants are named against the paper's W, so the defaults' own W is named by its preset.

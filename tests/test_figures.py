@@ -304,13 +304,12 @@ def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_pat
     from prefmorl_cli.config import LearnerConfig, TrainConfig
     from prefmorl_cli.experiment.store import create_run
 
-    paper_w = {"tie_break": "everywhere", "helper_repeats": "paid"}
-    paper = TrainConfig(total_steps=1_000, learner=LearnerConfig(**paper_w))
+    paper = TrainConfig(total_steps=1_000, learner=LearnerConfig(tie_break="everywhere"))
     variants = {
         "paper": paper,
-        "fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo", **paper_w)),
+        "fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo", tie_break="everywhere")),
         "two changes": dataclasses.replace(
-            paper, learner=LearnerConfig(retention="fifo", comparison="primary", **paper_w)
+            paper, learner=LearnerConfig(retention="fifo", comparison="primary", tie_break="everywhere")
         ),
         "defaults and fifo": dataclasses.replace(paper, learner=LearnerConfig(retention="fifo")),
         "other gamma": dataclasses.replace(paper, dqn=dataclasses.replace(paper.dqn, gamma=0.8)),
@@ -324,21 +323,10 @@ def test_ablation_table_labels_one_change_each_and_leaves_out_other_runs(tmp_pat
     table = ablation_table(runs)
     assert table["variant"].tolist() == ["pmorl (paper)", "trajectory buffer: plain FIFO"]
     assert table["deliveries"].tolist() == [0.0, 1.0]
-    # The tie-break alone and the repeats alone are each one change of the paper's: their own rows;
-    # the defaults' W, both at once, is not.
-    alone = create_run(
-        tmp_path, TrainConfig(total_steps=1_000, learner=LearnerConfig(helper_repeats="paid")), run_id="tie"
-    )
+    # The defaults' W alone is one change of the paper's: its own row.
+    alone = create_run(tmp_path, TrainConfig(total_steps=1_000), run_id="defaults")
     alone.mark_finished({"deliveries": 9.0})
-    repeats = dataclasses.replace(paper, learner=LearnerConfig(tie_break="everywhere"))
-    unpaid = create_run(tmp_path, repeats, run_id="repeats")
-    unpaid.mark_finished({"deliveries": 8.0})
-    defaults = create_run(tmp_path, TrainConfig(total_steps=1_000), run_id="defaults")
-    defaults.mark_finished({"deliveries": 7.0})
-    assert ablation_table([*runs, alone, unpaid, defaults])["variant"].tolist()[-2:] == [
-        "no Pareto tie-break among the worst",
-        "a helper earned again where the episode was pays Q nothing",
-    ]
+    assert ablation_table([*runs, alone])["variant"].tolist()[-1] == "no Pareto tie-break among the worst"
 
 
 def _helper_frames() -> tuple[pd.DataFrame, pd.DataFrame]:

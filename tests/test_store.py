@@ -147,7 +147,7 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
     learner_config, train_config = cfg.LearnerConfig, cfg.TrainConfig
 
     # The paper's W: the defaults' since the first run was stored, until the tie-break changed.
-    LearnerConfig = partial(learner_config, tie_break="everywhere", helper_repeats="paid")  # noqa: N806
+    LearnerConfig = partial(learner_config, tie_break="everywhere")  # noqa: N806
     TrainConfig = partial(train_config, learner=LearnerConfig())  # noqa: N806
     # The id of the paper's pmorl run since before these switches existed (the Figure 3 runs keep it).
     assert run_id_for(TrainConfig(seed=0)) == "pmorl-obj3-g0.9-s0-d6920150"
@@ -164,7 +164,7 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
         ("learner", "return_scale"): TrainConfig(learner=LearnerConfig(return_scale=0.5)),
         ("learner", "segment_length"): TrainConfig(learner=LearnerConfig(segment_length=10)),
         ("learner", "weight_output"): TrainConfig(learner=LearnerConfig(weight_output="clipped")),
-        ("learner", "tie_break"): TrainConfig(learner=learner_config(helper_repeats="paid")),  # above-worst
+        ("learner", "tie_break"): TrainConfig(learner=learner_config()),  # the defaults' W
         ("learner", "helper_returns_input"): TrainConfig(learner=LearnerConfig(helper_returns_input=True)),
         ("learner", "helper_budget"): TrainConfig(
             learner=LearnerConfig(helper_returns_input=True, helper_budget=True)
