@@ -391,6 +391,10 @@ class LearnerConfig:
     with potential-based shaping), whatever W's weight; unpaid-to-q: 0 in the Q-learner's reward
     only, W fitted on the helpers as collected. Where no state repeats within an episode (a clock in
     the observation, continuous states) everything is paid as before."""
+    repeat_input: bool = field(default=False, metadata=domain())
+    """Whether W and the Q-network also see, after the observation, whether the episode was already at
+    this observation (1) or not (0): a state the episode comes back to is then another input than its
+    first visit, so that W can price a repeat apart and Q can tell a repeat that is not paid."""
     weight_decay: float = field(default=0.0, metadata=domain(ge=0))
     """L2 penalty on W's parameters (torch Adam's weight_decay: added to the gradient)."""
     label_smoothing: float = field(default=0.0, metadata=domain(ge=0, lt=0.5))
@@ -414,6 +418,8 @@ class LearnerConfig:
              "must be <= {n1} ({v1}), got {v0}"),
         Rule(("helper_budget", "helper_returns_input"), lambda budget, seen: not budget or seen,
              "needs {n1} true (the budget is read from what the episode collected), got {v1}"),
+        Rule(("repeat_input", "helper_budget"), lambda repeat, budget: not (repeat and budget),
+             "cannot be true with {n1} (the budget reads the observation's last inputs), got {v1}"),
     )  # fmt: skip
 
 
@@ -484,6 +490,7 @@ LATER_FIELDS: dict[tuple[str, str], Any] = {
     ("learner", "helper_budget"): False,
     ("learner", "helper_budget_fit"): True,
     ("learner", "helper_repeats"): "paid",
+    ("learner", "repeat_input"): False,
 }
 #: Sections added after runs were first stored, with the values that do what the code did before
 #: them: left out of the identity at those values (every run before tasks was Efficient Delivery's).

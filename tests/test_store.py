@@ -173,6 +173,7 @@ def test_switches_added_later_rename_no_run_at_their_old_behaviour_and_count_onc
             learner=LearnerConfig(helper_returns_input=True, helper_budget=True, helper_budget_fit=False)
         ),
         ("learner", "helper_repeats"): TrainConfig(learner=LearnerConfig(helper_repeats="unpaid")),
+        ("learner", "repeat_input"): TrainConfig(learner=LearnerConfig(repeat_input=True)),
     }
     assert set(changed) == set(LATER_FIELDS)
     for config in changed.values():
@@ -193,6 +194,7 @@ def test_the_w_switches_rename_pmorl_runs_only_since_baselines_never_fit_w():
         "weight_decay": 1e-3,
         "segment_length": 10,
         "helper_repeats": "unpaid",
+        "repeat_input": True,
     }
     for method in ("dqn", "expert"):
         for name, value in switches.items():

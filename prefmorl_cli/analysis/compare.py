@@ -26,12 +26,11 @@ from prefmorl_cli.config import (
 from prefmorl_cli.experiment.store import Run, StoreError, list_runs, open_run, resolve_runs, run_row
 from prefmorl_cli.tasks import (
     env_kwargs,
+    extra_inputs,
     find_task,
-    helper_columns,
     identity,
     load_entry_point,
     resolve,
-    sees_helper_returns,
     task_label,
     task_of,
 )
@@ -50,6 +49,7 @@ ABLATION_LABELS: dict[str, dict[object, str]] = {
     "helper_returns_input": {True: "W and Q see the episode's helper returns"},
     "helper_budget": {True: "helpers paid up to the best trajectory's"},
     "helper_budget_fit": {False: "W fitted on the helpers as collected"},
+    "repeat_input": {True: "W and Q see whether the episode was at the state before"},
     "helper_repeats": {
         "unpaid": "a helper earned again where the episode was pays nothing",
         "unpaid-to-q": "a helper earned again where the episode was pays Q nothing",
@@ -901,9 +901,10 @@ def _weights_figure(
         raise StoreError(f"{run.path}: method {run.config.method} learns no weights")
     names = [task.objective_names[i] for i in run.config.objective_indices]
     weight_fn, policy_fn = learner.weights, agent.greedy
-    if sees_helper_returns(run.config):
-        # The map's states are the env's; W and Q also read the episode's helper returns: drawn at 0.
-        extra = len(helper_columns(run.config))
+    if extra_inputs(run.config):
+        # The map's states are the env's; W and Q also read the episode's helper returns (and the
+        # repeat flag): drawn at 0, a first visit before any helper reward.
+        extra = extra_inputs(run.config)
 
         def padded(obs: np.ndarray) -> np.ndarray:
             return np.concatenate([obs, np.zeros((len(obs), extra), dtype=np.float32)], axis=1)

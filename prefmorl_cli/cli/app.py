@@ -241,7 +241,7 @@ def eval_command(
     """Evaluate a stored agent (or the scripted planner) on fixed seeded episodes, by the run's protocol
     (greedy unless its task sets eval_epsilon)."""
     from prefmorl_cli.experiment.store import resolve_runs
-    from prefmorl_cli.tasks import env_kwargs, load_entry_point, sees_helper_returns, task_label, task_of
+    from prefmorl_cli.tasks import env_kwargs, extra_inputs, load_entry_point, task_label, task_of
     from prefmorl_cli.training.evaluation import early_crash_rate, evaluation_policy, task_episodes
 
     _set_threads()
@@ -261,11 +261,11 @@ def eval_command(
             raise ValueError(f"--planner: {task_label(config)} has no scripted planner")
         if drawing and task.playback is None:
             raise ValueError(f"--render and --gif: {task_label(config)} has no drawing of its episodes")
-        if drawing and not planner and sees_helper_returns(config):
+        if drawing and not planner and extra_inputs(config):
             raise ValueError(
-                "--render and --gif: the run's agent also reads the episode's helper returns "
-                "(learner.helper_returns_input), which a drawing does not feed it; use --planner or "
-                "eval without a drawing"
+                "--render and --gif: the run's agent also reads the episode's helper returns or repeats "
+                "(learner.helper_returns_input, learner.repeat_input), which a drawing does not feed it; "
+                "use --planner or eval without a drawing"
             )
         if planner:
             name, policy = "planner", None

@@ -64,17 +64,25 @@ from prefmorl_cli.tasks.runs import (
     check_task,
     config_from_dict,
     env_kwargs,
+    extra_inputs,
     helper_columns,
     identity,
     resolve,
     run_shape,
     sees_helper_returns,
+    sees_repeats,
     task_label,
     task_of,
     task_versions,
     unalias,
 )
-from prefmorl_cli.tasks.vector import VECTOR_MODES, GymVectorEnv, HelperReturnsObservation, squash_returns
+from prefmorl_cli.tasks.vector import (
+    VECTOR_MODES,
+    GymVectorEnv,
+    HelperReturnsObservation,
+    RepeatObservation,
+    squash_returns,
+)
 
 #: Modules that register the built-in tasks when imported.
 _BUILTIN: tuple[str, ...] = ("prefmorl_cli.tasks.delivery", "prefmorl_cli.tasks.minigrid_doorkey")
@@ -85,6 +93,7 @@ __all__ = [
     "EnvShape",
     "GymVectorEnv",
     "HelperReturnsObservation",
+    "RepeatObservation",
     "Task",
     "TaskError",
     "VECTOR_MODES",
@@ -101,6 +110,8 @@ __all__ = [
     "resolve",
     "run_shape",
     "sees_helper_returns",
+    "sees_repeats",
+    "extra_inputs",
     "squash_returns",
     "task_label",
     "task_of",

@@ -172,18 +172,31 @@ def sees_helper_returns(config: TrainConfig) -> bool:
     return config.method == "pmorl" and config.learner.helper_returns_input
 
 
+def sees_repeats(config: TrainConfig) -> bool:
+    """Whether the run's learners see whether the episode was already at each observation (pmorl with
+    `learner.repeat_input`)."""
+    return config.method == "pmorl" and config.learner.repeat_input
+
+
+def extra_inputs(config: TrainConfig) -> int:
+    """How many inputs the run's learners see after the env's observation: one per helper with the
+    episode's helper returns, then one with the repeat flag."""
+    helpers = len(helper_columns(config)) if sees_helper_returns(config) else 0
+    return helpers + int(sees_repeats(config))
+
+
 def helper_columns(config: TrainConfig) -> tuple[int, ...]:
     """The reward-vector columns of the run's helpers, in the order the learner sees them."""
     return tuple(resolve(config).objective_indices[1:])
 
 
 def run_shape(config: TrainConfig) -> EnvShape:
-    """The shape the run's networks are built for: the env's, with one input more per helper when
-    the run sees the episode's helper returns (`sees_helper_returns`)."""
+    """The shape the run's networks are built for: the env's, with the inputs after it the run's
+    learners see (`extra_inputs`)."""
     shape = task_of(config).shape(env_kwargs(config))
-    if not sees_helper_returns(config):
+    if not extra_inputs(config):
         return shape
-    return dataclasses.replace(shape, obs_dim=shape.obs_dim + len(helper_columns(config)))
+    return dataclasses.replace(shape, obs_dim=shape.obs_dim + extra_inputs(config))
 
 
 def task_label(config: TrainConfig) -> str:

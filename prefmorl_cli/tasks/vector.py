@@ -16,6 +16,7 @@ reached the saved observation bit for bit (else ValueError: that env is not rebu
 from __future__ import annotations
 
 import copy
+import hashlib
 from collections.abc import Callable, Sequence
 from typing import Any
 
@@ -176,6 +177,81 @@ def squash_returns(returns: np.ndarray) -> np.ndarray:
     1 from 2 (0, 0.5, 0.67), as a count of a repeated helper event needs."""
     returns = np.asarray(returns, dtype=np.float64)
     return (returns / (1.0 + np.abs(returns))).astype(np.float32)
+
+
+def _digest(obs: np.ndarray) -> int:
+    """A stable 64-bit name of an observation's bytes (the same in every process, unlike `hash`)."""
+    digest = hashlib.blake2b(np.ascontiguousarray(obs).tobytes(), digest_size=8).digest()
+    return int.from_bytes(digest, "little")
+
+
+class RepeatObservation:
+    """A batched env (`GymVectorEnv`'s interface) whose observations end with one input more: 1.0 when
+    the episode was already at this observation (the wrapped env's, byte for byte), 0.0 at its first
+    visit. An episode's first observation is 0; SAME_STEP's `info["final_obs"]` is flagged against the
+    finished episode. `state_dict` adds the observations each running episode has been at.
+    """
+
+    def __init__(self, venv: Any) -> None:
+        self.venv = venv
+        self.num_envs = venv.num_envs
+        self.seen: list[set[int]] = [set() for _ in range(self.num_envs)]
+        self.resumable = bool(getattr(venv, "resumable", hasattr(venv, "state_dict")))
+        inner = venv.single_observation_space
+        self.single_observation_space = gym.spaces.Box(
+            np.append(np.broadcast_to(inner.low, inner.shape), 0.0).astype(np.float32),
+            np.append(np.broadcast_to(inner.high, inner.shape), 1.0).astype(np.float32),
+            dtype=np.float32,
+        )
+        self.single_action_space = venv.single_action_space
+
+    def _visit(self, i: int, obs: np.ndarray) -> float:
+        key = _digest(obs)
+        repeat = key in self.seen[i]
+        self.seen[i].add(key)
+        return float(repeat)
+
+    def reset(self, **kwargs: Any) -> tuple[np.ndarray, dict[str, Any]]:
+        obs, info = self.venv.reset(**kwargs)
+        obs = np.asarray(obs, dtype=np.float32)
+        self.seen = [set() for _ in range(self.num_envs)]
+        flags = np.array([self._visit(i, obs[i]) for i in range(self.num_envs)], dtype=np.float32)
+        return np.concatenate([obs, flags[:, None]], axis=1), info
+
+    def step(self, actions: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, dict]:
+        obs, reward, terminated, truncated, info = self.venv.step(actions)
+        obs = np.asarray(obs, dtype=np.float32)
+        done = np.asarray(terminated, bool) | np.asarray(truncated, bool)
+        flags = np.zeros(self.num_envs, dtype=np.float32)
+        final = None
+        if "final_obs" in info:
+            final_obs = np.asarray(info["final_obs"], dtype=np.float32)
+            final = np.zeros(self.num_envs, dtype=np.float32)
+        for i in range(self.num_envs):
+            if done[i]:
+                if final is not None:
+                    final[i] = float(_digest(final_obs[i]) in self.seen[i])
+                self.seen[i] = set()
+            flags[i] = self._visit(i, obs[i])
+        if final is not None:
+            info = dict(info, final_obs=np.concatenate([final_obs, final[:, None]], axis=1))
+        return np.concatenate([obs, flags[:, None]], axis=1), reward, terminated, truncated, info
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"envs": self.venv.state_dict(), "seen": [sorted(s) for s in self.seen]}
+
+    def load_state_dict(self, state: dict[str, Any]) -> None:
+        self.venv.load_state_dict(state["envs"])
+        self.seen = [set(int(k) for k in keys) for keys in state["seen"]]
+
+    def close(self) -> None:
+        self.venv.close()
+
+    def __enter__(self) -> RepeatObservation:
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.close()
 
 
 class HelperReturnsObservation:

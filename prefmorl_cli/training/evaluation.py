@@ -23,10 +23,13 @@ from prefmorl_cli.envs.delivery import EnvConfig
 from prefmorl_cli.tasks import (
     GymVectorEnv,
     HelperReturnsObservation,
+    RepeatObservation,
     env_kwargs,
+    extra_inputs,
     helper_columns,
     load_entry_point,
     sees_helper_returns,
+    sees_repeats,
     task_of,
 )
 
@@ -89,7 +92,11 @@ def make_task_env(config: TrainConfig, num_envs: int, autoreset_mode: str = "Sam
     if sees_helper_returns(config):  # the learners' inputs end with the episode's helper returns
         if autoreset_mode != "SameStep":
             raise ValueError("helper returns are observed in SameStep autoreset mode only")
-        return HelperReturnsObservation(venv, helper_columns(config))
+        venv = HelperReturnsObservation(venv, helper_columns(config))
+    if sees_repeats(config):  # ... and then with whether the episode was already at the observation
+        if autoreset_mode != "SameStep":
+            raise ValueError("repeats are observed in SameStep autoreset mode only")
+        venv = RepeatObservation(venv)
     return venv
 
 
@@ -108,7 +115,7 @@ def task_episodes(policy: Policy, config: TrainConfig, episodes: int, seed: int)
     """
     task = task_of(config)
     # The task's own player (Efficient Delivery's batched env) shows the env's observations only.
-    if task.play_episodes is not None and not sees_helper_returns(config):
+    if task.play_episodes is not None and not extra_inputs(config):
         return load_entry_point(task.play_episodes)(policy, env_kwargs(config), episodes, seed)
     venv = make_task_env(config, episodes)
     try:

@@ -24,7 +24,16 @@ from prefmorl_cli.preference.weight_learner import (
     numpy_heads,
     numpy_weights,
 )
-from prefmorl_cli.tasks import Task, check_config, env_kwargs, identity, resolve, run_shape, task_of
+from prefmorl_cli.tasks import (
+    Task,
+    check_config,
+    env_kwargs,
+    extra_inputs,
+    identity,
+    resolve,
+    run_shape,
+    task_of,
+)
 from prefmorl_cli.training.evaluation import evaluate_task, evaluation_policy, make_task_env
 
 if TYPE_CHECKING:
@@ -502,7 +511,7 @@ class Session:
         learned = collected  # what the Q-learner is paid
         if self.unpaid_repeats:
             learned = collected.copy()
-            self.episodes.unpay_repeats(self.obs, actions, learned)
+            self.episodes.unpay_repeats(self.obs, actions, learned, extra_inputs(config))
         fitted = learned if config.learner.helper_repeats == "unpaid" else collected  # W's trajectories
         self.replay.add(
             obs=self.obs,
@@ -772,14 +781,18 @@ class EpisodeRecorder:
             array = getattr(self, name)
             setattr(self, name, np.concatenate([array, np.zeros_like(array)], axis=1))
 
-    def unpay_repeats(self, obs: np.ndarray, actions: np.ndarray, learned: np.ndarray) -> None:
+    def unpay_repeats(
+        self, obs: np.ndarray, actions: np.ndarray, learned: np.ndarray, extra: int = 0
+    ) -> None:
         """Set in place to 0 the positive helper rewards of `learned` (N, k; primary first) of the envs
         whose (obs, action) their running episode already took (exactly, before this step); costs
-        stay. Only envs paid some helper reward this step are looked up."""
+        stay. The last `extra` inputs of an observation (the learners' own, `extra_inputs`) are not
+        compared. Only envs paid some helper reward this step are looked up."""
+        dim = obs.shape[1] - extra
         for i in np.flatnonzero((learned[:, 1:] > 0).any(axis=1)):
             t = int(self.length[i])
             earlier = np.flatnonzero(self.actions[i, :t] == actions[i])
-            if earlier.size and (self.obs[i, earlier] == obs[i]).all(axis=1).any():
+            if earlier.size and (self.obs[i, earlier, :dim] == obs[i, :dim]).all(axis=1).any():
                 np.minimum(learned[i, 1:], 0.0, out=learned[i, 1:])
 
     def record(
