@@ -54,7 +54,6 @@ def rows(sweeps: list[Path], runs_dir: Path, after: int) -> list[dict]:
                 + (" (Q only)" if config.learner.helper_budget and not config.learner.helper_budget_fit
                    else "")
                 + (", repeat seen" if config.learner.repeat_input else "")
-                + (", repeat seen" if config.learner.repeat_input else "")
                 + {"paid": "", "unpaid": ", repeats unpaid",
                    "unpaid-to-q": ", repeats unpaid (Q only)"}[config.learner.helper_repeats],
                 "helpers": ",".join(map(str, config.task.helpers or ())),
