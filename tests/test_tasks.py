@@ -17,6 +17,7 @@ from prefmorl_cli.envs.delivery import OBJECTIVE_NAMES, OBS_DIM
 from prefmorl_cli.tasks import (
     GymVectorEnv,
     HelperReturnsObservation,
+    RepeatObservation,
     Task,
     TaskError,
     check_env_shape,
@@ -238,6 +239,54 @@ def test_helper_returns_observation_rebuilt_from_its_state_continues_bit_for_bit
             np.testing.assert_array_equal(x, y)
     venv.close()
     rebuilt.close()
+
+
+def _chains(n: int) -> GymVectorEnv:
+    return GymVectorEnv([Chain] * n, reward_dim=2)
+
+
+def test_repeat_observation_flags_an_observation_its_episode_was_already_at():
+    rng = np.random.default_rng(3)
+    actions = rng.integers(2, size=(120, 2))  # random walks on the chain revisit cells and time out
+    plain, flagged = _chains(2), RepeatObservation(_chains(2))
+    obs, _ = plain.reset(seed=[1, 2])
+    got, _ = flagged.reset(seed=[1, 2])
+    np.testing.assert_array_equal(got, np.concatenate([obs, np.zeros((2, 1), np.float32)], axis=1))
+    seen = [{obs[i].tobytes()} for i in range(2)]
+    repeats = ends = 0
+    for a in actions:
+        obs, reward, terminated, truncated, info = plain.step(a)
+        got, got_reward, *_, got_info = flagged.step(a)
+        np.testing.assert_array_equal(got_reward, reward)
+        done = terminated | truncated
+        for i in range(2):
+            if done[i]:  # the last observation is flagged against the episode it ends
+                final = info["final_obs"][i]
+                assert got_info["final_obs"][i, -1] == float(final.tobytes() in seen[i])
+                seen[i], ends = set(), ends + 1
+            assert got[i, -1] == float(obs[i].tobytes() in seen[i])
+            repeats += int(got[i, -1])
+            seen[i].add(obs[i].tobytes())
+        np.testing.assert_array_equal(got[:, :-1], obs)
+    assert ends >= 2 and repeats > 0 and flagged.single_observation_space.shape == (6,)
+
+
+def test_repeat_observation_rebuilt_from_its_state_continues_bit_for_bit():
+    rng = np.random.default_rng(4)
+    actions = rng.integers(2, size=(90, 2))
+    venv = RepeatObservation(_chains(2))
+    venv.reset(seed=[5, 6])
+    for a in actions[:45]:
+        venv.step(a)
+    state = venv.state_dict()
+    rebuilt = RepeatObservation(_chains(2))
+    rebuilt.reset(seed=[1, 2])
+    rebuilt.load_state_dict(state)
+    for a in actions[45:]:
+        for x, y in zip(venv.step(a), rebuilt.step(a), strict=True):
+            if isinstance(x, dict):
+                x, y = x.get("final_obs"), y.get("final_obs")
+            np.testing.assert_array_equal(x, y)
 
 
 @settings(max_examples=200, deadline=None)
