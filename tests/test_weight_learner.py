@@ -1103,3 +1103,46 @@ def test_the_clipped_output_is_0_and_1_past_its_margins_with_the_sigmoids_gradie
         [[1.0, 0.5, 0.0]],
         atol=1e-6,
     )
+
+
+def repeat_flagged_trajectory(goal: int, key: int, farms: int) -> Trajectory:
+    """`farmed_trajectory` as W sees it with the repeat flag: the farm event's first time is at its
+    state, every repeat at the same state seen again (a state of its own: the fourth one-hot)."""
+    kinds = [1] * key + [2] * farms + [0] * goal
+    states = [1] * key + [2] * min(farms, 1) + [3] * max(farms - 1, 0) + [0] * goal
+    objectives = np.zeros((len(kinds), N_OBJECTIVES), np.float32)
+    objectives[np.arange(len(kinds)), kinds] = 1.0
+    obs = np.eye(OBS_DIM, dtype=np.float32)[states]
+    return trajectory(np.array([goal, key, farms], np.float64), obs, np.array(kinds, np.int64), objectives)
+
+
+@pytest.mark.parametrize("backend", ["numpy", "torch"])
+def test_with_the_repeat_flag_the_defaults_w_pays_a_first_event_and_prices_its_repeats_at_0(backend) -> None:
+    from prefmorl_cli.config import PAPER_LEARNER, with_settings
+
+    rng = np.random.default_rng(0)
+    trajs = []
+    for _ in range(200):  # farmed_buffer's episodes, as the repeat flag shows them
+        if rng.random() < 0.3:
+            trajs.append(repeat_flagged_trajectory(1, 1, int(rng.integers(1, 3))))
+        else:
+            trajs.append(repeat_flagged_trajectory(0, int(rng.random() < 0.7), int(rng.integers(0, 30))))
+
+    def farm_weights(config: LearnerConfig) -> tuple[float, float]:
+        torch.manual_seed(0)
+        learner = WeightLearner(OBS_DIM, N_ACTIONS, N_OBJECTIVES, config)
+        fit_rng = np.random.default_rng(0)
+        for _ in range(30):
+            learner.fit(trajs, fit_rng)
+        w = learner.weights(np.eye(OBS_DIM, dtype=np.float32)[[2, 3]], np.array([2, 2]))
+        return float(w[0, 2]), float(w[1, 2])
+
+    default = dataclasses.replace(LearnerConfig(hidden=(16, 16)), backend=backend)
+    paper = with_settings(TrainConfig(learner=default), PAPER_LEARNER).learner
+    first, repeat = farm_weights(default)
+    # Every success farmed once, at its first visit; only failures repeat: the repeats' weight falls
+    # to 0, while the first time keeps a weight of its own.
+    assert repeat < 0.005 and first > 10 * repeat
+    _, paper_repeat = farm_weights(paper)
+    # The paper's tie-break among failures prefers the one that repeated more: it holds the weight up.
+    assert paper_repeat > 0.02
