@@ -506,6 +506,37 @@ def test_a_run_that_sees_its_helper_returns_evaluates_and_draws_its_weights_but_
     assert len(refused.output.strip().splitlines()) == 1, refused.output
 
 
+def test_a_run_that_sees_the_repeat_flag_evaluates_draws_its_weights_and_plays_an_episode(tmp_path):
+    from typer.testing import CliRunner
+
+    from prefmorl_cli.cli.app import app
+    from prefmorl_cli.experiment.store import open_run
+    from prefmorl_cli.training.evaluation import one_episode_policy
+
+    runner, runs = CliRunner(), str(tmp_path / "runs")
+    trained = runner.invoke(app, ["train", *SHORT_RUN, "--w-repeat-input", "--runs-dir", runs])
+    assert trained.exit_code == 0, trained.output
+    (folder,) = [p for p in (tmp_path / "runs").iterdir() if (p / "manifest.json").is_file()]
+    evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
+    assert evaluated.exit_code == 0, evaluated.output
+    drawn = runner.invoke(app, ["plot", "weights", "--runs-dir", runs, "--out", str(tmp_path / "w.png")])
+    assert drawn.exit_code == 0 and (tmp_path / "w.png").stat().st_size > 0, drawn.output
+    played = runner.invoke(
+        app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "1", "--render", "ansi"]
+    )
+    assert played.exit_code == 0 and "deliveries" in played.output, played.output
+    # The player's policy flags what its one episode has shown before.
+    seen_inputs = []
+    policy = one_episode_policy(
+        lambda obs: seen_inputs.append(obs) or np.zeros(len(obs), int), open_run(folder).config
+    )
+    a, b = np.zeros((1, OBS_DIM), np.float32), np.ones((1, OBS_DIM), np.float32)
+    for obs in (a, b, a):
+        policy(obs)
+    assert [float(x[0, -1]) for x in seen_inputs] == [0.0, 0.0, 1.0]
+    assert seen_inputs[0].shape == (1, OBS_DIM + 1)
+
+
 def assert_tampering_is_corrupt(runner, folder: Path, tmp_path: Path) -> None:
     """A run's manifest edited to another seed under its id is corrupt to `runs`, `eval`, `compare`
     and `plot`, each in one line naming the run's folder."""

@@ -241,8 +241,13 @@ def eval_command(
     """Evaluate a stored agent (or the scripted planner) on fixed seeded episodes, by the run's protocol
     (greedy unless its task sets eval_epsilon)."""
     from prefmorl_cli.experiment.store import resolve_runs
-    from prefmorl_cli.tasks import env_kwargs, extra_inputs, load_entry_point, task_label, task_of
-    from prefmorl_cli.training.evaluation import early_crash_rate, evaluation_policy, task_episodes
+    from prefmorl_cli.tasks import env_kwargs, load_entry_point, sees_helper_returns, task_label, task_of
+    from prefmorl_cli.training.evaluation import (
+        early_crash_rate,
+        evaluation_policy,
+        one_episode_policy,
+        task_episodes,
+    )
 
     _set_threads()
     with clear_errors():
@@ -261,11 +266,11 @@ def eval_command(
             raise ValueError(f"--planner: {task_label(config)} has no scripted planner")
         if drawing and task.playback is None:
             raise ValueError(f"--render and --gif: {task_label(config)} has no drawing of its episodes")
-        if drawing and not planner and extra_inputs(config):
+        if drawing and not planner and sees_helper_returns(config):
             raise ValueError(
-                "--render and --gif: the run's agent also reads the episode's helper returns or repeats "
-                "(learner.helper_returns_input, learner.repeat_input), which a drawing does not feed it; "
-                "use --planner or eval without a drawing"
+                "--render and --gif: the run's agent also reads the episode's helper returns "
+                "(learner.helper_returns_input), which a drawing does not feed it; use --planner or "
+                "eval without a drawing"
             )
         if planner:
             name, policy = "planner", None
@@ -280,6 +285,8 @@ def eval_command(
             epsilon = config.task.eval_epsilon
             protocol = "greedy" if epsilon == 0 else f"epsilon {epsilon:g}"
         if drawing:
+            if policy is not None:  # the player shows the env's observations of one episode
+                policy = one_episode_policy(policy, config)
             load_entry_point(task.playback)(
                 policy, kwargs, first_seed, ansi=render == "ansi", gif=gif, console=console, planner=player
             )

@@ -73,6 +73,28 @@ def evaluation_policy(agent: Actor, config: TrainConfig, seed: int) -> Policy:
     return lambda obs: agent.act(obs, epsilon, rng)
 
 
+def one_episode_policy(policy: Policy, config: TrainConfig) -> Policy:
+    """`policy` fed one episode's observations of the env alone (a drawing's player), with the inputs
+    the run's learners also read: the repeat flag (`RepeatObservation`) of the one episode played.
+    A run that reads its helper returns is refused (a player does not give it the rewards)."""
+    if sees_helper_returns(config):
+        raise ValueError("the agent also reads the episode's helper returns (learner.helper_returns_input)")
+    if not sees_repeats(config):
+        return policy
+    seen: set[bytes] = set()
+
+    def flagged(obs: np.ndarray) -> np.ndarray:
+        obs = np.asarray(obs, dtype=np.float32)
+        flags = np.empty((len(obs), 1), dtype=np.float32)
+        for i, row in enumerate(obs):
+            key = row.tobytes()
+            flags[i, 0] = float(key in seen)
+            seen.add(key)
+        return policy(np.concatenate([obs, flags], axis=1))
+
+    return flagged
+
+
 def make_env(config: EnvConfig, num_envs: int, **kwargs) -> DeliveryVectorEnv:
     """A batched env with the config's constants (the field names are the constructor's)."""
     return DeliveryVectorEnv(num_envs, **asdict(config), **kwargs)
