@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import Any
 
 import gymnasium as gym
 import numpy as np
@@ -230,15 +231,21 @@ def test_helper_returns_observation_rebuilt_from_its_state_continues_bit_for_bit
     state = venv.state_dict()
     assert np.any(state["helper_returns"] != 0)
     rebuilt = HelperReturnsObservation(_lunar_landers(2), columns=(1, 3))
-    rebuilt.reset(seed=[1, 2])
+    assert_rebuilt_steps_alike(venv, rebuilt, state, actions[150:])
+    venv.close()
+    rebuilt.close()
+
+
+def assert_rebuilt_steps_alike(venv, rebuilt, state: dict, actions: np.ndarray) -> None:
+    """`rebuilt`, reset elsewhere and then loaded from `state` (saved by `venv`), steps exactly as
+    `venv` does under `actions`: observations, rewards, ends and final observations."""
+    rebuilt.reset(seed=[1, 2])  # any other state: loading replaces it
     rebuilt.load_state_dict(state)
-    for a in actions[150:]:
+    for a in actions:
         for x, y in zip(venv.step(a), rebuilt.step(a), strict=True):
             if isinstance(x, dict):
                 x, y = x.get("final_obs"), y.get("final_obs")
             np.testing.assert_array_equal(x, y)
-    venv.close()
-    rebuilt.close()
 
 
 def _chains(n: int) -> GymVectorEnv:
@@ -279,14 +286,8 @@ def test_repeat_observation_rebuilt_from_its_state_continues_bit_for_bit():
     for a in actions[:45]:
         venv.step(a)
     state = venv.state_dict()
-    rebuilt = RepeatObservation(_chains(2))
-    rebuilt.reset(seed=[1, 2])
-    rebuilt.load_state_dict(state)
-    for a in actions[45:]:
-        for x, y in zip(venv.step(a), rebuilt.step(a), strict=True):
-            if isinstance(x, dict):
-                x, y = x.get("final_obs"), y.get("final_obs")
-            np.testing.assert_array_equal(x, y)
+    assert any(state["seen"])
+    assert_rebuilt_steps_alike(venv, RepeatObservation(_chains(2)), state, actions[45:])
 
 
 @settings(max_examples=200, deadline=None)
@@ -488,39 +489,39 @@ def test_every_task_trains_evaluates_compares_and_plots_from_the_command_line(ta
     assert_tampering_is_corrupt(runner, folder, tmp_path)
 
 
-def test_a_run_that_sees_its_helper_returns_evaluates_and_draws_its_weights_but_refuses_a_drawing(tmp_path):
+def _evaluated_and_drawn(tmp_path: Path, flag: str) -> tuple[Any, str, Path]:
+    """A short run trained with `flag`, evaluated and its weights drawn (each asserted to succeed):
+    the CLI runner, the runs folder and the run's folder."""
     from typer.testing import CliRunner
 
     from prefmorl_cli.cli.app import app
 
     runner, runs = CliRunner(), str(tmp_path / "runs")
-    trained = runner.invoke(app, ["train", *SHORT_RUN, "--w-helper-returns-input", "--runs-dir", runs])
+    trained = runner.invoke(app, ["train", *SHORT_RUN, flag, "--runs-dir", runs])
     assert trained.exit_code == 0, trained.output
     (folder,) = [p for p in (tmp_path / "runs").iterdir() if (p / "manifest.json").is_file()]
     evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
     assert evaluated.exit_code == 0, evaluated.output
     drawn = runner.invoke(app, ["plot", "weights", "--runs-dir", runs, "--out", str(tmp_path / "w.png")])
     assert drawn.exit_code == 0 and (tmp_path / "w.png").stat().st_size > 0, drawn.output
+    return runner, runs, folder
+
+
+def test_a_run_that_sees_its_helper_returns_evaluates_and_draws_its_weights_but_refuses_a_drawing(tmp_path):
+    from prefmorl_cli.cli.app import app
+
+    runner, runs, folder = _evaluated_and_drawn(tmp_path, "--w-helper-returns-input")
     refused = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--render", "ansi"])
     assert refused.exit_code == 1 and "helper returns" in refused.output, refused.output
     assert len(refused.output.strip().splitlines()) == 1, refused.output
 
 
 def test_a_run_that_sees_the_repeat_flag_evaluates_draws_its_weights_and_plays_an_episode(tmp_path):
-    from typer.testing import CliRunner
-
     from prefmorl_cli.cli.app import app
     from prefmorl_cli.experiment.store import open_run
     from prefmorl_cli.training.evaluation import one_episode_policy
 
-    runner, runs = CliRunner(), str(tmp_path / "runs")
-    trained = runner.invoke(app, ["train", *SHORT_RUN, "--w-repeat-input", "--runs-dir", runs])
-    assert trained.exit_code == 0, trained.output
-    (folder,) = [p for p in (tmp_path / "runs").iterdir() if (p / "manifest.json").is_file()]
-    evaluated = runner.invoke(app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "2"])
-    assert evaluated.exit_code == 0, evaluated.output
-    drawn = runner.invoke(app, ["plot", "weights", "--runs-dir", runs, "--out", str(tmp_path / "w.png")])
-    assert drawn.exit_code == 0 and (tmp_path / "w.png").stat().st_size > 0, drawn.output
+    runner, runs, folder = _evaluated_and_drawn(tmp_path, "--w-repeat-input")
     played = runner.invoke(
         app, ["eval", folder.name, "--runs-dir", runs, "--episodes", "1", "--render", "ansi"]
     )
