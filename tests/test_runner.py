@@ -281,6 +281,11 @@ def test_a_corrupt_newest_checkpoint_is_reported_and_the_older_one_used(tmp_path
     run_dir = tmp_path / run_id_for(config)
     process = worker(config, tmp_path)
     wait_for_checkpoint(run_dir, 4_000, process)
+    # A checkpoint is written before the oldest is removed: kill only once the removal has happened,
+    # not in the moment between the two (where three are on disk).
+    deadline = time.monotonic() + 30.0
+    while len(list((run_dir / "checkpoints").glob("step-*.pt"))) > 2 and time.monotonic() < deadline:
+        time.sleep(0.01)
     process.kill()
     process.wait()
     points = sorted((run_dir / "checkpoints").glob("step-*.pt"))
