@@ -81,6 +81,7 @@ from prefmorl_cli.tasks.vector import (
     GymVectorEnv,
     HelperReturnsObservation,
     RepeatObservation,
+    observation_digest,
     squash_returns,
 )
 
@@ -112,6 +113,7 @@ __all__ = [
     "run_shape",
     "sees_helper_returns",
     "sees_repeats",
+    "observation_digest",
     "squash_returns",
     "task_label",
     "task_of",

@@ -179,7 +179,7 @@ def squash_returns(returns: np.ndarray) -> np.ndarray:
     return (returns / (1.0 + np.abs(returns))).astype(np.float32)
 
 
-def _digest(obs: np.ndarray) -> int:
+def observation_digest(obs: np.ndarray) -> int:
     """A stable 64-bit name of an observation's bytes (the same in every process, unlike `hash`)."""
     digest = hashlib.blake2b(np.ascontiguousarray(obs).tobytes(), digest_size=8).digest()
     return int.from_bytes(digest, "little")
@@ -206,7 +206,7 @@ class RepeatObservation:
         self.single_action_space = venv.single_action_space
 
     def _visit(self, i: int, obs: np.ndarray) -> float:
-        key = _digest(obs)
+        key = observation_digest(obs)
         repeat = key in self.seen[i]
         self.seen[i].add(key)
         return float(repeat)
@@ -230,7 +230,7 @@ class RepeatObservation:
         for i in range(self.num_envs):
             if done[i]:
                 if final is not None:
-                    final[i] = float(_digest(final_obs[i]) in self.seen[i])
+                    final[i] = float(observation_digest(final_obs[i]) in self.seen[i])
                 self.seen[i] = set()
             flags[i] = self._visit(i, obs[i])
         if final is not None:

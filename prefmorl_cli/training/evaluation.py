@@ -28,6 +28,7 @@ from prefmorl_cli.tasks import (
     extra_inputs,
     helper_columns,
     load_entry_point,
+    observation_digest,
     sees_helper_returns,
     sees_repeats,
     task_of,
@@ -81,13 +82,13 @@ def one_episode_policy(policy: Policy, config: TrainConfig) -> Policy:
         raise ValueError("the agent also reads the episode's helper returns (learner.helper_returns_input)")
     if not sees_repeats(config):
         return policy
-    seen: set[bytes] = set()
+    seen: set[int] = set()  # as RepeatObservation keys an episode's observations
 
     def flagged(obs: np.ndarray) -> np.ndarray:
         obs = np.asarray(obs, dtype=np.float32)
         flags = np.empty((len(obs), 1), dtype=np.float32)
         for i, row in enumerate(obs):
-            key = row.tobytes()
+            key = observation_digest(row)
             flags[i, 0] = float(key in seen)
             seen.add(key)
         return policy(np.concatenate([obs, flags], axis=1))
